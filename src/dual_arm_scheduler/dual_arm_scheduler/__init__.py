@@ -1,0 +1,1 @@
+"""Cooperative mTSP scheduling of a dual-arm cell: cost models, allocators, baselines, nodes."""

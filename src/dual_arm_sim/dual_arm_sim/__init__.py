@@ -1,0 +1,1 @@
+"""Simulated dual-arm cell: kinematics, collisions, scenarios and the motion-planning oracle."""
