@@ -1,0 +1,1 @@
+"""Attention-based RL task allocator: network (encoder, decoder, policy), PPO training, inference."""
