@@ -1,0 +1,39 @@
+"""ament_python packaging: console scripts go to lib/dual_arm_scheduler (setup.cfg) so `ros2 run` finds them."""
+import os
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'dual_arm_scheduler'
+
+
+def data_tree(top: str) -> list[tuple[str, list[str]]]:
+    """data_files entries that install `top/` (recursively) under share/<package>/."""
+    entries = {}
+    for path in sorted(glob(f'{top}/**/*', recursive=True)):
+        if os.path.isfile(path):
+            entries.setdefault(os.path.join('share', PACKAGE, os.path.dirname(path)), []).append(path)
+    return sorted(entries.items())
+
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
+        (f'share/{PACKAGE}', ['package.xml']),
+        *data_tree('models'),
+        *data_tree('benchmarks'),
+        *data_tree('config'),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=False,
+    maintainer='Dual-arm scheduler maintainers',
+    maintainer_email='maintainers@dual-arm-scheduler.org',
+    description='Cooperative mTSP scheduling of two synchronized arms, and the ROS 2 nodes.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [],
+    },
+)
