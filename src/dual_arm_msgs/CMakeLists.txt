@@ -16,6 +16,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Schedule.msg"
   "srv/PredictCosts.srv"
   "srv/PlanSchedule.srv"
+  "srv/LoadScenario.srv"
   "action/ExecuteJointAction.action"
   "action/Rearrange.action"
   DEPENDENCIES builtin_interfaces geometry_msgs std_msgs
