@@ -9,3 +9,5 @@ int32[] task_ids        # [size]: index -> task id; -1 for the idle index (the l
 float32[] transit       # [size*size]: duration [s] of both arms moving to their pick poses (c_mv)
 float32[] transfer      # [size*size]: duration [s] of both arms carrying to their place poses (c_tf)
 bool[] feasible         # [size*size]: the global mask (learned feasibility AND the hard rules)
+float32 return_home     # duration [s] of both arms moving home from the current configurations (c_rt)
+bool return_home_feasible
