@@ -1,0 +1,210 @@
+"""Batched cost-matrix inference: per-cell agreement, the hard rules, the CostModel protocol, bad input.
+
+These use a randomly initialized network on a hand-made scenario geometry: what is tested is how
+matrices are assembled from model calls, which does not depend on the weights.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dual_arm_scheduler.costs import CostModel
+from dual_arm_scheduler.predictor.features import TRANSFER, TRANSIT, encode_motions
+from dual_arm_scheduler.predictor.inference import (
+    CostPredictor,
+    InferenceInputError,
+    PredictedCostModel,
+    TaskGeometry,
+    hard_rule_mask,
+    predict_cost_matrices,
+)
+from dual_arm_scheduler.predictor.model import CostPredictorNet, PredictorConfig
+
+J = 6
+
+
+def make_predictor(seed: int = 0, hidden=(32, 32)) -> CostPredictor:
+    torch.manual_seed(seed)
+    net = CostPredictorNet(PredictorConfig(n_joints=J, hidden=hidden), np.full(2 * J, 3.14), np.full(2 * J, 6.0))
+    with torch.no_grad():  # spread the outputs so that both feasible and infeasible cells occur
+        net.mlp[-1].weight.mul_(20.0)
+    return CostPredictor(net)
+
+
+def make_geometry(n: int = 5, seed: int = 0, reachable=None) -> TaskGeometry:
+    rng = np.random.default_rng(seed)
+    # Picks and places on a grid 0.2 m apart: no pair breaks the 0.1 m rule unless a test moves one.
+    grid = np.array([[x, y] for x in (-0.2, 0.0, 0.2) for y in (-0.3, -0.1, 0.1, 0.3)])
+    cells = rng.permutation(len(grid))[: 2 * n]
+    return TaskGeometry(
+        pregrasp_q=rng.uniform(-1, 1, (2, n, J)),
+        preplace_q=rng.uniform(-1, 1, (2, n, J)),
+        reachable=np.ones((2, n), bool) if reachable is None else reachable,
+        box_size_m=np.full((n, 3), 0.05),
+        pick_xy=grid[cells[:n]],
+        place_xy=grid[cells[n:]],
+        home_q=rng.uniform(-0.5, 0.5, (2, J)),
+        task_ids=np.arange(n) + 100,
+    )
+
+
+def cell_prediction(predictor, geometry, q, i, j, kind):
+    """The model's output for one cell, built by hand from the definition in docs/core_api.md."""
+    n = geometry.n
+    ql, qr = q[:J], q[J:]
+    if kind == TRANSIT:
+        start = q
+        goal = np.concatenate([ql if i == n else geometry.pregrasp_q[0, i], qr if j == n else geometry.pregrasp_q[1, j]])
+        held = np.zeros((1, 2), bool)
+    else:
+        start = np.concatenate([ql if i == n else geometry.pregrasp_q[0, i], qr if j == n else geometry.pregrasp_q[1, j]])
+        goal = np.concatenate([ql if i == n else geometry.preplace_q[0, i], qr if j == n else geometry.preplace_q[1, j]])
+        held = np.array([[i < n, j < n]])
+    sizes = np.full((1, 2, 3), 0.05)
+    row = encode_motions(predictor.layout, start[None], goal[None], held, sizes, np.array([kind]))
+    p, d = predictor.predict_rows(row)
+    return float(p[0]), float(d[0])
+
+
+def test_matrices_equal_per_cell_model_output():
+    predictor, geometry = make_predictor(), make_geometry(n=4)
+    q = np.random.default_rng(3).uniform(-1, 1, 2 * J)
+    m = PredictedCostModel(predictor, geometry).matrices(q, np.zeros(4, bool))
+    n1 = geometry.n + 1
+    for i in range(n1):
+        for j in range(n1):
+            p, d = cell_prediction(predictor, geometry, q, i, j, TRANSIT)
+            assert m.transit_s[i, j] == pytest.approx(d, rel=1e-5, abs=1e-6)
+            assert m.transit_ok[i, j] == (p >= 0.5)
+            if i == j == geometry.n:
+                continue  # both idle: no motion, masked by the hard rules
+            p, d = cell_prediction(predictor, geometry, q, i, j, TRANSFER)
+            assert m.transfer_s[i, j] == pytest.approx(d, rel=1e-5, abs=1e-6)
+            assert m.transfer_ok[i, j] == (p >= 0.5)
+    assert np.array_equal(m.feasible, m.transit_ok & m.transfer_ok & m.hard_ok)
+    assert m.task_ids.tolist() == [100, 101, 102, 103, -1]
+    assert 0 < m.transit_ok.mean() < 1, "the test network should predict both outcomes"
+
+
+def test_every_hard_rule_appears_in_the_mask():
+    n = 5
+    reachable = np.ones((2, n), bool)
+    reachable[0, 3] = False  # left cannot reach task 3
+    reachable[1, 4] = False  # right cannot reach task 4
+    geometry = make_geometry(n=n, reachable=reachable)
+    pick = geometry.pick_xy.copy()
+    pick[1] = pick[0] + [0.05, 0.0]  # tasks 0 and 1: picks 5 cm apart
+    place = geometry.place_xy.copy()
+    place[2] = place[0] + [0.0, 0.08]  # tasks 0 and 2: places 8 cm apart
+    geometry = TaskGeometry(**{**geometry.__dict__, "pick_xy": pick, "place_xy": place})
+    done = np.array([False, False, False, False, False])
+    done_one = done.copy()
+    done_one[2] = True
+    base = hard_rule_mask(geometry, done, 0.1)
+    mask = hard_rule_mask(geometry, done_one, 0.1)
+    assert not base[np.arange(n), np.arange(n)].any(), "same task twice"
+    assert not mask[2, :].any() and not mask[:, 2].any(), "done task"
+    assert base[2, :].any() and base[:, 2].any()
+    assert not base[0, 1] and not base[1, 0], "two picks closer than 0.1 m"
+    assert not base[0, 2] and not base[2, 0], "two places closer than 0.1 m"
+    assert not base[3, :].any() and base[:, 3].any(), "left cannot reach task 3"
+    assert not base[:, 4].any() and base[4, :].any(), "right cannot reach task 4"
+    assert not base[n, n], "both idle"
+    assert base[n, 0] and base[0, n], "one arm idle is allowed"
+    assert base[0, 3], "a legal pair stays legal"
+    m = PredictedCostModel(make_predictor(), geometry).matrices(np.zeros(2 * J), done_one)
+    assert np.array_equal(m.hard_ok, mask)
+    assert not (m.feasible & ~mask).any()
+
+
+def test_cost_model_protocol_matches_state_api():
+    predictor, geometry = make_predictor(1), make_geometry(n=4)
+    model = PredictedCostModel(predictor, geometry)
+    assert isinstance(model, CostModel)
+    locs = np.array([-1, 0, 1, 2, 3])
+    ll, lr = [a.ravel() for a in np.meshgrid(locs, locs, indexing="ij")]
+    t_s, t_ok, f_s, f_ok = model.step_costs_batch(ll, lr)
+    assert t_s.shape == (25, 5, 5) and f_ok.dtype == bool
+    for k, (a, b) in enumerate(zip(ll, lr)):
+        if a == b and a != -1:  # both arms at one task: impossible state
+            assert not t_ok[k].any() and not f_ok[k].any()
+            continue
+        m = model.matrices(model.location_q(int(a), int(b)), np.zeros(4, bool))
+        np.testing.assert_allclose(t_s[k], m.transit_s, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(f_s[k], m.transfer_s, rtol=1e-5, atol=1e-6)
+        assert np.array_equal(t_ok[k], m.transit_ok) and np.array_equal(f_ok[k], m.transfer_ok)
+        single = model.transit(int(a), int(b))
+        np.testing.assert_array_equal(single[0], t_s[k])
+    # the task x task transfer block does not depend on the (possible) state
+    possible = (ll != lr) | (ll == -1)
+    assert np.allclose(f_s[possible, :4, :4], f_s[0, :4, :4])
+    home_s, home_ok = model.return_home(0, 1)
+    assert home_s > 0 and isinstance(home_ok, bool)
+    one_shot = predict_cost_matrices(predictor, geometry, np.zeros(2 * J), np.zeros(4, bool))
+    np.testing.assert_allclose(one_shot.transit_s, model.matrices(np.zeros(2 * J), np.zeros(4, bool)).transit_s)
+
+
+def test_unreachable_location_gives_an_empty_mask():
+    reachable = np.ones((2, 3), bool)
+    reachable[0, 1] = False
+    model = PredictedCostModel(make_predictor(), make_geometry(n=3, reachable=reachable))
+    t_s, t_ok, f_s, f_ok = model.step_costs_batch(np.array([1, 0]), np.array([-1, -1]))
+    assert not t_ok[0].any() and not f_ok[0].any()
+    assert model.return_home(1, -1) == (pytest.approx(float("nan"), nan_ok=True), False)
+    with pytest.raises(InferenceInputError, match="left arm cannot be at task 1"):
+        model.location_q(1, -1)
+
+
+@pytest.mark.parametrize(
+    "call, message",
+    [
+        (lambda m: m.matrices(np.zeros(11), np.zeros(3, bool)), "q_current must hold 12 joint positions"),
+        (lambda m: m.matrices(np.full(12, np.nan), np.zeros(3, bool)), "q_current contains NaN"),
+        (lambda m: m.matrices(np.zeros(12), np.zeros(4, bool)), r"done must have one flag per task \(3\)"),
+        (lambda m: m.matrices(np.zeros(12), np.array([0.0, 0.5, 1.0])), "done flags must be booleans"),
+        (lambda m: m.step_costs_batch(np.array([3]), np.array([0])), "left location out of range"),
+        (lambda m: m.step_costs_batch(np.array([0]), np.array([-2])), "right location out of range"),
+        (lambda m: m.step_costs_batch(np.array([0.5]), np.array([0])), "left locations must be integers"),
+        (lambda m: m.step_costs_batch(np.array([0, 1]), np.array([0])), "must be \\[B\\] of equal length"),
+        (lambda m: m.predictor.predict_rows(np.zeros((2, 5))), r"motion rows must be \[B, 33\]"),
+        (lambda m: m.predictor.predict_rows(np.full((1, 33), np.inf)), "motion rows contain NaN or inf"),
+    ],
+)
+def test_bad_input_gets_its_message(call, message):
+    model = PredictedCostModel(make_predictor(), make_geometry(n=3))
+    with pytest.raises(InferenceInputError, match=message):
+        call(model)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"reachable": np.ones((2, 3))}, "reachable must be bool"),
+        ({"pregrasp_q": np.zeros((2, 3, 5))}, r"pregrasp_q must be \[2, 3, 6\]"),
+        ({"preplace_q": np.full((2, 3, 6), np.nan)}, "preplace_q is not finite for a task marked reachable"),
+        ({"pick_xy": np.zeros((3, 3))}, r"pick_xy must be finite \[3, 2\]"),
+        ({"task_ids": np.array([1, 1, 2])}, "duplicate task ids"),
+        ({"home_q": np.full((2, 6), np.inf)}, "home_q must be finite"),
+    ],
+)
+def test_bad_geometry_gets_its_message(change, message):
+    fields = dict(make_geometry(n=3).__dict__)
+    fields.update(change)
+    with pytest.raises(InferenceInputError, match=message):
+        TaskGeometry(**fields)
+
+
+def test_bad_model_arguments_get_their_message(tmp_path):
+    geometry = make_geometry(n=3)
+    with pytest.raises(InferenceInputError, match="safety_distance_m must be finite and >= 0"):
+        PredictedCostModel(make_predictor(), geometry, safety_distance_m=-0.1)
+    torch.manual_seed(0)
+    net = CostPredictorNet(PredictorConfig(n_joints=7, hidden=(8,)), np.ones(14), np.ones(14))
+    with pytest.raises(InferenceInputError, match="the scenario's arms have 6 joints, the predictor expects 7"):
+        PredictedCostModel(CostPredictor(net), geometry)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        CostPredictor.load(tmp_path / "missing.pt")
+    with pytest.raises(InferenceInputError, match="threads must be positive"):
+        CostPredictor.load(tmp_path / "missing.pt", threads=0)
