@@ -1,0 +1,66 @@
+"""Online execution: a failed joint action is masked at its real state and the run resumes there."""
+import numpy as np
+import pytest
+
+from dual_arm_scheduler.baselines import make_method
+from dual_arm_scheduler.costs import EuclideanCostModel
+from dual_arm_scheduler.online import OnlineConfig, run_online
+from dual_arm_scheduler.planning import ModelExecutor, StepOutcome
+from dual_arm_scheduler.problem import sample_geometric_instance
+
+
+class FailingExecutor:
+    """Takes the model's word, except that the first `fail_first` joint actions fail."""
+
+    def __init__(self, instance, model, fail_first: int):
+        self.inner = ModelExecutor(instance, model)
+        self.fail_first = fail_first
+        self.attempts: list[tuple[tuple, tuple[int, int]]] = []
+        self.calls = 0
+
+    def execute(self, state, action):
+        self.calls += 1
+        self.attempts.append((state.key(), action))
+        if len(self.attempts) <= self.fail_first:
+            return StepOutcome(False, float('nan'), 'no_path')
+        return self.inner.execute(state, action)
+
+    def return_home(self, state):
+        return self.inner.return_home(state)
+
+
+@pytest.mark.parametrize('method', ['greedy', 'matching', 'exact'])
+def test_failures_are_masked_and_the_run_resumes_where_it_failed(method):
+    instance = sample_geometric_instance(6, seed=3)
+    model = EuclideanCostModel.from_instance(instance)
+    executor = FailingExecutor(instance, model, fail_first=2)
+    result = run_online(instance, model, make_method(method), executor)
+    assert result.success, result.reason
+    assert result.step_backs == 2
+    assert result.state.complete
+    done = sorted(t for s in result.steps for t in (s.left_task, s.right_task) if t >= 0)
+    assert done == list(range(6))
+    (key0, a0), (key1, a1), (key2, a2) = executor.attempts[:3]
+    assert key0 == key1 == key2, 'a failure must be retried from the same (real) state'
+    assert len({a0, a1, a2}) == 3, 'a failed action is never proposed again at that state'
+    assert result.total_cost_s == pytest.approx(sum(s.cost_s for s in result.steps) + result.return_home_s)
+    assert result.return_home_s > 0
+
+
+def test_step_back_limit_gives_an_honest_failure():
+    instance = sample_geometric_instance(4, seed=1)
+    model = EuclideanCostModel.from_instance(instance)
+    executor = FailingExecutor(instance, model, fail_first=100)
+    result = run_online(instance, model, make_method('greedy'), executor, OnlineConfig(max_step_backs=3))
+    assert not result.success and 'step-back limit (3)' in result.reason
+    assert result.steps == [] and result.step_backs == 4
+
+
+def test_stop_request_ends_between_steps():
+    instance = sample_geometric_instance(6, seed=2)
+    model = EuclideanCostModel.from_instance(instance)
+    executor = FailingExecutor(instance, model, fail_first=0)
+    result = run_online(instance, model, make_method('greedy'), executor,
+                        should_stop=lambda: len(executor.attempts) >= 2)
+    assert not result.success and result.reason == 'canceled' and len(result.steps) == 2
+    assert np.count_nonzero(result.state.done) >= 2
