@@ -1,0 +1,317 @@
+"""The simulator node over real DDS, as a separate process: following, carrying, rejecting, services."""
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from conftest import wait_for
+
+pytestmark = pytest.mark.ros
+
+N_TASKS, SEED = 3, 5
+START_TIMEOUT_S = 40.0
+
+
+class SimClient:
+    """The test's side of the wire: what an executor (or a cell controller) sees of the simulator."""
+
+    def __init__(self, node):
+        from diagnostic_msgs.msg import DiagnosticStatus
+        from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy,
+                               qos_profile_sensor_data)
+        from sensor_msgs.msg import JointState
+        from std_srvs.srv import SetBool, Trigger
+        from trajectory_msgs.msg import JointTrajectory
+        from visualization_msgs.msg import MarkerArray
+
+        from dual_arm_msgs.msg import WorkspaceState
+        from dual_arm_msgs.srv import LoadScenario
+
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.node = node
+        self.joint_states: list = []
+        self.states: list = []
+        self.markers: list = []
+        self.statuses: list[DiagnosticStatus] = []
+        node.create_subscription(JointState, 'joint_states', self.joint_states.append,
+                                 qos_profile_sensor_data)   # best effort, as high-rate consumers do
+        node.create_subscription(WorkspaceState, 'workspace/state', self.states.append, latched)
+        node.create_subscription(MarkerArray, 'workspace/markers', self.markers.append, latched)
+        node.create_subscription(DiagnosticStatus, 'arm_controller/status', self.statuses.append, 10)
+        self.trajectory_pub = node.create_publisher(JointTrajectory, 'arm_controller/joint_trajectory', 10)
+        self.grippers = [node.create_client(SetBool, f'gripper/{arm}/command') for arm in ('left', 'right')]
+        self.load = node.create_client(LoadScenario, 'simulator/load_scenario')
+        self.reset = node.create_client(Trigger, 'simulator/reset')
+
+    def wait_ready(self) -> None:
+        assert wait_for(lambda: self.joint_states and self.states and self.markers, START_TIMEOUT_S), \
+            'the simulator never published joint_states, workspace/state and workspace/markers'
+        assert wait_for(lambda: self.trajectory_pub.get_subscription_count() > 0, 10.0)
+        assert wait_for(lambda: self.node.count_publishers('arm_controller/status') > 0, 10.0)
+        for client in (*self.grippers, self.load, self.reset):
+            assert client.wait_for_service(timeout_sec=10.0)
+
+    def q(self) -> np.ndarray:
+        return np.asarray(self.joint_states[-1].position)
+
+    def call(self, client, request, timeout_s: float = 20.0):
+        future = client.call_async(request)
+        assert wait_for(future.done, timeout_s), 'no service answer within the timeout'
+        return future.result()
+
+    def send(self, msg, timeout_s: float = 10.0):
+        """Publish a trajectory and return the simulator's status report about it."""
+        before = len(self.statuses)
+        self.trajectory_pub.publish(msg)
+        assert wait_for(lambda: len(self.statuses) > before, timeout_s), 'no arm_controller/status'
+        return self.statuses[before]
+
+    def gripper(self, arm: int, close: bool):
+        from std_srvs.srv import SetBool
+        return self.call(self.grippers[arm], SetBool.Request(data=close))
+
+
+def _duration(seconds: float):
+    from builtin_interfaces.msg import Duration
+    sec = int(math.floor(seconds))
+    return Duration(sec=sec, nanosec=int(round((seconds - sec) * 1e9)))
+
+
+def _trajectory_msg(names, times_s, positions, velocities=None):
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+    msg = JointTrajectory(joint_names=list(names))
+    for k, t in enumerate(times_s):
+        point = JointTrajectoryPoint(positions=np.asarray(positions[k], dtype=float),
+                                     time_from_start=_duration(t))
+        if velocities is not None:
+            point.velocities = np.asarray(velocities[k], dtype=float)
+        msg.points.append(point)
+    return msg
+
+
+def _from_oracle(traj):
+    return _trajectory_msg(traj.joint_names, traj.times_s, traj.positions, traj.velocities)
+
+
+@pytest.fixture
+def simulator(ros_process, ros_context, spin_node):
+    """Start the simulator as a child process; return (process, SimClient) once it is ready."""
+    from rclpy.node import Node
+
+    def start(*params: str):
+        args = [sys.executable, '-m', 'dual_arm_sim.simulator_node', '--ros-args',
+                '-p', f'n_tasks:={N_TASKS}', '-p', f'seed:={SEED}']
+        for p in params:
+            args += ['-p', p]
+        child = ros_process(args, name='simulator')
+        client = SimClient(spin_node(Node('sim_test_client', context=ros_context)))
+        client.wait_ready()
+        return child, client
+
+    return start
+
+
+def _wait_at(client: SimClient, q_goal: np.ndarray, timeout_s: float, tol: float = 1e-3) -> bool:
+    return wait_for(lambda: np.max(np.abs(client.q() - q_goal)) < tol
+                    and not np.any(client.joint_states[-1].velocity), timeout_s)
+
+
+def test_follows_a_trajectory_until_joint_states_reach_its_end(simulator):
+    child, client = simulator('time_scale:=2.0')
+    msg = client.joint_states[-1]
+    assert len(msg.name) == 12 and msg.name[0] == 'left_joint1' and msg.name[6] == 'right_joint1'
+    q0 = client.q()
+    count = len(client.joint_states)
+    time.sleep(1.0)
+    assert len(client.joint_states) - count >= 50, 'joint_states below 50 Hz'
+
+    q1 = q0.copy()
+    q1[[0, 1, 7]] += [0.4, 0.2, -0.3]
+    times = [0.0, 0.8, 2.0]
+    mid = 0.5 * (q0 + q1)
+    velocities = [np.zeros(12), (q1 - q0) / 1.5, np.zeros(12)]
+    status = client.send(_trajectory_msg(msg.name, times, [q0, mid, q1], velocities))
+    assert status.level == status.OK and status.message == 'accepted' and status.name == 'arm_controller'
+    started = time.monotonic()
+    assert wait_for(lambda: np.max(np.abs(client.joint_states[-1].velocity)) > 0.05, 5.0), 'never moved'
+    assert _wait_at(client, q1, 10.0), f'joint_states never reached the end: {client.q() - q1}'
+    elapsed_s = time.monotonic() - started
+    assert 0.5 < elapsed_s < 2.0, f'2 s at time_scale 2 took {elapsed_s:.2f} s of real time'
+    # the arm came to rest: the latched state carries the new configuration and fingertip pose
+    assert wait_for(lambda: np.allclose(client.states[-1].arms[0].positions, q1[:6], atol=1e-6), 5.0)
+    assert child.poll() is None
+
+
+def _carry_plan():
+    """A joint action the oracle finds feasible for one arm, in the scenario the node samples."""
+    from dual_arm_sim.cell import Cell
+    from dual_arm_sim.motion import IDLE, MotionOracle
+    from dual_arm_sim.scenario import sample_scenario
+
+    cell = Cell()
+    scenario = sample_scenario(cell, N_TASKS, SEED)
+    oracle = MotionOracle(cell, scenario)
+    for task in range(N_TASKS):
+        for arm in (0, 1):
+            plan = oracle.plan_joint_action(cell.home_q(), *((task, IDLE) if arm == 0 else (IDLE, task)))
+            if plan.feasible:
+                return scenario, task, arm, plan
+    pytest.fail('no feasible single-arm joint action in the test scenario')
+
+
+def test_carries_a_box_from_pick_to_place_and_marks_it_done(simulator):
+    from dual_arm_msgs.msg import ObjectTask
+
+    scenario, task, arm, plan = _carry_plan()
+    child, client = simulator('time_scale:=4.0')
+    state = client.states[-1]
+    assert [t.id for t in state.tasks] == [t.id for t in scenario.tasks]
+    assert state.tasks[task].pick_pose.position.x == pytest.approx(scenario.tasks[task].pick.x)
+    box_id = scenario.tasks[task].id
+
+    refused = client.gripper(arm, True)
+    assert not refused.success and 'no PENDING box under the fingertip' in refused.message
+
+    assert client.send(_from_oracle(plan.transit.trajectory)).message == 'accepted'
+    assert _wait_at(client, plan.transit.trajectory.positions[-1], 20.0), 'transit never ended'
+    closed = client.gripper(arm, True)
+    assert closed.success, closed.message
+    assert wait_for(lambda: client.states[-1].arms[arm].holding == box_id, 5.0)
+    assert client.states[-1].tasks[task].status == ObjectTask.ACTIVE
+
+    def box_marker():
+        return next(m for m in client.markers[-1].markers if m.ns == 'boxes' and m.id == box_id)
+
+    assert client.send(_from_oracle(plan.transfer.trajectory)).message == 'accepted'
+    assert _wait_at(client, plan.transfer.trajectory.positions[-1], 20.0), 'transfer never ended'
+    carried = box_marker().pose.position
+    assert carried.z > scenario.tasks[task].place.z + 0.04, 'the box did not travel with the gripper'
+    opened = client.gripper(arm, False)
+    assert opened.success and 'DONE' in opened.message, opened.message
+
+    assert wait_for(lambda: client.states[-1].tasks[task].status == ObjectTask.DONE, 5.0)
+    arm_state = client.states[-1].arms[arm]
+    assert arm_state.holding == -1 and arm_state.location == box_id
+    placed = box_marker().pose.position
+    place = scenario.tasks[task].place
+    error_m = math.dist((placed.x, placed.y, placed.z), (place.x, place.y, place.z))
+    assert error_m < 0.01, f'box placed {error_m * 1000:.1f} mm from its place pose'
+    assert child.poll() is None
+
+
+def _bad_trajectories(names, q0, lower, upper):
+    """(description, message, expected substring of the reason) for each check of the controller."""
+    from builtin_interfaces.msg import Time
+
+    zero = np.zeros(12)
+    q1 = q0.copy()
+    q1[2] += 0.3
+
+    def good():
+        return _trajectory_msg(names, [0.0, 1.0], [q0, q1], [zero, zero])
+
+    cases = []
+    m = good(); m.joint_names = []
+    cases.append(('empty names', m, 'empty joint_names'))
+    m = good(); m.points = []
+    cases.append(('empty points', m, 'empty points'))
+    m = good(); m.joint_names[3] = 'elbow'
+    cases.append(('unknown joint', m, "unknown joint 'elbow'"))
+    m = good(); m.joint_names[3] = m.joint_names[2]
+    cases.append(('duplicate joint', m, 'appears twice'))
+    m = good(); m.points[1].positions = q1[:11]
+    cases.append(('positions length', m, 'point 1 has 11 positions for 12 joints'))
+    m = good(); m.points[0].velocities = zero[:5]
+    cases.append(('velocities length', m, 'point 0 has 5 velocities'))
+    m = good(); m.points[1].time_from_start = _duration(0.0)
+    cases.append(('non-increasing time', m, 'not strictly increasing at point 1'))
+    m = _trajectory_msg(names, [0.0, 1.0, 0.5], [q0, q1, q1], [zero, zero, zero])
+    cases.append(('decreasing time', m, 'not strictly increasing at point 2'))
+    bad = q1.copy(); bad[4] = math.nan
+    m = good(); m.points[1].positions = bad
+    cases.append(('NaN', m, 'point 1 positions contain NaN'))
+    bad = zero.copy(); bad[0] = math.inf
+    m = good(); m.points[0].velocities = bad
+    cases.append(('inf', m, 'point 0 velocities contain NaN or inf'))
+    beyond = q0.copy(); beyond[1] = upper[1] + 0.1
+    m = _trajectory_msg(names, [0.0, 1.0], [q0, beyond], [zero, zero])
+    cases.append(('beyond limits', m, f"joint '{names[1]}' position"))
+    moving = zero.copy(); moving[2] = 0.2
+    m = good(); m.points[1].velocities = moving
+    cases.append(('final velocity', m, 'not zero'))
+    far = q0.copy(); far[8] += 0.2
+    m = _trajectory_msg(names, [0.0, 1.0], [far, q1], [zero, zero])
+    cases.append(('start too far', m, f"first point of joint '{names[8]}' is 0.2000 rad"))
+    m = good(); m.header.stamp = Time(sec=int(time.time()) - 60)
+    cases.append(('old header stamp', m, 'ends in the past'))
+    return cases
+
+
+def test_rejects_each_kind_of_bad_trajectory_without_moving(simulator):
+    from dual_arm_sim.cell import Cell
+
+    child, client = simulator()
+    cell = Cell()
+    names = list(client.joint_states[-1].name)
+    q0 = client.q()
+    for what, msg, expected in _bad_trajectories(names, q0, cell.lower_limits, cell.upper_limits):
+        status = client.send(msg)
+        assert status.level == status.ERROR, f'{what}: accepted'
+        assert expected in status.message, f'{what}: reason {status.message!r}'
+    time.sleep(0.3)
+    recent = client.joint_states[-20:]
+    assert all(np.array_equal(np.asarray(s.position), q0) for s in recent), 'a rejected trajectory moved'
+    assert not any(np.any(s.velocity) for s in recent)
+    # the same node still accepts a good one afterwards
+    q1 = q0.copy(); q1[2] += 0.3
+    status = client.send(_trajectory_msg(names, [0.0, 0.5], [q0, q1], [np.zeros(12)] * 2))
+    assert status.level == status.OK
+    assert _wait_at(client, q1, 10.0)
+    assert child.poll() is None
+
+
+def test_load_scenario_and_reset_services(simulator):
+    from dual_arm_msgs.msg import ObjectTask
+    from dual_arm_msgs.srv import LoadScenario
+    from std_srvs.srv import Trigger
+
+    child, client = simulator('time_scale:=4.0')
+    q_home = client.q()
+    answer = client.call(client.load, LoadScenario.Request(n_tasks=2, seed=11))
+    assert answer.success and answer.n_tasks == 2, answer.message
+    assert wait_for(lambda: len(client.states[-1].tasks) == 2, 5.0)
+    assert wait_for(lambda: len(client.markers[-1].markers) == 1 + 2 * 2, 5.0)  # DELETEALL + 2 x 2
+
+    for request, expected in ((LoadScenario.Request(scenario_file='/no/such.json'), 'does not exist'),
+                              (LoadScenario.Request(n_tasks=0), 'n >= 1')):
+        answer = client.call(client.load, request)
+        assert not answer.success and expected in answer.message, answer.message
+    assert len(client.states[-1].tasks) == 2, 'a refused load changed the scenario'
+
+    q1 = q_home.copy(); q1[0] += 0.3
+    names = list(client.joint_states[-1].name)
+    client.send(_trajectory_msg(names, [0.0, 0.4], [q_home, q1], [np.zeros(12)] * 2))
+    assert _wait_at(client, q1, 10.0)
+    answer = client.call(client.reset, Trigger.Request())
+    assert answer.success
+    assert _wait_at(client, q_home, 5.0, tol=1e-9), 'reset did not bring the arms home'
+    assert all(t.status == ObjectTask.PENDING for t in client.states[-1].tasks)
+    assert child.poll() is None
+
+
+def test_bad_parameters_exit_with_one_line():
+    for param, expected in (('time_scale:=-2.0', 'time_scale must be in (0, 100.0]'),
+                            ('scenario_file:=/no/such.json', "scenario_file '/no/such.json' does not exist"),
+                            ('n_tasks:=0', 'n_tasks must be >= 1')):
+        run = subprocess.run([sys.executable, '-m', 'dual_arm_sim.simulator_node', '--ros-args',
+                              '-p', param], capture_output=True, text=True, timeout=60)
+        assert run.returncode == 2, run.stderr
+        lines = [line for line in run.stderr.splitlines() if line.startswith('simulator:')]
+        assert len(lines) == 1 and expected in lines[0], run.stderr
+        assert 'Traceback' not in run.stderr
