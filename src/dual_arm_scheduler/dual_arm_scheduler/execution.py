@@ -362,6 +362,9 @@ class ExecutionConfig:
         return duration_s / self.time_scale * self.time_limit_scaling + self.time_limit_margin_s
 
 
+MAX_WINDOW_SAMPLES = 400      # cap on the commanded positions compared per measurement
+
+
 class MotionStatus(enum.Enum):
     RUNNING = 'running'
     SUCCEEDED = 'succeeded'
@@ -412,7 +415,11 @@ class TrajectoryMonitor:
         """Smallest max-joint error between q and the commands of the last `path_lag_s` wall s."""
         t_now = self.elapsed_cell_s(now_wall_s)
         lag_cell = self.config.path_lag_s * self.config.time_scale
-        window = np.linspace(t_now - lag_cell, t_now, 11)
+        # sampled at a quarter of the trajectory's finest spacing: linear pieces are resolved
+        times = self.trajectory.times_s
+        spacing = float(np.min(np.diff(times))) / 4 if len(times) > 1 else lag_cell
+        count = int(min(MAX_WINDOW_SAMPLES, max(2, math.ceil(lag_cell / max(spacing, 1e-9)) + 1)))
+        window = np.linspace(t_now - lag_cell, t_now, count)
         expected = interpolate_positions(self.trajectory, window)
         return float(np.min(np.max(np.abs(expected - q[None, :]), axis=1)))
 

@@ -1,0 +1,295 @@
+"""The executor's ROS-free core: goal rules, trajectory checks, monitoring, holds, fault injection."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from dual_arm_scheduler.execution import (
+    ACTIVE, DONE, PENDING, ExecutionConfig, FaultInjector, InvalidGoal, JointLimits, MotionStatus,
+    TrajectoryError, TrajectoryMonitor, WorkspaceSnapshot, check_safety_rule, clip_measured,
+    execution_phases, hold_target, hold_trajectory, interpolate_positions, parse_fail_actions,
+    phase_progress, resolve_joint_action, start_deviation_rad, validate_trajectory)
+from dual_arm_sim.motion import IDLE, Trajectory
+from dual_arm_sim.scenario import BoxPose, Task
+
+NAMES = tuple(f'{arm}_joint{k}' for arm in ('left', 'right') for k in range(1, 7))
+LIMITS = JointLimits(NAMES, np.full(12, -3.0), np.full(12, 3.0), np.full(12, 2.0), np.full(12, 4.0))
+SIZE = (0.05, 0.05, 0.05)
+
+
+def _task(task_id: int, x: float, y: float) -> Task:
+    return Task(task_id, BoxPose(x, y, 0.025, 0.0), BoxPose(-x, -y, 0.025, 0.0), SIZE)
+
+
+def _snapshot(status=(PENDING, PENDING, PENDING), holding=(IDLE, IDLE), location=(IDLE, IDLE)):
+    tasks = (_task(10, 0.1, 0.2), _task(11, 0.1, -0.2), _task(12, 0.15, 0.2))
+    return WorkspaceSnapshot(tasks, tuple(status), NAMES, np.linspace(-1, 1, 12), holding, location)
+
+
+def _ramp(duration_s: float = 1.0, points: int = 11) -> Trajectory:
+    """A joint-space ramp of joint 0 from 0 to 1 rad, rest to rest (smoothstep)."""
+    t = np.linspace(0.0, duration_s, points)
+    s = t / duration_s
+    pos = np.zeros((points, 12))
+    vel = np.zeros((points, 12))
+    pos[:, 0] = 3 * s ** 2 - 2 * s ** 3
+    vel[:, 0] = (6 * s - 6 * s ** 2) / duration_s
+    return Trajectory(list(NAMES), t, pos, vel)
+
+
+# ------------------------------------------------------------------ workspace snapshot
+def test_snapshot_indices_done_mask_and_locations():
+    snap = _snapshot(status=(DONE, PENDING, PENDING), location=(10, IDLE))
+    assert snap.task_ids == [10, 11, 12] and snap.index_of(12) == 2 and snap.index_of(IDLE) == IDLE
+    np.testing.assert_array_equal(snap.done_mask(), [True, False, False])
+    assert snap.location_indices() == (0, IDLE)
+    assert snap.scenario('abc').tasks == snap.tasks and snap.scenario('abc').cell_hash == 'abc'
+    reordered = tuple(reversed(NAMES))
+    np.testing.assert_allclose(snap.configuration(reordered), snap.positions[::-1])
+    with pytest.raises(KeyError, match='task id 99'):
+        snap.index_of(99)
+
+
+@pytest.mark.parametrize('kwargs, message', [
+    (dict(status=(PENDING, 7, PENDING)), 'unknown task status 7'),
+    (dict(holding=(55, IDLE)), 'left arm holding unknown task id 55'),
+    (dict(location=(IDLE, 42)), 'right arm location unknown task id 42'),
+])
+def test_snapshot_rejects_inconsistent_states(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        _snapshot(**kwargs)
+
+
+def test_snapshot_rejects_missing_joint_in_configuration():
+    with pytest.raises(ValueError, match='joint left_joint9 missing'):
+        _snapshot().configuration(['left_joint9'])
+
+
+# ------------------------------------------------------------------ goal validation
+def test_resolve_joint_action_maps_ids_to_indices():
+    snap = _snapshot()
+    assert resolve_joint_action(snap, 12, 10) == (2, 0)
+    assert resolve_joint_action(snap, IDLE, 11) == (IDLE, 1)
+
+
+@pytest.mark.parametrize('ids, snapshot_kwargs, message', [
+    ((IDLE, IDLE), {}, 'both arms idle'),
+    ((10, 10), {}, 'task id 10 given to both arms'),
+    ((99, 10), {}, r'left task id 99 is unknown \(known ids: \[10, 11, 12\]\)'),
+    ((10, 11), dict(status=(PENDING, DONE, PENDING)), 'right task id 11 is DONE, not PENDING'),
+    ((10, 11), dict(status=(ACTIVE, PENDING, PENDING), holding=(10, IDLE)), 'left task id 10 is ACTIVE'),
+    ((11, IDLE), dict(status=(ACTIVE, PENDING, PENDING), holding=(IDLE, 10)),
+     'the right arm already holds task id 10'),
+])
+def test_resolve_joint_action_rejects_bad_goals(ids, snapshot_kwargs, message):
+    with pytest.raises(InvalidGoal, match=message):
+        resolve_joint_action(_snapshot(**snapshot_kwargs), *ids)
+
+
+def test_safety_rule_message_gives_distances():
+    snap = _snapshot()
+    check_safety_rule(snap, 0, 1, lambda i, j: True, 0.1)
+    with pytest.raises(InvalidGoal, match=r'tasks 10 and 12 break the safety rule: picks 0.050 m and '
+                                          r'places 0.050 m apart, 0.100 m needed'):
+        check_safety_rule(snap, 0, 2, lambda i, j: False, 0.1)
+
+
+# ------------------------------------------------------------------ trajectory validation
+def test_a_smooth_ramp_passes_validation():
+    validate_trajectory(_ramp(), LIMITS)
+
+
+def _broken(**changes) -> Trajectory:
+    traj = _ramp()
+    fields = dict(joint_names=list(traj.joint_names), times_s=traj.times_s.copy(),
+                  positions=traj.positions.copy(), velocities=traj.velocities.copy())
+    for key, edit in changes.items():
+        fields[key] = edit(fields[key])
+    return Trajectory(**fields)
+
+
+def _set(array, index, value):
+    array[index] = value
+    return array
+
+
+@pytest.mark.parametrize('changes, message', [
+    (dict(joint_names=lambda n: n[::-1]), 'joint names'),
+    (dict(times_s=lambda t: t[:0], positions=lambda p: p[:0], velocities=lambda v: v[:0]), 'no points'),
+    (dict(positions=lambda p: p[:, :11]), r'positions have shape \(11, 11\)'),
+    (dict(velocities=lambda v: _set(v, (3, 2), math.nan)), 'velocities contain NaN or infinity at point 3'),
+    (dict(times_s=lambda t: _set(t, 5, t[4])), 'not strictly increasing at point 5'),
+    (dict(times_s=lambda t: t - 0.5), 'must be finite and >= 0'),
+    (dict(velocities=lambda v: _set(v, (-1, 7), 0.01)), 'final velocity is not zero'),
+    (dict(positions=lambda p: _set(p, (4, 6), 3.5)), r'position of right_joint1 at point 4 is 3.5000 rad'),
+    (dict(velocities=lambda v: _set(v, (2, 1), -2.5)), r'velocity of left_joint2 at point 2'),
+])
+def test_validation_rejects_what_a_controller_would(changes, message):
+    with pytest.raises(TrajectoryError, match=message):
+        validate_trajectory(_broken(**changes), LIMITS)
+
+
+def test_clip_measured_clips_a_hair_and_rejects_far_outside():
+    q = np.zeros(12)
+    q[3] = 3.0005
+    assert clip_measured(q, LIMITS)[3] == 3.0
+    q[3] = 3.1
+    with pytest.raises(ValueError, match='left_joint4 = 3.1000 rad is outside its limits'):
+        clip_measured(q, LIMITS)
+
+
+# ------------------------------------------------------------------ phases and progress
+def test_phases_of_a_real_oracle_plan(cell_oracle):
+    cell, oracle, left, right = cell_oracle
+    plan = oracle.plan_joint_action(cell.home_q(), left, right)
+    phases = execution_phases(plan)
+    assert [p.name for p in phases] == ['transit', 'transfer']
+    assert [p.gripper_phase for p in phases] == ['grasp', 'release'] and [p.close for p in phases] == [True, False]
+    assert phases[0].gripper_arms == (True, True)
+    limits = JointLimits.from_cell(cell)
+    for phase in phases:
+        validate_trajectory(phase.trajectory, limits)   # what the oracle makes, a controller accepts
+    assert phases[0].duration_s + phases[1].duration_s == pytest.approx(plan.cost_s)
+    np.testing.assert_allclose(phases[1].trajectory.positions[0], phases[0].trajectory.positions[-1])
+    idle = oracle.plan_joint_action(cell.home_q(), IDLE, right)
+    assert execution_phases(idle)[0].gripper_arms == (False, True)
+
+
+def test_phases_refuse_an_infeasible_plan(cell_oracle):
+    cell, oracle, left, _ = cell_oracle
+    plan = oracle.plan_joint_action(cell.home_q(), left, left)
+    assert not plan.feasible
+    with pytest.raises(ValueError, match='infeasible joint action plan'):
+        execution_phases(plan)
+
+
+def test_progress_is_monotone_and_weighted_by_duration(cell_oracle):
+    cell, oracle, left, right = cell_oracle
+    phases = execution_phases(oracle.plan_joint_action(cell.home_q(), left, right))
+    sequence = [(0, f, False) for f in np.linspace(0, 1, 5)] + [(0, 0.5, True), (1, 0.0, False),
+                                                                 (1, 1.0, False), (1, 1.0, True)]
+    values = [phase_progress(phases, k, f, g) for k, f, g in sequence]
+    assert values == sorted(values) and values[0] == 0.0 and values[-1] == pytest.approx(1.0)
+    total = sum(p.duration_s for p in phases) + 1.0   # two gripper phases of 0.5 s each
+    assert values[4] == pytest.approx(phases[0].duration_s / total)
+
+
+# ------------------------------------------------------------------ monitoring
+def test_time_limit_follows_moveit():
+    config = ExecutionConfig(time_scale=4.0, time_limit_scaling=1.1, time_limit_margin_s=0.5)
+    assert config.time_limit_wall_s(2.0) == pytest.approx(2.0 / 4.0 * 1.1 + 0.5)
+
+
+@pytest.mark.parametrize('kwargs, message', [
+    (dict(time_scale=0.0), 'time_scale must be a finite number > 0'),
+    (dict(goal_tolerance_rad=-0.01), 'goal_tolerance_rad'),
+    (dict(time_limit_margin_s=-1.0), 'time_limit_margin_s must be >= 0'),
+    (dict(path_tolerance_rad=math.nan), 'path_tolerance_rad must be a finite number'),
+])
+def test_execution_config_rejects_bad_values(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        ExecutionConfig(**kwargs)
+
+
+def test_interpolation_is_linear_between_samples_and_clamped():
+    traj = _ramp(1.0, 3)
+    np.testing.assert_allclose(interpolate_positions(traj, [-1.0, 0.25, 0.5, 2.0])[:, 0], [0, 0.25, 0.5, 1])
+
+
+def _follow(traj: Trajectory, config: ExecutionConfig, lag_s: float = 0.0, scale_time: float = 1.0,
+            until_s: float = 3.0, offset_rad: float = 0.0):
+    """Feed the monitor a follower that plays `traj` slower by scale_time and lags by lag_s."""
+    monitor = TrajectoryMonitor(traj, config, start_wall_s=100.0)
+    for now in np.arange(100.0, 100.0 + until_s, 0.01):
+        t_cell = (now - 100.0 - lag_s) * config.time_scale / scale_time
+        q = interpolate_positions(traj, [t_cell])[0] + offset_rad
+        moving = 0.0 < t_cell < traj.duration_s
+        v = np.full(12, 0.5) if moving else np.zeros(12)
+        status = monitor.update(now, q, v)
+        if status is not MotionStatus.RUNNING:
+            return status, now - 100.0, monitor
+    return MotionStatus.RUNNING, until_s, monitor
+
+
+def test_monitor_succeeds_once_the_arms_rest_at_the_goal_despite_measurement_lag():
+    config = ExecutionConfig(time_scale=2.0)
+    status, elapsed_s, monitor = _follow(_ramp(1.0), config, lag_s=0.05)
+    assert status is MotionStatus.SUCCEEDED
+    assert 0.5 <= elapsed_s <= 0.6          # 1 s of cell time at 2x, plus the lag
+    assert monitor.max_path_deviation_rad < 0.01   # the lag is forgiven (tolerance 0.1 rad)
+
+
+def test_monitor_reports_path_deviation_and_time_out():
+    config = ExecutionConfig(time_scale=1.0, path_tolerance_rad=0.1, path_lag_s=0.05)
+    status, _, monitor = _follow(_ramp(1.0), config, offset_rad=0.2)
+    assert status is MotionStatus.PATH_TOLERANCE_VIOLATED and monitor.max_path_deviation_rad > 0.1
+    unchecked = ExecutionConfig(time_scale=1.0, path_tolerance_rad=0.0, time_limit_margin_s=0.2)
+    status, elapsed_s, _ = _follow(_ramp(1.0), unchecked, scale_time=3.0)   # arms 3x too slow
+    assert status is MotionStatus.TIMED_OUT and elapsed_s == pytest.approx(1.0 * 1.1 + 0.2, abs=0.02)
+
+
+def test_monitor_waits_for_the_arms_to_stop():
+    config = ExecutionConfig()
+    traj = _ramp(0.5)
+    monitor = TrajectoryMonitor(traj, config, start_wall_s=0.0)
+    q_goal = traj.positions[-1]
+    assert monitor.update(1.0, q_goal, np.full(12, 0.2)) is MotionStatus.RUNNING     # still moving
+    assert monitor.update(1.0, q_goal + 0.02, np.zeros(12)) is MotionStatus.RUNNING  # outside tolerance
+    assert monitor.update(1.0, q_goal + 0.005, np.zeros(12)) is MotionStatus.SUCCEEDED
+    assert start_deviation_rad(traj, traj.positions[0] + 0.003) == pytest.approx(0.003)
+
+
+# ------------------------------------------------------------------ hold
+def test_hold_brakes_every_joint_over_the_same_time():
+    q = np.zeros(12)
+    v = np.zeros(12)
+    v[0], v[7] = 2.0, -1.0
+    q_stop, t_stop = hold_target(q, v, LIMITS)
+    assert t_stop == pytest.approx(2.0 / 4.0)
+    assert q_stop[0] == pytest.approx(0.5) and q_stop[7] == pytest.approx(-0.25) and q_stop[3] == 0.0
+    hold = hold_trajectory(q, v, LIMITS)
+    validate_trajectory(hold, LIMITS)
+    assert hold.times_s.tolist() == [pytest.approx(0.5)] and not np.any(hold.velocities)
+    at_rest = hold_trajectory(np.ones(12), np.zeros(12), LIMITS)
+    np.testing.assert_allclose(at_rest.positions[0], 1.0)
+    assert at_rest.duration_s > 0.0             # strictly after "now", as a controller expects
+
+
+def test_hold_stays_inside_the_limits():
+    q = np.full(12, 2.9)
+    q_stop, _ = hold_target(q, np.full(12, 2.0), LIMITS)
+    assert np.all(q_stop <= 3.0)
+
+
+# ------------------------------------------------------------------ fault injection
+def test_fault_injector_fails_each_listed_action_once():
+    injector = FaultInjector(parse_fail_actions(['3,-1', ' 4 , 5 ']))
+    assert injector.should_fail(3, -1) and not injector.should_fail(3, -1)
+    assert not injector.should_fail(5, 4) and injector.should_fail(4, 5)
+    assert injector.injected == [(3, -1), (4, 5)]
+
+
+@pytest.mark.parametrize('entry', ['3', '3,4,5', 'a,b', '3;4'])
+def test_parse_fail_actions_names_the_bad_entry(entry):
+    with pytest.raises(ValueError, match=f'fail_actions entry {entry!r}'):
+        parse_fail_actions(['1,2', entry])
+
+
+# ------------------------------------------------------------------ fixtures
+@pytest.fixture(scope='module')
+def cell_oracle():
+    """A real cell and oracle, and a joint action in which both arms have a task (home start)."""
+    from dual_arm_sim.cell import Cell
+    from dual_arm_sim.motion import MotionOracle
+    from dual_arm_sim.scenario import sample_scenario
+
+    cell = Cell()
+    oracle = MotionOracle(cell, sample_scenario(cell, 6, seed=3))
+    q = cell.home_q()
+    pair = next(((i, j) for i in range(6) for j in range(6)
+                 if i != j and oracle.plan_joint_action(q, i, j).feasible), None)
+    assert pair is not None, 'no feasible two-arm joint action in the test scenario'
+    yield cell, oracle, pair[0], pair[1]
+    cell.close()
