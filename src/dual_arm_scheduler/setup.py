@@ -34,6 +34,18 @@ setup(
     description='Cooperative mTSP scheduling of two synchronized arms, and the ROS 2 nodes.',
     license='Apache-2.0',
     entry_points={
-        'console_scripts': [],
+        'console_scripts': [
+            # ROS executables (ros2 run dual_arm_scheduler <name>)
+            'scheduler = dual_arm_scheduler.nodes.scheduler:main',
+            'executor = dual_arm_scheduler.nodes.executor:main',
+            'cost_predictor = dual_arm_scheduler.nodes.cost_predictor:main',
+            'bringup = dual_arm_scheduler.nodes.bringup:main',
+            'recorder = dual_arm_scheduler.nodes.recorder:main',
+            # command-line tools
+            'dual-arm-labels = dual_arm_scheduler.predictor.labels:main',
+            'dual-arm-train-predictor = dual_arm_scheduler.predictor.train:main',
+            'dual-arm-predictor-report = dual_arm_scheduler.predictor.report:main',
+            'dual-arm-train-allocator = dual_arm_scheduler.allocator.ppo:main',
+        ],
     },
 )

@@ -22,6 +22,8 @@ setup(
     description='Simulated dual-arm cell, scenarios, motion-planning oracle and simulator node.',
     license='Apache-2.0',
     entry_points={
-        'console_scripts': [],
+        'console_scripts': [
+            'simulator = dual_arm_sim.simulator_node:main',
+        ],
     },
 )

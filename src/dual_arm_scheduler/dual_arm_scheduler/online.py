@@ -66,7 +66,12 @@ class OnlineResult:
 
 
 class StopRequested(Exception):
-    """Raised by `should_stop` holders (a canceled goal) to end the run between steps."""
+    """Raised by an executor when the run was canceled while a joint action was under way."""
+
+
+class ExecutionAborted(Exception):
+    """Raised by an executor when a joint action failed in a way that moved the cell (a
+    controller or gripper fault): the run stops there and says why, rather than guess the state."""
 
 
 def run_online(
@@ -99,7 +104,14 @@ def run_online(
             return result
         action = _cells(plan.steps[0], instance.n)
         matrix = cost_matrix(instance, model, state)
-        outcome = executor.execute(state, action)
+        try:
+            outcome = executor.execute(state, action)
+        except StopRequested:
+            result.reason = 'canceled'
+            return result
+        except ExecutionAborted as error:
+            result.reason = f'aborted at {_describe(action, instance)}: {error}'
+            return result
         if not outcome.feasible:
             banned.setdefault(state.key(), set()).add(action)
             result.step_backs += 1
@@ -123,7 +135,14 @@ def _plan_remainder(instance, model, allocator, state, banned, config, reset) ->
 
 
 def _return_home(executor: Executor, state: RearrangementState, result: OnlineResult) -> OnlineResult:
-    home: StepOutcome = executor.return_home(state)
+    try:
+        home: StepOutcome = executor.return_home(state)
+    except StopRequested:
+        result.reason = 'canceled'
+        return result
+    except ExecutionAborted as error:
+        result.reason = f'aborted on the way home: {error}'
+        return result
     if not home.feasible:
         result.reason = f'return home failed ({home.reason})'
         return result
