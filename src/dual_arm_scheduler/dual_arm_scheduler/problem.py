@@ -214,7 +214,11 @@ def sample_geometric_instance(
 
     picks: list[np.ndarray] = []
     places: list[np.ndarray] = []
+    attempts = 0
     while len(picks) < n:  # rejection sampling: no overlaps, every task reachable by some arm
+        attempts += 1
+        if attempts > 10000 * n:
+            raise ValueError(f"cannot place {n} tasks without overlap in a {region_m} m region")
         p, q = rng.uniform(-half, half), rng.uniform(-half, half)
         taken = picks + places
         if np.linalg.norm(p - q) < min_sep or any(min(np.linalg.norm(p - t), np.linalg.norm(q - t)) < min_sep for t in taken):

@@ -1,0 +1,194 @@
+"""What every baseline shares: cached cost lookups, sequence evaluation, and the two adapters
+between offline plans and the online planning loop.
+
+- A `Solver` plans a whole sequence of joint actions from a state (exact DP, matching, mTSP, local
+  search). `PlanFollower` turns it into an `Allocator` for `planning.run_planning`: it follows the
+  plan while the plan stays legal and re-plans (or gives up, if told not to repair) when it does not.
+- An `Allocator` decides step by step (greedy, the RL policy). `AllocatorSolver` turns it into a
+  `Solver` by running it in the planning loop on the cost model, so that e.g. local search can
+  improve any method's plan.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from ..costs import HOME, CostModel
+from ..planning import Allocator, PlanAbandoned, PlanningConfig, run_planning
+from ..problem import CostMatrix, RearrangementInstance, RearrangementState, task_to_cell
+
+
+class LocationCosts:
+    """Per-location-pair cost matrices of a model, fetched once and cached.
+
+    `get(l, r)` -> (cost_s [n+1, n+1], legal [n+1, n+1]): step cost c_mv + c_tf (inf where not
+    legal) and the static hard rules AND the model's feasibility (done tasks not applied: that is
+    the caller's state). Locations in the model's form (-1 = home).
+    """
+
+    def __init__(self, instance: RearrangementInstance, model: CostModel) -> None:
+        self.instance, self.model, self.n = instance, model, instance.n
+        self._cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._home: dict[tuple[int, int], float] = {}
+
+    def get(self, loc_left: int, loc_right: int) -> tuple[np.ndarray, np.ndarray]:
+        key = (int(loc_left), int(loc_right))
+        if key not in self._cache:
+            t_s, t_ok = self.model.transit(*key)
+            f_s, f_ok = self.model.transfer(*key)
+            legal = self.instance.static_mask & np.asarray(t_ok, bool) & np.asarray(f_ok, bool)
+            self._cache[key] = (np.where(legal, t_s + f_s, np.inf), legal)
+        return self._cache[key]
+
+    def prefetch_all(self) -> None:
+        """Fill the cache for every location pair with one `step_costs_batch` call."""
+        n, L = self.n, self.n + 1
+        locs = np.array([HOME] + list(range(n)))
+        ll, rr = np.meshgrid(locs, locs, indexing="ij")
+        t_s, t_ok, f_s, f_ok = self.model.step_costs_batch(ll.ravel(), rr.ravel())
+        legal = self.instance.static_mask[None] & np.asarray(t_ok, bool) & np.asarray(f_ok, bool)
+        cost = np.where(legal, t_s + f_s, np.inf)
+        for k, (a, b) in enumerate(zip(ll.ravel().tolist(), rr.ravel().tolist())):
+            self._cache[(a, b)] = (cost[k], legal[k])
+        assert len(self._cache) >= L * L
+
+    def transit(self, loc_left: int, loc_right: int) -> tuple[np.ndarray, np.ndarray]:
+        """The model's transit matrix (no caching needed by the callers that use it)."""
+        return self.model.transit(loc_left, loc_right)
+
+    def return_home_s(self, loc_left: int, loc_right: int) -> float:
+        key = (int(loc_left), int(loc_right))
+        if key not in self._home:
+            cost, ok = self.model.return_home(*key)
+            self._home[key] = float(cost) if ok else float("inf")
+        return self._home[key]
+
+
+def sequence_cost(costs: LocationCosts, actions: list[tuple[int, int]], start: RearrangementState) -> float:
+    """Cumulative cost (eq. 1, return home included) of `actions` (cell indices) from `start`
+    under the cached model; inf when an action is illegal or tasks are left undone."""
+    n = costs.n
+    done = np.array(start.done, bool)
+    loc = [int(start.loc[0]), int(start.loc[1])]
+    total = 0.0
+    for i, j in actions:
+        if (i < n and done[i]) or (j < n and done[j]):
+            return float("inf")
+        cost, legal = costs.get(loc[0], loc[1])
+        if not legal[i, j]:
+            return float("inf")
+        total += float(cost[i, j])
+        if i < n:
+            done[i], loc[0] = True, i
+        if j < n:
+            done[j], loc[1] = True, j
+    if not done.all():
+        return float("inf")
+    return total + costs.return_home_s(loc[0], loc[1])
+
+
+class Solver(Protocol):
+    """An offline method: a whole sequence of joint actions from a state."""
+
+    name: str
+
+    def prepare(self, instance: RearrangementInstance, model: CostModel) -> None:
+        """Build whatever the method needs for this instance (caches, tables)."""
+        ...
+
+    def solve(self, start: RearrangementState, first_mask: np.ndarray) -> list[tuple[int, int]] | None:
+        """Cell-index joint actions from `start` to done; the first must obey `first_mask` where
+        the method can honour it (a mask of legal, not-yet-failed actions at `start`). None: no plan."""
+        ...
+
+
+REPAIR_MODES = ("replan", "none")
+
+
+class PlanFollower:
+    """An offline `Solver` as an `Allocator`: follow the plan; re-plan when it breaks.
+
+    repair='replan': when the next planned action is masked (it failed, or the model forbids it)
+        or the loop stepped back to a state off the plan, call the solver again from the current
+        state; if its first action is still masked, split the pair (one arm at a time); else
+        report a dead end (the loop steps back).
+    repair='none': the plan is executed as it is; the first break ends the run (`PlanAbandoned`).
+        How the paper runs classical mTSP: its failures are the point.
+    """
+
+    def __init__(self, solver: Solver, repair: str = "replan", name: str | None = None) -> None:
+        if repair not in REPAIR_MODES:
+            raise ValueError(f"repair must be one of {REPAIR_MODES}, got {repair!r}")
+        self.solver, self.repair = solver, repair
+        self.name = name or solver.name
+        self._plan: list[tuple[int, int]] = []
+        self._expect: tuple | None = None
+        self.replans = 0
+
+    def reset(self, instance: RearrangementInstance, model: CostModel) -> None:
+        self.instance = instance
+        self.solver.prepare(instance, model)
+        self._plan, self._expect, self.replans = [], None, 0
+
+    def _advance(self, state: RearrangementState, action: tuple[int, int]) -> tuple[int, int]:
+        n = self.instance.n
+        done = np.array(state.done, bool)
+        loc = list(state.loc)
+        for arm, c in enumerate(action):
+            if c != n:
+                done[c], loc[arm] = True, c
+        self._expect = (done.tobytes(), loc[0], loc[1])
+        return action
+
+    def propose(self, instance: RearrangementInstance, state: RearrangementState,
+                matrix: CostMatrix) -> tuple[int, int] | None:
+        n = instance.n
+        on_plan = self._expect == state.key() and bool(self._plan)
+        if on_plan and matrix.mask[self._plan[0]]:
+            return self._advance(state, self._plan.pop(0))
+        if self._expect is not None and self.repair == "none":
+            what = f"planned action {self._plan[0]} is infeasible" if on_plan else "the plan left its path"
+            raise PlanAbandoned(f"{what} at done={int(np.sum(state.done))}/{n} (no repair)")
+        if self._expect is not None:
+            self.replans += 1
+        plan = self.solver.solve(state, matrix.mask)
+        if not plan:
+            if self.repair == "none":
+                raise PlanAbandoned(f"{self.name} found no plan")
+            return None
+        first, rest = plan[0], list(plan[1:])
+        if matrix.mask[first]:
+            self._plan = rest
+            return self._advance(state, first)
+        if self.repair == "none":
+            raise PlanAbandoned(f"first planned action {first} is infeasible (no repair)")
+        i, j = first
+        for piece, other in (((i, n), (n, j)), ((n, j), (i, n))):
+            if piece != (n, n) and matrix.mask[piece]:
+                self._plan = ([other] if other != (n, n) else []) + rest
+                return self._advance(state, piece)
+        return None
+
+
+class AllocatorSolver:
+    """A step-by-step `Allocator` as a `Solver`: run it in the planning loop on the cost model
+    (step-back on the model's dead ends) and return the sequence it took."""
+
+    def __init__(self, allocator: Allocator, config: PlanningConfig = PlanningConfig()) -> None:
+        self.allocator, self.config = allocator, config
+        self.name = allocator.name
+
+    def prepare(self, instance: RearrangementInstance, model: CostModel) -> None:
+        self.instance, self.model = instance, model
+        self.allocator.reset(instance, model)
+
+    def solve(self, start: RearrangementState, first_mask: np.ndarray) -> list[tuple[int, int]] | None:
+        banned = {start.key(): {tuple(int(x) for x in a) for a in np.argwhere(~first_mask)}}
+        sched = run_planning(self.instance, self.model, self.allocator, config=self.config,
+                             start=start, banned=banned, reset_allocator=False)
+        if not sched.success:
+            return None
+        n = self.instance.n
+        return [(task_to_cell(a, n), task_to_cell(b, n)) for a, b in sched.steps]

@@ -1,0 +1,144 @@
+"""Local search over the sequence of joint actions, on the cost model, within a time budget.
+
+Usable after any method (it improves whatever `Solver` it wraps). Moves, each drawn at random and
+kept when it lowers the cumulative cost (eq. 1, return home included) under the model:
+
+- swap: exchange two steps;
+- 2-opt: reverse a run of steps;
+- relocate: move one step elsewhere;
+- pair-exchange: exchange the left (or right) arm's tasks of two steps;
+- arm-swap: exchange the two arms' tasks within a step;
+- split: a pair becomes two singles, one after the other;
+- merge: two singles become one pair (in either arm assignment).
+
+Illegal sequences (hard rules or the model's feasibility) cost inf and are never kept. A plain
+first-improvement hill climb with random restarts of the move choice: simple, and a strong
+classical reference for the RL allocator because the moves are exactly the decisions it makes.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..costs import CostModel
+from ..planning import Allocator, PlanningConfig, Schedule, run_planning
+from ..problem import RearrangementInstance, RearrangementState
+from .common import AllocatorSolver, LocationCosts, PlanFollower, Solver, sequence_cost
+
+Seq = list[tuple[int, int]]
+
+
+@dataclass(frozen=True)
+class LocalSearchConfig:
+    """time_budget_s: wall time of the first improvement (the whole plan); replan_budget_s: of
+    each later one (re-planning the rest after a failure); max_iterations: moves tried at most;
+    seed: move sampling."""
+
+    time_budget_s: float = 1.0
+    replan_budget_s: float = 0.1
+    max_iterations: int = 20000
+    seed: int = 0
+
+
+def _moves(seq: Seq, n: int, rng: np.random.Generator) -> Seq | None:
+    """One random neighbour of `seq` (None when the drawn move does not apply)."""
+    m = len(seq)
+    if m == 0:
+        return None
+    kind = rng.integers(7)
+    s = list(seq)
+    a, b = sorted(rng.choice(m, size=2, replace=m < 2))
+    if kind == 0 and a != b:                       # swap
+        s[a], s[b] = s[b], s[a]
+    elif kind == 1 and b - a >= 1:                 # 2-opt
+        s[a:b + 1] = s[a:b + 1][::-1]
+    elif kind == 2 and a != b:                     # relocate
+        step = s.pop(a)
+        s.insert(b, step)
+    elif kind == 3 and a != b:                     # pair-exchange (one arm's tasks)
+        arm = int(rng.integers(2))
+        x, y = list(s[a]), list(s[b])
+        x[arm], y[arm] = y[arm], x[arm]
+        if tuple(x) == (n, n) or tuple(y) == (n, n):
+            return None
+        s[a], s[b] = (x[0], x[1]), (y[0], y[1])
+    elif kind == 4:                                # arm-swap
+        s[a] = (s[a][1], s[a][0])
+    elif kind == 5 and s[a][0] != n and s[a][1] != n:  # split
+        i, j = s[a]
+        first, second = ((i, n), (n, j)) if rng.integers(2) else ((n, j), (i, n))
+        s[a:a + 1] = [first, second]
+    elif kind == 6 and a != b:                     # merge two singles
+        ta = [t for t in s[a] if t != n]
+        tb = [t for t in s[b] if t != n]
+        if len(ta) != 1 or len(tb) != 1:
+            return None
+        pair = (ta[0], tb[0]) if rng.integers(2) else (tb[0], ta[0])
+        s[a] = pair
+        del s[b]
+    else:
+        return None
+    return s
+
+
+def improve(costs: LocationCosts, seq: Seq, start: RearrangementState, first_mask: np.ndarray | None = None,
+            config: LocalSearchConfig = LocalSearchConfig()) -> tuple[Seq, float]:
+    """Hill-climb `seq` (cell indices from `start`); returns (best sequence, its cost)."""
+    rng = np.random.default_rng(config.seed)
+    n = costs.n
+
+    def cost(s: Seq) -> float:
+        if first_mask is not None and s and not first_mask[s[0]]:
+            return float("inf")
+        return sequence_cost(costs, s, start)
+
+    best, best_cost = list(seq), cost(seq)
+    deadline = time.perf_counter() + config.time_budget_s
+    for _ in range(config.max_iterations):
+        if time.perf_counter() > deadline:
+            break
+        cand = _moves(best, n, rng)
+        if cand is None:
+            continue
+        c = cost(cand)
+        if c < best_cost - 1e-9:
+            best, best_cost = cand, c
+    return best, best_cost
+
+
+class LocalSearchSolver:
+    """`common.Solver`: the wrapped solver's plan, improved by `improve`."""
+
+    def __init__(self, base: Solver, config: LocalSearchConfig = LocalSearchConfig()) -> None:
+        self.base, self.config = base, config
+        self.name = f"{base.name}+ls"
+
+    def prepare(self, instance: RearrangementInstance, model: CostModel) -> None:
+        self.base.prepare(instance, model)
+        self.costs = LocationCosts(instance, model)
+        self._solves = 0
+
+    def solve(self, start: RearrangementState, first_mask: np.ndarray) -> Seq | None:
+        seq = self.base.solve(start, first_mask)
+        if not seq:
+            return seq
+        budget = self.config.time_budget_s if self._solves == 0 else self.config.replan_budget_s
+        self._solves += 1
+        cfg = LocalSearchConfig(budget, budget, self.config.max_iterations, self.config.seed + self._solves)
+        best, best_cost = improve(self.costs, seq, start, first_mask, cfg)
+        return best if np.isfinite(best_cost) else seq
+
+
+def with_local_search(method: Allocator | Solver, config: LocalSearchConfig = LocalSearchConfig()) -> PlanFollower:
+    """Any method (a step-by-step allocator or an offline solver) followed by local search."""
+    base = method if hasattr(method, "solve") else AllocatorSolver(method)
+    return PlanFollower(LocalSearchSolver(base, config))
+
+
+def plan(instance: RearrangementInstance, model: CostModel, base: Allocator | Solver,
+         config: LocalSearchConfig = LocalSearchConfig(), planning: PlanningConfig = PlanningConfig()) -> Schedule:
+    """`base`'s schedule improved by local search, under `model`."""
+    return run_planning(instance, model, with_local_search(base, config), config=planning)

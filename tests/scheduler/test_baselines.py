@@ -1,0 +1,161 @@
+"""Baselines: the DP is exact (vs brute force), every method's joint actions are legal."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dual_arm_scheduler.baselines import (
+    BASE_METHODS, MethodConfig, ExactValueTable, LocationCosts, make_method, plan, sequence_cost,
+)
+from dual_arm_scheduler.baselines.local_search import LocalSearchConfig, improve
+from dual_arm_scheduler.baselines.routing import solve_tsp, solve_two_vehicle
+from dual_arm_scheduler.costs import EuclideanCostModel
+from dual_arm_scheduler.problem import (
+    RearrangementInstance, cost_matrix, global_mask, initial_state, sample_geometric_instance, step,
+    task_to_cell,
+)
+
+
+FAST = MethodConfig(local_search=LocalSearchConfig(time_budget_s=0.2, max_iterations=3000))
+
+
+def make(n: int, seed: int, crowded: bool = False):
+    # A crowded table (small region) makes the 0.1 m safety rule bite often.
+    inst = sample_geometric_instance(n, seed, region_m=(0.3, 0.25) if crowded else (0.6, 0.5))
+    return inst, EuclideanCostModel.from_instance(inst)
+
+
+def brute_force(inst, model):
+    """Minimum cost over every complete sequence of legal joint actions (plain enumeration)."""
+    best = [np.inf]
+
+    def rec(state):
+        cm = cost_matrix(inst, model, state)
+        for i, j in np.argwhere(cm.mask):
+            res = step(inst, model, state, (int(i), int(j)))
+            if res.finished:
+                if res.success:
+                    best[0] = min(best[0], res.state.cost_s)
+            else:
+                rec(res.state)
+
+    rec(initial_state(inst))
+    return best[0]
+
+
+@pytest.mark.parametrize("n,seed,crowded", [(1, 0, False), (2, 1, False), (3, 2, True), (4, 3, False),
+                                            (4, 4, True), (4, 6, True), (5, 5, False)])
+def test_dp_equals_brute_force(n, seed, crowded):
+    inst, model = make(n, seed, crowded)
+    table = ExactValueTable(inst, model)
+    start = initial_state(inst)
+    bf = brute_force(inst, model)
+    assert table.cost_to_go(start) == pytest.approx(bf, rel=1e-9)
+    seq = table.plan_from(start)
+    assert sequence_cost(LocationCosts(inst, model), seq, start) == pytest.approx(bf, rel=1e-9)
+    sched = plan("exact", inst, model)
+    assert sched.success and sched.cost_s == pytest.approx(bf, rel=1e-9)
+
+
+def test_dp_with_unreachable_task_and_first_mask():
+    inst, _ = make(4, 9)
+    reach = inst.reachable.copy()
+    reach[:, :] = True
+    reach[0, 1] = False  # only the right arm can do task 1
+    inst = RearrangementInstance.from_arrays(inst.pick, inst.place, inst.ee_pos[:, 4], inst.size_m, reach)
+    model = EuclideanCostModel.from_instance(inst)
+    table = ExactValueTable(inst, model)
+    assert table.cost_to_go(initial_state(inst)) == pytest.approx(brute_force(inst, model))
+    seq = table.plan_from(initial_state(inst))
+    first_mask = global_mask(inst, np.zeros(4, bool))
+    first_mask[seq[0]] = False
+    alt = table.plan_from(initial_state(inst), first_mask)
+    assert alt[0] != seq[0]
+    assert all(a[0] != 1 for a in alt)  # left never takes task 1
+    with pytest.raises(ValueError, match="max_n"):
+        ExactValueTable(*make(15, 0))
+
+
+def assert_legal(inst, model, steps):
+    """Replay task-index steps: every action obeys the global mask and the 0.1 m rule."""
+    n = inst.n
+    state = initial_state(inst)
+    for left, right in steps:
+        action = (task_to_cell(left, n), task_to_cell(right, n))
+        assert cost_matrix(inst, model, state).mask[action], f"{action} masked at {state.loc}"
+        if left >= 0 and right >= 0:
+            d_pick = np.linalg.norm(inst.pick[left, :2] - inst.pick[right, :2])
+            d_place = np.linalg.norm(inst.place[left, :2] - inst.place[right, :2])
+            assert d_pick >= 0.1 and d_place >= 0.1
+        state = step(inst, model, state, action).state
+    return state
+
+
+@pytest.mark.parametrize("method", list(BASE_METHODS) + ["greedy+ls", "matching+ls"])
+@pytest.mark.parametrize("seed,crowded", [(11, False), (12, True), (13, True)])
+def test_every_method_outputs_legal_actions(method, seed, crowded):
+    inst, model = make(6, seed, crowded)
+    sched = plan(method, inst, model, FAST)
+    state = assert_legal(inst, model, sched.steps)
+    if sched.success:
+        assert state.complete
+        assert sched.cost_s == pytest.approx(state.cost_s)
+        assert sched.predicted_cost_s == pytest.approx(sched.cost_s)
+    else:
+        assert method == "mtsp" and "abandoned" in sched.reason
+
+
+def test_exact_is_a_lower_bound_and_local_search_never_hurts():
+    for seed in range(3):
+        inst, model = make(7, 20 + seed, crowded=True)
+        best = plan("exact", inst, model).cost_s
+        for method in ("greedy", "matching"):
+            base = plan(method, inst, model)
+            ls = plan(method + "+ls", inst, model, FAST)
+            assert base.success and ls.success
+            assert best <= ls.cost_s + 1e-9 <= base.cost_s + 2e-9
+
+
+def test_local_search_improves_a_bad_sequence():
+    inst, model = make(6, 31)
+    costs = LocationCosts(inst, model)
+    start = initial_state(inst)
+    # one task at a time, by whichever arm reaches it: legal but slow
+    serial = [(t, 6) if inst.reachable[0, t] else (6, t) for t in range(6)]
+    serial_cost = sequence_cost(costs, serial, start)
+    best, best_cost = improve(costs, serial, start, config=LocalSearchConfig(time_budget_s=1.0))
+    assert np.isfinite(serial_cost) and best_cost < serial_cost
+    assert best_cost == pytest.approx(sequence_cost(costs, best, start))
+
+
+def test_mtsp_without_repair_fails_honestly_with_repair_recovers():
+    # crowded tables: the per-arm routes ignore the safety rule and collide
+    failures = 0
+    for seed in range(6):
+        inst, model = make(8, 40 + seed, crowded=True)
+        sched = plan("mtsp", inst, model)
+        if not sched.success:
+            failures += 1
+            assert sched.reason.startswith("plan abandoned")
+    assert failures >= 1
+    from dual_arm_scheduler.baselines import MTSPConfig
+    cfg = MethodConfig(mtsp=MTSPConfig(repair="replan"))
+    for seed in range(6):
+        inst, model = make(8, 40 + seed, crowded=True)
+        assert plan(make_method("mtsp", cfg), inst, model).success
+
+
+def test_routing_helpers():
+    pts = np.array([[0, 0], [3, 0], [1, 0], [2, 0]], float)
+    arcs = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
+    assert solve_tsp(arcs) in ([2, 3, 1], [1, 3, 2])
+    allowed = np.array([[True, True, False], [True, True, True]])
+    left, right = solve_two_vehicle(np.stack([arcs, arcs]), allowed)
+    assert sorted(left + right) == [1, 2, 3] and 3 not in left
+    with pytest.raises(ValueError, match="finite"):
+        solve_tsp(np.full((3, 3), np.inf))
+
+
+def test_unknown_method_is_rejected():
+    with pytest.raises(ValueError, match="unknown method"):
+        make_method("simulated_annealing")

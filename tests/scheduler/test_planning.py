@@ -1,0 +1,127 @@
+"""The planning loop: failures injected into the executor are recovered by masking and step-back."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dual_arm_scheduler.baselines import make_method, plan
+from dual_arm_scheduler.costs import EuclideanCostModel
+from dual_arm_scheduler.planning import ModelExecutor, PlanningConfig, StepOutcome, run_planning
+from dual_arm_scheduler.problem import (
+    RearrangementState, cost_matrix, initial_state, sample_geometric_instance, step, task_to_cell,
+)
+
+
+class FailingExecutor:
+    """Failure injection: a real executor that reports chosen joint actions as planner failures.
+
+    `fail(state, action) -> bool` decides; the rest goes to the wrapped executor."""
+
+    def __init__(self, inner, fail):
+        self.inner, self.fail, self.failed = inner, fail, []
+
+    @property
+    def calls(self):
+        return self.inner.calls
+
+    def execute(self, state: RearrangementState, action):
+        if self.fail(state, action):
+            self.inner.calls += 1
+            self.failed.append((state.key(), action))
+            return StepOutcome(False, float("nan"), "no_path")
+        return self.inner.execute(state, action)
+
+    def return_home(self, state):
+        return self.inner.return_home(state)
+
+
+def make(n, seed):
+    inst = sample_geometric_instance(n, seed)
+    return inst, EuclideanCostModel.from_instance(inst)
+
+
+def replay(inst, model, steps):
+    state = initial_state(inst)
+    states = [state]
+    for left, right in steps:
+        state = step(inst, model, state, (task_to_cell(left, inst.n), task_to_cell(right, inst.n))).state
+        states.append(state)
+    return states
+
+
+@pytest.mark.parametrize("method", ["greedy", "exact", "matching"])
+def test_failed_action_is_masked_and_replanned(method):
+    inst, model = make(6, 1)
+    free = plan(method, inst, model)
+    first = (task_to_cell(free.steps[0][0], 6), task_to_cell(free.steps[0][1], 6))
+    # the method's favourite first action fails in the "motion planner"
+    ex = FailingExecutor(ModelExecutor(inst, model), lambda s, a: not s.done.any() and a == first)
+    sched = run_planning(inst, model, make_method(method), ex)
+    assert sched.success and sched.rejected_actions == 1
+    assert (task_to_cell(sched.steps[0][0], 6), task_to_cell(sched.steps[0][1], 6)) != first
+    assert replay(inst, model, sched.steps)[-1].complete
+
+
+@pytest.mark.parametrize("method", ["greedy", "exact", "matching+ls"])
+def test_dead_end_is_recovered_by_step_back(method):
+    inst, model = make(6, 2)
+    free = plan(method, inst, model)
+    states = replay(inst, model, free.steps)
+    trap = states[2].key()  # the state after the method's second step: everything fails there
+    ex = FailingExecutor(ModelExecutor(inst, model), lambda s, a: s.key() == trap)
+    sched = run_planning(inst, model, make_method(method), ex)
+    assert sched.success, sched.reason
+    assert sched.step_backs >= 1
+    assert all(s.key() != trap for s in replay(inst, model, sched.steps))
+    legal_at_trap = int(cost_matrix(inst, model, states[2]).mask.sum())
+    # greedy tries every legal action before stepping back; a plan follower may give up earlier
+    assert 1 <= len(ex.failed) <= legal_at_trap
+    if method == "greedy":
+        assert len(ex.failed) == legal_at_trap
+
+
+def test_return_home_failure_steps_back():
+    inst, model = make(3, 3)
+
+    class HomeFails(FailingExecutor):
+        def return_home(self, state):
+            if state.loc == self.bad_loc:
+                return StepOutcome(False, float("nan"), "no_path")
+            return self.inner.return_home(state)
+
+    free = plan("exact", inst, model)
+    ex = HomeFails(ModelExecutor(inst, model), lambda s, a: False)
+    ex.bad_loc = replay(inst, model, free.steps)[-1].loc
+    sched = run_planning(inst, model, make_method("exact"), ex)
+    assert sched.success and sched.step_backs >= 1
+    assert replay(inst, model, sched.steps)[-1].loc != ex.bad_loc
+
+
+def test_limits_give_an_honest_failure():
+    inst, model = make(5, 4)
+    everything_fails = FailingExecutor(ModelExecutor(inst, model), lambda s, a: True)
+    sched = run_planning(inst, model, make_method("greedy"), everything_fails)
+    assert not sched.success and "start state" in sched.reason and "no_path" in sched.reason
+    assert np.isnan(sched.cost_s) and sched.rejected_actions > 0
+    # a trap after every first step: step-backs exhaust the bound
+    ex = FailingExecutor(ModelExecutor(inst, model), lambda s, a: int(s.done.sum()) >= 1)
+    sched = run_planning(inst, model, make_method("greedy"), ex, PlanningConfig(max_step_backs=3))
+    assert not sched.success and "step-back limit" in sched.reason and sched.step_backs == 4
+    sched = run_planning(inst, model, make_method("greedy"), ex, PlanningConfig(max_executor_calls=10))
+    assert not sched.success and "planner-call limit" in sched.reason
+
+
+def test_mask_violation_by_an_allocator_is_an_error():
+    inst, model = make(3, 5)
+
+    class Bad:
+        name = "bad"
+
+        def reset(self, instance, model):
+            pass
+
+        def propose(self, instance, state, matrix):
+            return (3, 3)  # both idle: never legal
+
+    with pytest.raises(ValueError, match="global mask forbids"):
+        run_planning(inst, model, Bad())
