@@ -125,12 +125,13 @@ class PlanFollower:
         self.name = name or solver.name
         self._plan: list[tuple[int, int]] = []
         self._expect: tuple | None = None
+        self._last: tuple | None = None
         self.replans = 0
 
     def reset(self, instance: RearrangementInstance, model: CostModel) -> None:
         self.instance = instance
         self.solver.prepare(instance, model)
-        self._plan, self._expect, self.replans = [], None, 0
+        self._plan, self._expect, self._last, self.replans = [], None, None, 0
 
     def _advance(self, state: RearrangementState, action: tuple[int, int]) -> tuple[int, int]:
         n = self.instance.n
@@ -140,18 +141,26 @@ class PlanFollower:
             if c != n:
                 done[c], loc[arm] = True, c
         self._expect = (done.tobytes(), loc[0], loc[1])
+        self._last = (state.key(), action)
         return action
 
     def propose(self, instance: RearrangementInstance, state: RearrangementState,
                 matrix: CostMatrix) -> tuple[int, int] | None:
         n = instance.n
-        on_plan = self._expect == state.key() and bool(self._plan)
+        key = state.key()
+        started = self._expect is not None
+        rejected = self._last is not None and self._last[0] == key  # asked again: our action failed
+        on_plan = not rejected and self._expect == key and bool(self._plan)
         if on_plan and matrix.mask[self._plan[0]]:
             return self._advance(state, self._plan.pop(0))
-        if self._expect is not None and self.repair == "none":
-            what = f"planned action {self._plan[0]} is infeasible" if on_plan else "the plan left its path"
-            raise PlanAbandoned(f"{what} at done={int(np.sum(state.done))}/{n} (no repair)")
-        if self._expect is not None:
+        if started and self.repair == "none":
+            done = f"{int(np.sum(state.done))}/{n} done"
+            if rejected:
+                raise PlanAbandoned(f"planned action {self._last[1]} failed at {done} (no repair)")
+            if on_plan:
+                raise PlanAbandoned(f"planned action {self._plan[0]} is infeasible at {done} (no repair)")
+            raise PlanAbandoned(f"stepped back off the plan at {done} (no repair)")
+        if started:
             self.replans += 1
         plan = self.solver.solve(state, matrix.mask)
         if not plan:
