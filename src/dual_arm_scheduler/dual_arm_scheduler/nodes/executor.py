@@ -342,6 +342,7 @@ class ExecutorNode(Node):
         while True:
             now = time.monotonic()
             if goal_handle.is_cancel_requested:
+                run.motion_wall_s += now - sent_s
                 self._hold(run, config, 'canceled')
                 raise Canceled()
             self._check_controller(sent_s, phase, run, config)

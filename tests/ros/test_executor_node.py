@@ -1,0 +1,345 @@
+"""The executor node over real DDS: simulator and executor as separate processes, the test as client.
+
+Also the message conversions (nodes/conversions.py) that every node shares, without DDS.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from conftest import wait_for
+
+pytestmark = pytest.mark.ros
+
+N_TASKS, SEED = 6, 2
+START_TIMEOUT_S = 40.0
+FAST, SLOW = 4.0, 0.5          # time_scale of the quick tests, and of the cancel test (slower)
+STOP_MARGIN_S = 0.5            # wall seconds allowed beyond the braking time after a cancel
+
+
+# ------------------------------------------------------------------ the scenario, seen by the core
+@pytest.fixture(scope='module')
+def actions():
+    """From the scenario the simulator samples (same cell, n, seed): a feasible two-arm joint
+    action, a pair the safety rule forbids, and the plan of the feasible one."""
+    from dual_arm_sim.cell import Cell
+    from dual_arm_sim.motion import MotionOracle
+    from dual_arm_sim.scenario import sample_scenario
+
+    cell = Cell()
+    scenario = sample_scenario(cell, N_TASKS, SEED)
+    oracle = MotionOracle(cell, scenario)
+    pairs = [(i, j) for i in range(N_TASKS) for j in range(N_TASKS) if i != j]
+    feasible = next(((i, j) for i, j in pairs if oracle.plan_joint_action(cell.home_q(), i, j).feasible), None)
+    unsafe = next(((i, j) for i, j in pairs if not oracle.safety_ok(i, j)), None)
+    assert feasible and unsafe, f'scenario (n={N_TASKS}, seed={SEED}) lacks a feasible or an unsafe pair'
+    plan = oracle.plan_joint_action(cell.home_q(), *feasible)
+    ids = [t.id for t in scenario.tasks]
+    # the longest braking from full speed at the acceleration limits, in cell seconds
+    braking_s = float(np.max(cell.velocity_limits / cell.acceleration_limits))
+    yield dict(ids=ids, scenario=scenario, plan=plan, home=cell.home_q(), braking_s=braking_s,
+               feasible=(ids[feasible[0]], ids[feasible[1]]), unsafe=(ids[unsafe[0]], ids[unsafe[1]]))
+    cell.close()
+
+
+# ------------------------------------------------------------------ the test's side of the wire
+class Client:
+    """Action client plus what a cell controller can watch: states, markers, trajectories."""
+
+    def __init__(self, node):
+        from rclpy.action import ActionClient
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+        from sensor_msgs.msg import JointState
+        from trajectory_msgs.msg import JointTrajectory
+        from visualization_msgs.msg import MarkerArray
+
+        from dual_arm_msgs.action import ExecuteJointAction
+        from dual_arm_msgs.msg import WorkspaceState
+
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.node = node
+        self.joint_states: list = []
+        self.states: list = []
+        self.markers: list = []
+        self.trajectories: list = []
+        node.create_subscription(JointState, 'joint_states', self._on_joint_state, qos_profile_sensor_data)
+        node.create_subscription(WorkspaceState, 'workspace/state', self.states.append, latched)
+        node.create_subscription(MarkerArray, 'workspace/markers', self.markers.append, latched)
+        node.create_subscription(JointTrajectory, 'arm_controller/joint_trajectory', self.trajectories.append,
+                                 QoSProfile(depth=10))
+        self.action = ActionClient(node, ExecuteJointAction, 'executor/execute_joint_action')
+
+    def _on_joint_state(self, msg) -> None:
+        self.joint_states.append((time.monotonic(), np.asarray(msg.position), np.asarray(msg.velocity)))
+
+    def wait_ready(self) -> None:
+        assert wait_for(lambda: self.joint_states and self.states and self.markers, START_TIMEOUT_S), \
+            'the simulator never published joint_states, workspace/state and workspace/markers'
+        assert self.action.wait_for_server(timeout_sec=START_TIMEOUT_S), 'no executor action server'
+
+    def q(self) -> np.ndarray:
+        return self.joint_states[-1][1]
+
+    def send(self, left: int, right: int, feedback: list | None = None):
+        from dual_arm_msgs.action import ExecuteJointAction
+        from dual_arm_msgs.msg import JointAction
+
+        goal = ExecuteJointAction.Goal(action=JointAction(left_task=left, right_task=right))
+        callback = feedback.append if feedback is not None else None
+        future = self.action.send_goal_async(goal, feedback_callback=callback)
+        assert wait_for(future.done, 10.0), 'the goal was neither accepted nor rejected'
+        return future.result()
+
+    def execute(self, left: int, right: int, feedback: list | None = None, timeout_s: float = 60.0):
+        """Send a goal, wait for the result: (status, result)."""
+        handle = self.send(left, right, feedback)
+        assert handle.accepted, 'the executor rejected the goal'
+        future = handle.get_result_async()
+        assert wait_for(future.done, timeout_s), 'no result within the timeout'
+        return future.result().status, future.result().result
+
+    def task(self, task_id: int):
+        return next(t for t in self.states[-1].tasks if t.id == task_id)
+
+    def box_xyz(self, task_id: int) -> np.ndarray:
+        marker = next(m for m in self.markers[-1].markers if m.ns == 'boxes' and m.id == task_id)
+        p = marker.pose.position
+        return np.array([p.x, p.y, p.z])
+
+
+def _start(ros_process, time_scale: float, fail_actions: list[str] | None = None,
+           sim_time_scale: float | None = None, executor_params: tuple[str, ...] = ()) -> None:
+    """Simulator and executor as child processes (sim_time_scale: a mismatched simulator)."""
+    python = sys.executable
+    sim_scale = time_scale if sim_time_scale is None else sim_time_scale
+    ros_process([python, '-m', 'dual_arm_sim.simulator_node', '--ros-args', '-p', f'n_tasks:={N_TASKS}',
+                 '-p', f'seed:={SEED}', '-p', f'time_scale:={sim_scale}'], name='simulator')
+    args = [python, '-m', 'dual_arm_scheduler.nodes.executor', '--ros-args',
+            '-p', f'time_scale:={time_scale}']
+    for param in executor_params:
+        args += ['-p', param]
+    if fail_actions:
+        args += ['-p', 'fail_actions:=[' + ','.join(f"'{a}'" for a in fail_actions) + ']']
+    ros_process(args, name='executor')
+
+
+@pytest.fixture
+def client(ros_context, spin_node):
+    from rclpy.node import Node
+    return Client(spin_node(Node('executor_test_client', context=ros_context)))
+
+
+# ------------------------------------------------------------------ tests over DDS
+def test_joint_action_carries_both_boxes_to_their_place_poses(ros_process, client, actions):
+    from action_msgs.msg import GoalStatus
+    from dual_arm_msgs.action import ExecuteJointAction
+    from dual_arm_msgs.msg import ObjectTask
+
+    _start(ros_process, FAST)
+    client.wait_ready()
+    left, right = actions['feasible']
+    feedback = []
+    status, result = client.execute(left, right, feedback)
+    assert status == GoalStatus.STATUS_SUCCEEDED, result.message
+    assert result.success and result.error_code == ExecuteJointAction.Result.SUCCESSFUL
+    assert wait_for(lambda: all(client.task(t).status == ObjectTask.DONE for t in (left, right)), 5.0), \
+        f'tasks not DONE: {[client.task(t).status for t in (left, right)]}'
+    for task_id in (left, right):
+        place = client.task(task_id).place_pose.position
+        error_m = np.linalg.norm(client.box_xyz(task_id) - [place.x, place.y, place.z])
+        assert error_m < 0.01, f'box {task_id} is {error_m * 1000:.1f} mm from its place pose'
+    arms = client.states[-1].arms
+    assert (arms[0].location, arms[1].location) == (left, right)
+    assert (arms[0].holding, arms[1].holding) == (-1, -1)
+    # measured duration (cell seconds) ~ the oracle's cost of the same plan
+    planned_s = actions['plan'].cost_s
+    assert planned_s * 0.95 < result.duration < planned_s + 0.5 * FAST, (result.duration, planned_s)
+    # one validated trajectory per phase, positions and velocities at every point
+    assert len(client.trajectories) == 2
+    for msg in client.trajectories:
+        times = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in msg.points]
+        assert np.all(np.diff(times) > 0) and len(msg.joint_names) == 12
+        assert all(len(p.positions) == len(p.velocities) == 12 for p in msg.points)
+        assert not np.any(np.asarray(msg.points[-1].velocities))
+    phases = [f.feedback.phase for f in feedback]
+    assert [p for k, p in enumerate(phases) if k == 0 or phases[k - 1] != p] == \
+        ['planning', 'transit', 'grasp', 'transfer', 'release']
+    progress = [f.feedback.progress for f in feedback]
+    assert progress == sorted(progress) and progress[-1] == pytest.approx(1.0)
+    # the same tasks again: both DONE now
+    status, result = client.execute(left, right)
+    assert result.error_code == ExecuteJointAction.Result.INVALID_GOAL and 'DONE' in result.message
+
+
+def test_bad_goals_get_invalid_goal_with_a_message_and_nothing_moves(ros_process, client, actions):
+    from action_msgs.msg import GoalStatus
+    from dual_arm_msgs.action import ExecuteJointAction
+
+    _start(ros_process, FAST)
+    client.wait_ready()
+    a, b = actions['feasible']
+    q0 = client.q().copy()
+    cases = {(999, b): 'left task id 999 is unknown', (a, a): f'task id {a} given to both arms',
+             (-1, -1): 'both arms idle', actions['unsafe']: 'break the safety rule'}
+    for (left, right), expected in cases.items():
+        status, result = client.execute(left, right)
+        assert status == GoalStatus.STATUS_ABORTED and not result.success
+        assert result.error_code == ExecuteJointAction.Result.INVALID_GOAL
+        assert expected in result.message, result.message
+    time.sleep(0.2)
+    assert client.trajectories == [], 'a trajectory was sent for an invalid goal'
+    np.testing.assert_allclose(client.q(), q0, atol=1e-9)
+
+
+def test_cancel_during_transit_holds_the_arms_and_reports_canceled(ros_process, client, actions):
+    from action_msgs.msg import GoalStatus
+    from dual_arm_msgs.action import ExecuteJointAction
+
+    _start(ros_process, SLOW)
+    client.wait_ready()
+    left, right = actions['feasible']
+    feedback = []
+    handle = client.send(left, right, feedback)
+    assert handle.accepted
+    assert wait_for(lambda: any(f.feedback.phase == 'transit' and f.feedback.progress > 0.1 for f in feedback),
+                    30.0), 'the transit never got under way'
+    assert not client.send(right, left).accepted, 'a second goal was accepted while one runs'
+    assert np.max(np.abs(client.joint_states[-1][2])) > 0.05, 'the arms are not moving before the cancel'
+    cancel_s = time.monotonic()
+    cancel = handle.cancel_goal_async()
+    assert wait_for(cancel.done, 10.0) and len(cancel.result().goals_canceling) == 1
+    outcome = handle.get_result_async()
+    assert wait_for(outcome.done, 10.0), 'no result after the cancel'
+    assert outcome.result().status == GoalStatus.STATUS_CANCELED
+    result = outcome.result().result
+    assert result.error_code == ExecuteJointAction.Result.CANCELED and not result.success
+    assert 'transit' in result.message, result.message
+
+    stop_within_s = actions['braking_s'] / SLOW + STOP_MARGIN_S
+    assert wait_for(lambda: _still(client), stop_within_s - (time.monotonic() - cancel_s)), \
+        f'joint velocities not ~0 within {stop_within_s:.2f} s of the cancel'
+    q_stop = client.q().copy()
+    time.sleep(0.3)
+    np.testing.assert_allclose(client.q(), q_stop, atol=1e-6)
+    goal = actions['plan'].transit.trajectory.positions[-1]
+    assert np.max(np.abs(q_stop - goal)) > 0.05, 'the arms reached the transit goal: nothing was canceled'
+    assert len(client.trajectories) == 2 and len(client.trajectories[1].points) == 1   # transit, hold
+
+
+def test_injected_failure_reports_planning_failed_and_nothing_moves(ros_process, client, actions):
+    from action_msgs.msg import GoalStatus
+    from dual_arm_msgs.action import ExecuteJointAction
+
+    left, right = actions['feasible']
+    _start(ros_process, FAST, fail_actions=[f'{left},{right}'])
+    client.wait_ready()
+    q0 = client.q().copy()
+    status, result = client.execute(left, right)
+    assert status == GoalStatus.STATUS_ABORTED
+    assert result.error_code == ExecuteJointAction.Result.PLANNING_FAILED and 'injected' in result.message
+    assert result.duration == 0.0
+    time.sleep(0.3)
+    assert client.trajectories == [] and np.max(np.abs(client.q() - q0)) < 1e-9
+    status, result = client.execute(left, right)   # only the first execution fails (step-back retry)
+    assert status == GoalStatus.STATUS_SUCCEEDED, result.message
+
+
+@pytest.mark.parametrize('path_tolerance_rad, code', [(0.1, 'PATH_TOLERANCE_VIOLATED'), (0.0, 'TIMED_OUT')])
+def test_arms_slower_than_commanded_abort_and_hold(ros_process, client, actions, path_tolerance_rad, code):
+    """A simulator 8x slower than the executor believes: the path tolerance (or, unchecked, the
+    time limit) ends the goal, and the arms are held."""
+    from action_msgs.msg import GoalStatus
+    from dual_arm_msgs.action import ExecuteJointAction
+
+    _start(ros_process, FAST, sim_time_scale=FAST / 8,
+           executor_params=(f'path_tolerance_rad:={path_tolerance_rad}',))
+    client.wait_ready()
+    status, result = client.execute(*actions['feasible'])
+    assert status == GoalStatus.STATUS_ABORTED and not result.success
+    assert result.error_code == getattr(ExecuteJointAction.Result, code), result.message
+    assert result.message.startswith('transit:') and 'arms held' in result.message, result.message
+    assert wait_for(lambda: _still(client), actions['braking_s'] * 8 / FAST + STOP_MARGIN_S)
+    assert len(client.trajectories) == 2 and len(client.trajectories[1].points) == 1   # transit, hold
+
+
+def test_parameters_are_validated_at_run_time(ros_process, client):
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    _start(ros_process, FAST)
+    client.wait_ready()
+    params = AsyncParameterClient(client.node, 'executor')
+    assert params.wait_for_services(timeout_sec=10.0)
+    cases = [(Parameter('time_scale', value=-2.0), 'time_scale must be a finite number > 0'),
+             (Parameter('cell_config', value='other.yaml'), 'read at start-up'),
+             (Parameter('fail_actions', value=['1-2']), "fail_actions entry '1-2'"),
+             (Parameter('goal_tolerance_rad', value=0.02), None)]
+    for param, reason in cases:
+        future = params.set_parameters([param])
+        assert wait_for(future.done, 10.0)
+        outcome = future.result().results[0]
+        assert outcome.successful == (reason is None), (param.name, outcome.reason)
+        assert reason is None or reason in outcome.reason
+
+
+def _still(client) -> bool:
+    """Every joint_states of the last 0.1 s shows all joints at rest."""
+    recent = [v for t, _, v in client.joint_states if t > time.monotonic() - 0.1]
+    return bool(recent) and max(np.max(np.abs(v)) for v in recent) < 1e-3
+
+
+# ------------------------------------------------------------------ conversions, no DDS
+def test_workspace_state_round_trip_and_core_views(actions):
+    from dual_arm_msgs.msg import JointAction, ObjectTask
+    from dual_arm_scheduler.execution import WorkspaceSnapshot
+    from dual_arm_scheduler.nodes import conversions as c
+
+    scenario = actions['scenario']
+    names = tuple(f'{arm}_joint{k}' for arm in ('left', 'right') for k in range(1, 7))
+    status = (ObjectTask.DONE,) + (ObjectTask.PENDING,) * (len(scenario.tasks) - 1)
+    first = scenario.tasks[0].id
+    snapshot = WorkspaceSnapshot(scenario.tasks, status, names, actions['home'], location=(first, -1))
+    msg = c.workspace_state_from_snapshot(snapshot)
+    assert [a.name for a in msg.arms] == ['left', 'right'] and len(msg.arms[1].positions) == 6
+    back = c.snapshot_from_workspace_state(msg)
+    for a, b in zip(back.tasks, scenario.tasks):
+        assert a.id == b.id and a.size_m == b.size_m
+        assert (a.pick.x, a.pick.y, a.pick.z) == (b.pick.x, b.pick.y, b.pick.z)
+        assert math.remainder(a.place.yaw_rad - b.place.yaw_rad, 2 * math.pi) == pytest.approx(0.0, abs=1e-12)
+    np.testing.assert_allclose(back.positions, actions['home'])
+    assert back.location_indices() == (0, -1) and back.done_mask()[0] and not back.done_mask()[1:].any()
+    assert c.scenario_from_workspace_state(msg, 'h').tasks[3].id == scenario.tasks[3].id
+    action = c.joint_action_from_task_indices(2, -1, back.task_ids, 1.5, 2.5)
+    assert (action.left_task, action.right_task) == (back.task_ids[2], JointAction.IDLE)
+    assert action.predicted_transfer == pytest.approx(2.5)
+    assert c.task_indices_from_joint_action(action, back) == (2, -1)
+    msg.arms.pop()
+    with pytest.raises(ValueError, match='expected 2 arms'):
+        c.snapshot_from_workspace_state(msg)
+
+
+def test_trajectory_and_joint_state_conversions(actions):
+    from sensor_msgs.msg import JointState
+    from dual_arm_scheduler.nodes import conversions as c
+
+    traj = actions['plan'].transit.trajectory
+    msg = c.trajectory_to_msg(traj)
+    assert msg.header.stamp.sec == 0 and msg.header.stamp.nanosec == 0      # "start now"
+    back = c.trajectory_from_msg(msg)
+    np.testing.assert_allclose(back.times_s, traj.times_s, atol=1e-9)
+    np.testing.assert_allclose(back.positions, traj.positions)
+    np.testing.assert_allclose(back.velocities, traj.velocities)
+    names = list(traj.joint_names)
+    state = JointState(name=names[::-1], position=np.arange(12.0)[::-1], velocity=np.arange(12.0)[::-1] * 2)
+    q, v = c.joint_state_arrays(state, names)
+    np.testing.assert_allclose(q, np.arange(12.0))
+    np.testing.assert_allclose(v, 2 * np.arange(12.0))
+    with pytest.raises(ValueError, match='joint right_joint6 missing'):
+        c.joint_state_arrays(JointState(name=names[:11], position=np.zeros(11)), names)
+    assert c.duration_msg(1.25).sec == 1 and c.duration_msg(1.25).nanosec == 250_000_000
+    assert c.yaw_from_quaternion(c.quaternion_from_yaw(-2.5)) == pytest.approx(-2.5)
