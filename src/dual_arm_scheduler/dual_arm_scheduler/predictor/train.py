@@ -133,8 +133,12 @@ def _score(metrics: dict) -> float:
     return metrics["loss"]
 
 
-def train(config: TrainConfig, resume: bool = False, show_progress: bool = True) -> dict:
-    """Train (or resume) a predictor; returns the best validation metrics."""
+def train(config: TrainConfig, resume: bool = False, show_progress: bool = True, stop_after: int | None = None) -> dict:
+    """Train (or resume) a predictor; returns the best validation metrics.
+
+    `stop_after`: run at most this many epochs in this call (then resume later): training in
+    slices on a shared machine, and how the resume test interrupts a run.
+    """
     torch.set_num_threads(config.threads)
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -186,7 +190,8 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
     target_all = net.target_from_duration(x, duration)
     if start_epoch == 0:
         _log_initial(net, train_data, val_data, config, out)
-    for epoch in range(start_epoch, config.epochs):
+    end_epoch = config.epochs if stop_after is None else min(config.epochs, start_epoch + stop_after)
+    for epoch in range(start_epoch, end_epoch):
         t0 = time.perf_counter()
         net.train()
         order = torch.randperm(len(train_data), generator=generator)
@@ -202,9 +207,9 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
             optimizer.step()
             scheduler.step()
             step += 1
-            sums += np.array([float(loss), float(bce), float(mse)]) * idx.numel()
+            sums += np.array([loss.item(), bce.item(), mse.item()]) * idx.numel()
             if b % 20 == 0:
-                bar.set_postfix(loss=f"{float(loss):.4f}")
+                bar.set_postfix(loss=f"{loss.item():.4f}")
         sums /= len(train_data)
         val = evaluate(net, val_data, config.duration_weight)
         elapsed_s += time.perf_counter() - t0
@@ -239,7 +244,7 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
     return best or {}
 
 
-def parse_args(argv: list[str] | None) -> tuple[TrainConfig, bool]:
+def parse_args(argv: list[str] | None) -> tuple[TrainConfig, bool, int | None]:
     parser = argparse.ArgumentParser(prog="dual-arm-train-predictor", description=__doc__.split("\n")[0])
     parser.add_argument("--data", nargs="+", required=True, help="label dataset directories (manifest.json inside)")
     parser.add_argument("--out", required=True, help="run directory for log.csv and checkpoints")
@@ -254,6 +259,7 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, bool]:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     parser.add_argument("--resume", action="store_true", help="continue from OUT/train_state.pt")
+    parser.add_argument("--stop-after", type=int, default=None, help="run at most N epochs now (resume later)")
     args = parser.parse_args(argv)
     try:
         hidden = tuple(int(h) for h in args.hidden.split(","))
@@ -264,12 +270,12 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, bool]:
         lr=args.lr, weight_decay=args.weight_decay, duration_weight=args.duration_weight,
         val_fraction=args.val_fraction, max_motions=args.max_motions, seed=args.seed, threads=args.threads,
     )
-    return config, args.resume
+    return config, args.resume, args.stop_after
 
 
 def main(argv: list[str] | None = None) -> int:
-    config, resume = parse_args(argv)
-    best = train(config, resume=resume)
+    config, resume, stop_after = parse_args(argv)
+    best = train(config, resume=resume, stop_after=stop_after)
     print(json.dumps({"best_val": best}, indent=1))
     return 0
 

@@ -1,0 +1,107 @@
+"""The predictor checkpoint's input/output contract, for a fresh network and for the shipped model."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dual_arm_scheduler.predictor.features import TRANSFER, TRANSIT, MotionLayout, encode_motions
+from dual_arm_scheduler.predictor.model import (
+    CostPredictorNet,
+    PredictorConfig,
+    CheckpointInfo,
+    load_checkpoint,
+    save_checkpoint,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+SHIPPED = REPO / "src/dual_arm_scheduler/models/cost_predictor.pt"
+VEL, ACC = np.full(12, 3.14), np.full(12, 6.0)
+
+
+def random_rows(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    held = rng.random((n, 2)) < 0.5
+    kind = np.where(held.any(axis=1), TRANSFER, TRANSIT)
+    return encode_motions(MotionLayout(6), rng.uniform(-2, 2, (n, 12)), rng.uniform(-2, 2, (n, 12)), held,
+                          np.full((n, 2, 3), 0.05), kind)
+
+
+def test_layout_names_and_encoding():
+    layout = MotionLayout(6)
+    names = layout.names()
+    assert layout.dim == 33 == len(names)
+    assert names[0] == "q_start_left_j1" and names[12] == "q_goal_left_j1" and names[-1] == "kind_transfer"
+    rows = encode_motions(layout, np.ones((1, 12)), np.zeros((1, 12)), np.array([[True, False]]),
+                          np.full((1, 2, 3), 0.05), np.array([TRANSFER]))
+    assert rows[0, layout.held].tolist() == [1.0, 0.0]
+    assert rows[0, layout.box_size].tolist() == pytest.approx([0.05] * 3 + [0.0] * 3)  # idle arm: no box
+    assert rows[0, layout.kind] == 1.0
+    with pytest.raises(ValueError, match=r"q_goal has shape \(1, 11\), expected \(1, 12\)"):
+        encode_motions(layout, np.ones((1, 12)), np.zeros((1, 11)), np.zeros((1, 2), bool),
+                       np.zeros((1, 2, 3)), np.zeros(1))
+
+
+def test_checkpoint_is_self_contained(tmp_path):
+    torch.manual_seed(0)
+    net = CostPredictorNet(PredictorConfig(), VEL, ACC)
+    x = torch.from_numpy(random_rows(256))
+    feasible = torch.rand(256) < 0.7
+    duration = net.lower_bound_s(x) * (1.0 + torch.rand(256))
+    net.fit_normalization(x, feasible, duration)
+    assert not torch.allclose(net.feature_std, torch.ones_like(net.feature_std))
+    save_checkpoint(tmp_path / "m.pt", net, CheckpointInfo(cell_hash="abc", metadata={"note": "test"}))
+    loaded, info = load_checkpoint(tmp_path / "m.pt")  # weights_only: no code in the file
+    assert info.cell_hash == "abc" and info.metadata["note"] == "test"
+    p0, d0 = net.eval().predict(x)
+    p1, d1 = loaded.predict(x)
+    torch.testing.assert_close(p0, p1)
+    torch.testing.assert_close(d0, d1)
+    assert p1.shape == d1.shape == (256,)
+    assert torch.all((p1 >= 0) & (p1 <= 1)) and torch.all(d1 > 0)
+    # the duration head round-trips through its normalized target
+    target = loaded.target_from_duration(x, duration)
+    torch.testing.assert_close(loaded.duration_from_output(x, target), duration, rtol=1e-5, atol=1e-6)
+
+
+def test_lower_bound_is_the_slowest_joint_rest_to_rest_time():
+    net = CostPredictorNet(PredictorConfig(hidden=(8,)), VEL, ACC)
+    rows = np.zeros((2, 33), np.float32)
+    rows[0, 12] = 0.5  # short move: triangle profile, t = 2 sqrt(d / a)
+    rows[1, 12 + 7] = 3.0  # long move: trapezoid, t = d / v + v / a
+    t = net.lower_bound_s(torch.from_numpy(rows)).numpy()
+    assert t[0] == pytest.approx(2 * np.sqrt(0.5 / 6.0), rel=1e-5)
+    assert t[1] == pytest.approx(3.0 / 3.14 + 3.14 / 6.0, rel=1e-5)
+
+
+def test_bad_checkpoints_and_configs_get_their_message(tmp_path):
+    torch.save({"format": "something else"}, tmp_path / "x.pt")
+    with pytest.raises(ValueError, match="not a dual_arm_cost_predictor checkpoint"):
+        load_checkpoint(tmp_path / "x.pt")
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        load_checkpoint(tmp_path / "none.pt")
+    with pytest.raises(ValueError, match="hidden must be a non-empty list of positive widths"):
+        PredictorConfig(hidden=())
+    with pytest.raises(ValueError, match="limits need 12 values"):
+        CostPredictorNet(PredictorConfig(), np.ones(6), np.ones(12))
+    with pytest.raises(ValueError, match="must be positive"):
+        CostPredictorNet(PredictorConfig(), np.zeros(12), np.ones(12))
+
+
+def test_shipped_model_contract():
+    """The shipped checkpoint: 3 x 512, under 20 MB, the current input layout and cell, sane outputs."""
+    from dual_arm_sim.cell import load_cell_config
+
+    assert SHIPPED.is_file(), f"{SHIPPED} is missing"
+    assert SHIPPED.stat().st_size < 20e6
+    net, info = load_checkpoint(SHIPPED)
+    assert tuple(net.config.hidden) == (512, 512, 512)
+    assert net.layout.names() == MotionLayout(6).names()
+    assert info.cell_hash == load_cell_config().config_hash(), "trained for another cell configuration"
+    assert info.metadata["train_motions"] > 0
+    p, d = net.predict(torch.from_numpy(random_rows(64)))
+    assert p.shape == d.shape == (64,)
+    assert torch.all(torch.isfinite(d)) and torch.all(d > 0)
