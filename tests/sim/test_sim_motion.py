@@ -108,6 +108,13 @@ def test_timeout_when_budget_is_tiny(cell, scenario):
     assert np.isnan(result.duration_s) and result.trajectory is None and result.used_planner
 
 
+def test_timeout_when_check_budget_runs_out(cell, scenario):
+    # the deterministic budget: the same answer on a loaded or an idle machine
+    starved = MotionOracle(cell, scenario, OracleConfig(max_collision_checks=10, seed=7))
+    result = starved.plan_motion(*blocking_problem(cell))
+    assert not result.feasible and result.reason == "timeout"
+
+
 def test_start_and_goal_in_collision(cell, oracle):
     clash = np.concatenate([cell.ik_top_down(LEFT, [0, 0, 0.12], 0.0),
                             cell.ik_top_down(RIGHT, [0, 0, 0.12], 0.0)])

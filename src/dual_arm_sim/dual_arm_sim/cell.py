@@ -225,7 +225,8 @@ class Cell:
         self.upper_limits = np.concatenate([a.upper for a in self._arms])
         self.velocity_limits = np.concatenate([a.velocity for a in self._arms])
         self.acceleration_limits = np.concatenate([self._acceleration(a) for a in self.config.arms])
-        self._last_q = np.full(2 * self.n_joints, np.nan)
+        self._arm_q: list[list[float] | None] = [None, None]   # what each arm is set to
+        self._box_stale = [True, True]    # the arm moved since its held box was placed
         for arm in (LEFT, RIGHT):
             self._check_home(arm)
 
@@ -361,20 +362,22 @@ class Cell:
         q_arm = np.asarray(q_arm, dtype=float)
         return bool(np.all(q_arm >= m.lower - 1e-9) and np.all(q_arm <= m.upper + 1e-9))
 
-    def _set_arm(self, arm: int, q_arm) -> None:
+    def _set_arm(self, arm: int, q_arm) -> bool:
+        """Put one arm at q_arm; returns False (and does nothing) when it is already there."""
+        values = [float(v) for v in q_arm]
+        if values == self._arm_q[arm]:
+            return False
         m = self._arms[arm]
-        c = self._client
-        pybullet.resetJointStatesMultiDof(m.body, m.joint_indices, [[float(v)] for v in q_arm],
-                                          physicsClientId=c)
+        pybullet.resetJointStatesMultiDof(m.body, m.joint_indices, [[v] for v in values],
+                                          physicsClientId=self._client)
+        self._arm_q[arm] = values
+        self._box_stale[arm] = True
+        return True
 
     def _set_q(self, q: np.ndarray) -> None:
         n = self.n_joints
-        last = self._last_q
-        if not np.array_equal(q[:n], last[:n]):
-            self._set_arm(LEFT, q[:n])
-        if not np.array_equal(q[n:], last[n:]):
-            self._set_arm(RIGHT, q[n:])
-        self._last_q = q.copy()
+        self._set_arm(LEFT, q[:n])
+        self._set_arm(RIGHT, q[n:])
 
     def _ee_pose_current(self, arm: int) -> tuple[np.ndarray, np.ndarray]:
         m = self._arms[arm]
@@ -389,7 +392,6 @@ class Cell:
         if q_arm.shape != (self.n_joints,):
             raise ValueError(f"fk: expected {self.n_joints} joint values for one arm, got {q_arm.shape}")
         self._set_arm(arm, q_arm)
-        self._last_q[arm * self.n_joints:(arm + 1) * self.n_joints] = q_arm
         return self._ee_pose_current(arm)
 
     # ------------------------------------------------------------------ inverse kinematics
@@ -504,7 +506,6 @@ class Cell:
             if np.linalg.norm(np.asarray(state[4]) - flange_target) < 1e-5 \
                     and quat_angle_rad(state[5], quat) < 1e-4:
                 break
-        self._last_q[arm * self.n_joints:(arm + 1) * self.n_joints] = np.nan
         return q
 
     def _wrap_into_limits(self, arm: int, q: np.ndarray) -> np.ndarray | None:
@@ -526,11 +527,15 @@ class Cell:
 
     # ------------------------------------------------------------------ collisions
     def _place_held(self, held: Sequence[Vec3 | None]) -> None:
+        """Hang each held box under its fingertip; park the boxes no longer held."""
         c = self._client
         for arm in (LEFT, RIGHT):
             size = held[arm]
             body = None if size is None else self._box_body(arm, size)
             prev = self._active_box[arm]
+            if prev == body and not self._box_stale[arm]:
+                continue
+            self._box_stale[arm] = False
             if prev is not None and prev != body:
                 pybullet.resetBasePositionAndOrientation(prev, self._parking(arm), [0, 0, 0, 1],
                                                          physicsClientId=c)
@@ -575,7 +580,6 @@ class Cell:
         m_other = self._arms[1 - arm].body
         q_arm = np.asarray(q_arm, dtype=float)
         self._set_arm(arm, q_arm)
-        self._last_q[arm * self.n_joints:(arm + 1) * self.n_joints] = q_arm
         pair = [None, None]
         pair[arm] = held
         self._place_held(pair)

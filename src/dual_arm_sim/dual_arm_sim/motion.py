@@ -89,9 +89,11 @@ class OracleConfig:
 
     check_resolution_rad: largest joint step between two configurations checked for collision.
     planner: OMPL geometric planner class name (RRTConnect unless there is a reason).
-    planning_time_s: OMPL time budget per motion; when it runs out the reason is 'timeout'.
+    planning_time_s: OMPL wall-clock budget per motion; when it runs out the reason is 'timeout'.
+    max_collision_checks: OMPL budget in collision checks, the same on every machine (so labels
+        do not depend on machine load); when it runs out the reason is 'timeout' too.
     simplify: shortcut and smooth OMPL's path (then re-checked).
-    simplify_time_s: time budget of the simplifier.
+    simplify_time_s, max_simplify_checks: budgets of the simplifier.
     planner_range_rad: RRT step length in the 12-D joint space (L2 norm).
     safety_distance_m: None = the cell's; two picks (or places) closer than this are infeasible.
     sample_rate_hz: rate at which trajectories are sampled.
@@ -103,8 +105,10 @@ class OracleConfig:
     check_resolution_rad: float = 0.02
     planner: str = "RRTConnect"
     planning_time_s: float = 1.0
+    max_collision_checks: int = 20000
     simplify: bool = True
     simplify_time_s: float = 0.2
+    max_simplify_checks: int = 5000
     planner_range_rad: float = 1.0
     safety_distance_m: float | None = None
     sample_rate_hz: float = 50.0
@@ -139,6 +143,37 @@ def _bisection_order(n: int) -> list[int]:
     return order
 
 
+class _CheckCounter:
+    """Validity checks of one planning call, counted: the deterministic part of its budget."""
+
+    def __init__(self, check, held, n_dof: int) -> None:
+        self.check, self.held, self.n_dof, self.count = check, held, n_dof, 0
+
+    def q_of(self, state) -> np.ndarray:
+        return np.fromiter((state[k] for k in range(self.n_dof)), float, self.n_dof)
+
+    def collides(self, q: np.ndarray) -> bool:
+        self.count += 1
+        return self.check(q, self.held)
+
+    def state_valid(self, state) -> bool:
+        return not self.collides(self.q_of(state))
+
+
+class _SegmentValidator(ob.MotionValidator):
+    """OMPL motion validator with the oracle's straight-segment check (L-infinity resolution)."""
+
+    def __init__(self, si, oracle: "MotionOracle", counter: _CheckCounter) -> None:
+        super().__init__(si)
+        self._oracle, self._counter = oracle, counter
+
+    def checkMotion(self, s1, s2) -> bool:   # noqa: N802 (OMPL's name)
+        qa, qb = self._counter.q_of(s1), self._counter.q_of(s2)
+        if self._counter.collides(qb):
+            return False
+        return self._oracle._segment_free(qa, qb, self._counter.held, self._counter.collides)
+
+
 class MotionOracle:
     """Plans the motions of one scenario in one cell; IK results are cached per (arm, task)."""
 
@@ -161,7 +196,6 @@ class MotionOracle:
         self._ruckig_traj = ruckig.Trajectory(self.n_dof)
         self._ruckig_input = self._make_ruckig_input()
         _seed_ompl(config.seed)
-        self._space = self._make_space()
 
     # ------------------------------------------------------------------ set-up
     def _make_ruckig_input(self) -> ruckig.InputParameter:
@@ -240,8 +274,11 @@ class MotionOracle:
                 and math.hypot(a.place.x - b.place.x, a.place.y - b.place.y) >= d)
 
     # ------------------------------------------------------------------ collision checking
-    def _segment_free(self, qa: np.ndarray, qb: np.ndarray, held) -> bool:
-        """Interior of the straight segment qa->qb collision-free at check_resolution_rad."""
+    def _segment_free(self, qa: np.ndarray, qb: np.ndarray, held, collides=None) -> bool:
+        """Interior of the straight segment qa->qb collision-free at check_resolution_rad.
+
+        `collides(q)` replaces the cell's check (the planner counts its checks that way).
+        """
         delta = qb - qa
         n = int(math.ceil(float(np.max(np.abs(delta))) / self.config.check_resolution_rad))
         if n < 2:
@@ -249,10 +286,15 @@ class MotionOracle:
         order = self._orders.get(n)
         if order is None:
             order = self._orders[n] = _bisection_order(n)
-        check = self.cell.check_collision
         step = delta / n
+        if collides is None:
+            check = self.cell.check_collision
+            for k in order:
+                if check(qa + k * step, held):
+                    return False
+            return True
         for k in order:
-            if check(qa + k * step, held):
+            if collides(qa + k * step):
                 return False
         return True
 
@@ -300,34 +342,48 @@ class MotionOracle:
         return MotionResult(False, reason, math.nan, None, used_planner, time.perf_counter() - t0)
 
     def _plan_ompl(self, qa: np.ndarray, qb: np.ndarray, held) -> tuple[np.ndarray | None, str]:
-        """RRTConnect (or the configured planner), simplify, re-check; (waypoints [K, 12], '')."""
+        """RRTConnect (or the configured planner), simplify, re-check; (waypoints [K, 12], '').
+
+        Every OMPL object lives only for this call (none is left for nanobind to report at exit).
+        Motions are checked by `_SegmentValidator`, the same L-infinity resolution and
+        coarse-to-fine order as the straight segment. The budget is `max_collision_checks`
+        (deterministic) and `planning_time_s` (wall clock), whichever ends first.
+        """
         cfg = self.config
-        ss = og.SimpleSetup(self._space)
-        check = self.cell.check_collision
-        n_dof = self.n_dof
-
-        def valid(state) -> bool:
-            return not check(np.fromiter((state[k] for k in range(n_dof)), float, n_dof), held)
-
-        ss.setStateValidityChecker(valid)
+        space = self._make_space()
+        ss = og.SimpleSetup(space)
+        counter = _CheckCounter(self.cell.check_collision, held, self.n_dof)
+        ss.setStateValidityChecker(counter.state_valid)
         si = ss.getSpaceInformation()
-        si.setStateValidityCheckingResolution(cfg.check_resolution_rad / self._space.getMaximumExtent())
+        validator = _SegmentValidator(si, self, counter)
+        si.setMotionValidator(validator)
         planner = getattr(og, cfg.planner)(si)
         if hasattr(planner, "setRange"):
             planner.setRange(cfg.planner_range_rad)
         ss.setPlanner(planner)
-        start, goal = self._space.allocState(), self._space.allocState()
-        for k in range(n_dof):
+        start, goal = space.allocState(), space.allocState()
+        for k in range(self.n_dof):
             start[k], goal[k] = float(qa[k]), float(qb[k])
         ss.setStartAndGoalStates(start, goal)
-        status = ss.solve(cfg.planning_time_s)
-        if status != ob.PlannerStatus.EXACT_SOLUTION:
-            return None, "timeout" if status == ob.PlannerStatus.TIMEOUT else "no_path"
-        if cfg.simplify:
-            ss.simplifySolution(cfg.simplify_time_s)
-        path = ss.getSolutionPath()
-        waypoints = np.array([[path.getState(i)[k] for k in range(n_dof)]
-                              for i in range(path.getStateCount())])
+        deadline = time.perf_counter() + cfg.planning_time_s
+        budget = cfg.max_collision_checks
+        status = ss.solve(ob.PlannerTerminationCondition(
+            lambda: counter.count >= budget or time.perf_counter() >= deadline))
+        exact = status == ob.PlannerStatus.EXACT_SOLUTION
+        timed_out = status == ob.PlannerStatus.TIMEOUT or counter.count >= budget
+        if exact and cfg.simplify:
+            simplify_budget = counter.count + cfg.max_simplify_checks
+            simplify_deadline = time.perf_counter() + cfg.simplify_time_s
+            ss.simplifySolution(ob.PlannerTerminationCondition(
+                lambda: counter.count >= simplify_budget or time.perf_counter() >= simplify_deadline))
+        waypoints = None
+        if exact:
+            path = ss.getSolutionPath()
+            waypoints = np.array([[path.getState(i)[k] for k in range(self.n_dof)]
+                                  for i in range(path.getStateCount())])
+        del ss, si, validator, planner, start, goal, space
+        if not exact:
+            return None, "timeout" if timed_out else "no_path"
         waypoints[0], waypoints[-1] = qa, qb
         if not self.path_collision_free(waypoints, held):
             return None, "no_path"

@@ -1,0 +1,215 @@
+"""Benchmark of the simulator cores: collision queries, oracle throughput, interference.
+
+Prints one table (markdown) with:
+- collision queries per second (two arms, with and without held boxes);
+- oracle joint-action evaluations per second, split into straight-line and OMPL cases;
+- on --n-actions random joint actions from random scenarios: feasibility share, interference
+  share (the straight joint-space transit or transfer collides arm-with-arm), median and 95th
+  percentile planning time.
+
+Random joint actions: a scenario of --n-tasks tasks (fresh seed every --actions-per-scenario
+actions), each arm at a random location (home or the pre-place of a task it can reach), and a
+random action (i, j) over tasks and idle, not both idle, not the same task twice.
+
+    PYTHONPATH=src/dual_arm_sim python bench/bench_sim.py --n-actions 1000
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from dual_arm_sim.cell import LEFT, RIGHT, Cell
+from dual_arm_sim.motion import IDLE, MotionOracle, OracleConfig
+from dual_arm_sim.scenario import sample_scenario
+
+
+@dataclass
+class ActionRecord:
+    """What one random joint action did."""
+
+    feasible: bool
+    reason: str
+    used_planner: bool
+    planning_time_s: float
+    cpu_time_s: float            # process CPU time of the evaluation (the machine may be shared)
+    both_moving: bool            # both arms took reachable tasks
+    arm_arm_straight: bool       # a straight segment of the action collides arm-with-arm
+
+
+@dataclass
+class BenchArgs:
+    """Command-line settings (see --help)."""
+
+    n_actions: int = 1000
+    n_tasks: int = 10
+    actions_per_scenario: int = 50
+    collision_queries: int = 5000
+    planning_time_s: float = 1.0
+    seed: int = 0
+
+
+def parse_args(argv: list[str] | None = None) -> BenchArgs:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--n-actions", type=int, default=1000, help="random joint actions to evaluate")
+    p.add_argument("--n-tasks", type=int, default=10, help="tasks per random scenario")
+    p.add_argument("--actions-per-scenario", type=int, default=50)
+    p.add_argument("--collision-queries", type=int, default=5000)
+    p.add_argument("--planning-time-s", type=float, default=1.0, help="OMPL budget per motion")
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args(argv)
+    return BenchArgs(a.n_actions, a.n_tasks, a.actions_per_scenario, a.collision_queries,
+                     a.planning_time_s, a.seed)
+
+
+def _arm_arm_pair(a: str, b: str) -> bool:
+    """colliding_pairs names: 'left_3', 'right_box-1', 'table-1'."""
+    sides = {name.split("_")[0] for name in (a, b)}
+    return sides == {"left", "right"}
+
+
+def straight_collides_arm_arm(cell: Cell, oracle: MotionOracle, qa: np.ndarray, qb: np.ndarray,
+                              held) -> bool:
+    """Does the straight segment qa->qb (endpoints included) hit arm-with-arm (boxes count)?"""
+    n = max(1, int(math.ceil(float(np.max(np.abs(qb - qa))) / oracle.config.check_resolution_rad)))
+    for k in range(n + 1):
+        q = qa + (qb - qa) * (k / n)
+        if cell.check_collision(q, held) and any(_arm_arm_pair(a, b) for a, b in
+                                                 cell.colliding_pairs(q, held)):
+            return True
+    return False
+
+
+def bench_collision_queries(cell: Cell, oracle: MotionOracle, n: int, rng) -> dict[str, float]:
+    """Queries/s at configurations along task-to-task segments (where the planner spends them)."""
+    tasks = [t for t in range(oracle.n) if oracle.reachable(LEFT, t) and oracle.reachable(RIGHT, t)]
+    tasks = tasks or [IDLE]
+    qs = []
+    for _ in range(n):
+        ql = oracle.location_q(LEFT, int(rng.choice(tasks)))
+        qr = oracle.location_q(RIGHT, int(rng.choice(tasks)))
+        q0, q1 = np.concatenate([ql, cell.home(RIGHT)]), np.concatenate([cell.home(LEFT), qr])
+        qs.append(q0 + rng.uniform() * (q1 - q0))
+    out = {}
+    box = tuple(cell.config.box_size_m)
+    for label, held in (("no boxes", (None, None)), ("two held boxes", (box, box))):
+        t0 = time.perf_counter()
+        for q in qs:
+            cell.check_collision(q, held)
+        out[label] = n / (time.perf_counter() - t0)
+    return out
+
+
+def random_location(oracle: MotionOracle, arm: int, rng) -> int:
+    choices = [IDLE] + [t for t in range(oracle.n) if oracle.reachable(arm, t)]
+    return int(rng.choice(choices))
+
+
+def random_action(n: int, rng) -> tuple[int, int]:
+    while True:
+        i, j = (int(v) - 1 for v in rng.integers(0, n + 1, 2))   # -1 = IDLE
+        if (i, j) != (IDLE, IDLE) and (i != j or i == IDLE):
+            return i, j
+
+
+def evaluate_action(cell: Cell, oracle: MotionOracle, rng) -> ActionRecord:
+    q = np.concatenate([oracle.location_q(LEFT, random_location(oracle, LEFT, rng)),
+                        oracle.location_q(RIGHT, random_location(oracle, RIGHT, rng))])
+    i, j = random_action(oracle.n, rng)
+    cpu0 = time.process_time()
+    plan = oracle.plan_joint_action(q, i, j)
+    cpu_s = time.process_time() - cpu0
+    motions = [m for m in (plan.transit, plan.transfer) if m is not None]
+    both = (i != IDLE and j != IDLE and oracle.reachable(LEFT, i) and oracle.reachable(RIGHT, j)
+            and oracle.safety_ok(i, j))
+    arm_arm = False
+    if both:
+        q_grasp = oracle._targets(q, (i, j), False)
+        q_place = oracle._targets(q_grasp, (i, j), True)
+        held = (oracle.scenario.tasks[i].size_m, oracle.scenario.tasks[j].size_m)
+        arm_arm = (straight_collides_arm_arm(cell, oracle, q, q_grasp, (None, None))
+                   or straight_collides_arm_arm(cell, oracle, q_grasp, q_place, held))
+    return ActionRecord(plan.feasible, plan.reason, any(m.used_planner for m in motions),
+                        sum(m.planning_time_s for m in motions), cpu_s, both, arm_arm)
+
+
+def run(args: BenchArgs) -> list[tuple[str, str]]:
+    cell = Cell()
+    rng = np.random.default_rng(args.seed)
+    config = OracleConfig(planning_time_s=args.planning_time_s, seed=args.seed + 1,
+                          build_trajectories=False)
+    records: list[ActionRecord] = []
+    collision_rates: dict[str, float] = {}
+    scenario_index = 0
+    while len(records) < args.n_actions:
+        scenario = sample_scenario(cell, args.n_tasks, seed=args.seed * 100_000 + scenario_index)
+        scenario_index += 1
+        oracle = MotionOracle(cell, scenario, config)
+        for t in range(scenario.n):          # IK is cached per oracle; keep it out of the timings
+            oracle.reachable(LEFT, t), oracle.reachable(RIGHT, t)
+        if not collision_rates:
+            collision_rates = bench_collision_queries(cell, oracle, args.collision_queries, rng)
+        for _ in range(min(args.actions_per_scenario, args.n_actions - len(records))):
+            records.append(evaluate_action(cell, oracle, rng))
+        print(f"\r{len(records)}/{args.n_actions} joint actions", end="", file=sys.stderr, flush=True)
+    print(file=sys.stderr)
+    return table_rows(records, collision_rates, args)
+
+
+def _rate(records: list[ActionRecord]) -> str:
+    wall = sum(r.planning_time_s for r in records)
+    cpu = sum(r.cpu_time_s for r in records)
+    if not records or wall <= 0 or cpu <= 0:
+        return "n/a"
+    return f"{len(records) / wall:.1f} wall, {len(records) / cpu:.1f} per CPU-s ({len(records)} actions)"
+
+
+def table_rows(records: list[ActionRecord], collision_rates: dict[str, float],
+               args: BenchArgs) -> list[tuple[str, str]]:
+    times = np.array([r.planning_time_s for r in records])
+    cpu = np.array([r.cpu_time_s for r in records])
+    planned = [r for r in records if r.reason not in ("safety_rule", "same_task", "unreachable",
+                                                      "ik_failed")]
+    straight = [r for r in planned if not r.used_planner]
+    ompl = [r for r in planned if r.used_planner]
+    both = [r for r in records if r.both_moving]
+    reasons: dict[str, int] = {}
+    for r in records:
+        reasons[r.reason or "feasible"] = reasons.get(r.reason or "feasible", 0) + 1
+    rows = [(f"collision queries/s ({k})", f"{v:,.0f}") for k, v in collision_rates.items()]
+    rows += [
+        ("joint-action evaluations/s, straight line", _rate(straight)),
+        ("joint-action evaluations/s, OMPL", _rate(ompl)),
+        ("joint actions evaluated", f"{len(records)} (scenarios of n = {args.n_tasks})"),
+        ("feasibility share", f"{np.mean([r.feasible for r in records]):.3f}"),
+        ("interference share (all actions)", f"{np.mean([r.arm_arm_straight for r in records]):.3f}"),
+        ("interference share (both arms take reachable tasks)",
+         f"{np.mean([r.arm_arm_straight for r in both]):.3f} of {len(both)}" if both else "n/a"),
+        ("OMPL used (share of actions)", f"{np.mean([r.used_planner for r in records]):.3f}"),
+        ("planning time median (s)", f"{np.median(times):.4f}"),
+        ("planning time p95 (s)", f"{np.percentile(times, 95):.4f}"),
+        ("CPU time median / p95 (s)", f"{np.median(cpu):.4f} / {np.percentile(cpu, 95):.4f}"),
+        ("outcomes", ", ".join(f"{k}: {v}" for k, v in sorted(reasons.items()))),
+    ]
+    return rows
+
+
+def print_table(rows: list[tuple[str, str]]) -> None:
+    width = max(len(k) for k, _ in rows)
+    print(f"| {'metric'.ljust(width)} | value |")
+    print(f"|{'-' * (width + 2)}|-------|")
+    for k, v in rows:
+        print(f"| {k.ljust(width)} | {v} |")
+
+
+def main(argv: list[str] | None = None) -> None:
+    print_table(run(parse_args(argv)))
+
+
+if __name__ == "__main__":
+    main()
