@@ -158,6 +158,8 @@ class Schedule:
     cost_s: cumulative cost as measured by the executor (oracle-measured seconds for
         `OracleExecutor`, predicted for `ModelExecutor`), return home included.
     predicted_cost_s: the same sequence's cost under the cost model the method planned on.
+    planning_time_s: wall time of the whole run; allocator_time_s: the part spent querying the
+        cost model and in the allocator (the method's planning time, executor time excluded).
     """
 
     method: str
@@ -251,7 +253,9 @@ def run_planning(
             reason = f"return home failed ({home.reason})"
             dead_end = True
         else:
-            cm = cost_matrix(instance, model, state)
+            t = time.perf_counter()
+            cm = cost_matrix(instance, model, state)  # the cost-model query counts as planning time
+            alloc_time += time.perf_counter() - t
             mask = cm.mask.copy()
             for a in banned.get(state.key(), ()):
                 mask[a] = False

@@ -1,0 +1,69 @@
+"""The benchmark: a small report from a 3-instance set, executed by the real motion oracle."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from dual_arm_scheduler.evaluation import (
+    SET_COUNT, BenchmarkError, benchmark_seed, load_set, main, make_set, save_set, set_path,
+    summarize,
+)
+
+
+@pytest.fixture(scope="module")
+def small_set(tmp_path_factory):
+    from dual_arm_sim.cell import Cell
+
+    cell = Cell()
+    d = tmp_path_factory.mktemp("sets")
+    save_set(make_set(3, count=3, cell=cell, progress=False), set_path(d, 3))
+    return d, cell.config.config_hash()
+
+
+def test_set_from_recorded_seeds(small_set):
+    d, cell_hash = small_set
+    scenarios = load_set(set_path(d, 3), cell_hash)
+    assert [s["seed"] for s in scenarios] == [benchmark_seed(3, k) for k in range(3)]
+    with pytest.raises(BenchmarkError, match="made for cell"):
+        load_set(set_path(d, 3), "not-this-cell")
+    with pytest.raises(BenchmarkError, match="does not exist"):
+        load_set(set_path(d, 7))
+
+
+def test_small_report(small_set, tmp_path):
+    d, _ = small_set
+    out = tmp_path / "out"
+    argv = ["run", "--n", "3", "--sets-dir", str(d), "--cost-model", "euclidean", "--methods", "exact",
+            "matching", "mtsp", "greedy", "--workers", "1", "--loss-n", "3", "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    assert len(records) == 3
+    for rec in records:
+        assert {r["method"] for r in rec["results"]} == {"exact", "matching", "mtsp", "greedy"}
+        assert rec["oracle_costs"]["method"] == "greedy@oracle-costs"
+        for r in rec["results"]:
+            if r["success"]:
+                assert r["cost_s"] > 0 and r["planning_time_s"] >= 0
+                assert sum((a >= 0) + (b >= 0) for a, b in r["steps"]) == 3
+    report = (out / "report.md").read_text()
+    assert f"Reduced run: 3 of {SET_COUNT} instances" in report
+    for m in ("exact", "matching", "mtsp", "greedy"):
+        assert f"| `{m}` |" in report
+    assert "Planning on predicted vs oracle costs" in report and "/3 |" in report
+    assert (out / "table1.png").stat().st_size > 1000
+    cells, methods, sizes = summarize(records)
+    assert sizes == [3]
+    ratios = [x for m in methods for x in cells[(m, 3)].ratios]
+    assert ratios and min(ratios) == pytest.approx(1.0)
+    # resumable: a second run re-uses the finished instances
+    mtime = (out / "results.jsonl").stat().st_mtime_ns
+    assert main(argv) == 0
+    assert len((out / "results.jsonl").read_text().splitlines()) == 3
+    assert (out / "results.jsonl").stat().st_mtime_ns >= mtime
+
+
+def test_bad_arguments_are_reported(small_set, capsys):
+    d, _ = small_set
+    assert main(["run", "--n", "3", "--sets-dir", str(d), "--cost-model", "magic", "--quiet"]) == 2
+    assert "--cost-model" in capsys.readouterr().err
