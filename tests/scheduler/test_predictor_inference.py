@@ -208,3 +208,34 @@ def test_bad_model_arguments_get_their_message(tmp_path):
         CostPredictor.load(tmp_path / "missing.pt")
     with pytest.raises(InferenceInputError, match="threads must be positive"):
         CostPredictor.load(tmp_path / "missing.pt", threads=0)
+
+
+def test_geometry_from_the_oracle_and_the_per_scenario_cache():
+    """IK comes from the oracle once per scenario; a new task set builds a new model."""
+    from dual_arm_scheduler.predictor.inference import PredictedCostCache
+    from dual_arm_sim.cell import Cell
+    from dual_arm_sim.scenario import sample_scenario
+
+    cell = Cell()
+    try:
+        cache = PredictedCostCache(make_predictor(), cell, max_scenarios=1)
+        scenario = sample_scenario(cell, 3, seed=11)
+        model = cache.model_for(scenario)
+        assert cache.model_for(scenario) is model
+        g = model.geometry
+        assert g.task_ids.tolist() == [t.id for t in scenario.tasks]
+        for arm in (0, 1):
+            for t in range(3):
+                if g.reachable[arm, t]:
+                    q = g.pregrasp_q[arm, t]
+                    pos, _ = cell.fk(arm, q)
+                    task = scenario.tasks[t]
+                    assert np.linalg.norm(pos[:2] - [task.pick.x, task.pick.y]) < 2e-3
+        assert g.reachable.any(axis=0).all(), "every sampled task is reachable by some arm"
+        m = cache.matrices(scenario, np.concatenate([cell.home(0), cell.home(1)]), np.zeros(3, bool))
+        assert m.feasible.shape == (4, 4)
+        other = sample_scenario(cell, 3, seed=12)
+        assert cache.model_for(other) is not model
+        assert cache.model_for(scenario) is not model, "max_scenarios=1 keeps only the latest"
+    finally:
+        cell.close()

@@ -234,9 +234,8 @@ class PredictedCostModel:
     @classmethod
     def from_oracle(cls, predictor: CostPredictor, oracle, scenario=None, safety_distance_m: float | None = None):
         """Build from a `MotionOracle` (IK cached there) with its safety distance unless given."""
-        if safety_distance_m is None:
-            cfg = getattr(oracle, "config", None)
-            safety_distance_m = float(getattr(cfg, "safety_distance_m", DEFAULT_SAFETY_DISTANCE_M))
+        if safety_distance_m is None:  # the oracle's resolved value (its config's, else the cell's)
+            safety_distance_m = float(getattr(oracle, "safety_distance_m", DEFAULT_SAFETY_DISTANCE_M))
         return cls(predictor, TaskGeometry.from_oracle(oracle, scenario), safety_distance_m)
 
     # --- row building (vectorized over cells) ---------------------------------------------------
@@ -503,3 +502,37 @@ def predict_cost_matrices(
     """One-shot form of `PredictedCostModel.matrices` (no cache kept between calls: for repeated
     queries on one scenario keep a `PredictedCostModel`)."""
     return PredictedCostModel(predictor, geometry, safety_distance_m).matrices(q_current, done)
+
+
+class PredictedCostCache:
+    """One `PredictedCostModel` per scenario, built once and reused while the tasks stay the same.
+
+    What the cost_predictor node needs: a request carries the tasks and the arms' configurations;
+    IK of the tasks (the slow part, seconds at n = 40) runs only when the task set changes.
+    """
+
+    def __init__(self, predictor: CostPredictor, cell, max_scenarios: int = 8) -> None:
+        if max_scenarios <= 0:
+            raise InferenceInputError(f"max_scenarios must be positive, got {max_scenarios}")
+        self.predictor = predictor
+        self.cell = cell
+        self.max_scenarios = int(max_scenarios)
+        self._models: dict = {}
+
+    def model_for(self, scenario) -> PredictedCostModel:
+        """The cost model of `scenario` (a `dual_arm_sim.scenario.Scenario`), cached by its tasks."""
+        key = scenario.tasks
+        model = self._models.pop(key, None)
+        if model is None:
+            from dual_arm_sim.motion import MotionOracle, OracleConfig
+
+            oracle = MotionOracle(self.cell, scenario, OracleConfig(build_trajectories=False))
+            model = PredictedCostModel.from_oracle(self.predictor, oracle, scenario)
+        self._models[key] = model  # most recently used last
+        while len(self._models) > self.max_scenarios:
+            self._models.pop(next(iter(self._models)))
+        return model
+
+    def matrices(self, scenario, q_current: np.ndarray, done: np.ndarray) -> CostMatrices:
+        """Transit, transfer and feasibility matrices of a state (see `PredictedCostModel.matrices`)."""
+        return self.model_for(scenario).matrices(q_current, done)
