@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import yaml
 
-from dual_arm_scheduler.bag import (BagWriter, QosOffer, adapted_subscription_qos,
-                                    interface_definitions, make_typestore, qualify_types)
+from dual_arm_scheduler.bag import (BagTypes, BagWriter, QosOffer, adapted_subscription_qos,
+                                    interface_definitions, make_typestore, mcap_ros2_schema,
+                                    qualify_types)
 
 REPO = Path(__file__).resolve().parents[2]
 MSGS_SRC = REPO / 'src' / 'dual_arm_msgs'                 # same msg/ srv/ action/ layout as share/
@@ -17,11 +18,18 @@ MSGS_INSTALLED = REPO / 'install' / 'dual_arm_msgs' / 'share' / 'dual_arm_msgs'
 LATCHED = QosOffer('reliable', 'transient_local', depth=1)
 VOLATILE = QosOffer('reliable', 'volatile')
 BEST_EFFORT = QosOffer('best_effort', 'volatile', depth=5)
+FEEDBACK = '/executor/execute_joint_action/_action/feedback'
+FEEDBACK_TYPE = 'dual_arm_msgs/action/ExecuteJointAction_FeedbackMessage'
 
 
 @pytest.fixture(scope='module')
 def typestore():
     return make_typestore([(MSGS_SRC, 'dual_arm_msgs')])
+
+
+@pytest.fixture(scope='module')
+def bag_types():
+    return BagTypes([(MSGS_SRC, 'dual_arm_msgs')])
 
 
 def test_relative_types_are_qualified_as_ros_resolves_them():
@@ -102,55 +110,98 @@ def _workspace_state(typestore, n_tasks: int, stamp_s: int):
                           tasks=tasks, arms=arms)
 
 
-def test_bag_is_read_back_by_rosbags_and_by_mcap(tmp_path, typestore):
+def read_mcap(path: Path) -> list:
+    """(schema, channel, decoded message) of every message, decoded by mcap-ros2-support alone."""
     from mcap.reader import make_reader
+    from mcap.records import Schema
     from mcap_ros2.decoder import DecoderFactory
+    factory, decoders, out = DecoderFactory(), {}, []
+    with open(next(path.glob('*.mcap')), 'rb') as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            if schema.id not in decoders:
+                name, text = mcap_ros2_schema(schema.name, schema.data.decode())
+                renamed = Schema(id=schema.id, name=name, encoding=schema.encoding, data=text.encode())
+                decoders[schema.id] = factory.decoder_for(channel.message_encoding, renamed)
+            out.append((schema, channel, decoders[schema.id](message.data)))
+    return out
+
+
+def test_mcap_schema_renaming_keeps_layout_and_field_names():
+    name, text = mcap_ros2_schema('p/action/A_FeedbackMessage',
+                                  'int32 PATH_TOLERANCE=-4\nA_Feedback feedback  # A_B\n'
+                                  '===\nMSG: p/action/A_Feedback\nstring phase_name\n')
+    assert name == 'p/action/AFeedbackMessage'
+    assert text.splitlines() == ['int32 PATH_TOLERANCE=-4', 'AFeedback feedback  # A_B', '===',
+                                 'MSG: p/action/AFeedback', 'string phase_name']
+
+
+def _feedback(typestore, k: int):
+    UUID = typestore.get_msgdef('unique_identifier_msgs/msg/UUID').cls
+    Feedback = typestore.get_msgdef('dual_arm_msgs/action/ExecuteJointAction_Feedback').cls
+    Message = typestore.get_msgdef(FEEDBACK_TYPE).cls
+    return Message(goal_id=UUID(uuid=np.arange(k, k + 16, dtype=np.uint8)),
+                   feedback=Feedback(phase=('transit', 'grasp', 'transfer')[k], progress=0.25 * k))
+
+
+def test_bag_is_read_back_by_rosbags_and_by_mcap(tmp_path, typestore, bag_types):
     from rosbags.highlevel import AnyReader
 
     path = tmp_path / 'bag'
-    bag = BagWriter(path, typestore)
+    bag = BagWriter(path, bag_types)
     bag.add_topic('/workspace/state', 'dual_arm_msgs/msg/WorkspaceState', [LATCHED])
     bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState', [VOLATILE])
+    bag.add_topic(FEEDBACK, FEEDBACK_TYPE, [VOLATILE])
     for k in range(5):
         cdr = typestore.serialize_cdr(_workspace_state(typestore, k + 1, k), 'dual_arm_msgs/msg/WorkspaceState')
         bag.write('/workspace/state', 1_000 + k, cdr)
+    for k in range(3):
+        bag.write(FEEDBACK, 2_000 + k, typestore.serialize_cdr(_feedback(typestore, k), FEEDBACK_TYPE))
     bag.close()
     bag.close()                                    # idempotent
     with pytest.raises(ValueError, match='is closed'):
         bag.write('/workspace/state', 9, b'')
-    assert bag.counts == {'/workspace/state': 5, '/joint_states': 0}
+    assert bag.counts == {'/workspace/state': 5, '/joint_states': 0, FEEDBACK: 3}
 
     with AnyReader([path]) as reader:             # types from the bag itself, not our typestore
         got = [(c.topic, t, reader.deserialize(raw, c.msgtype))
                for c, t, raw in reader.messages()]
-    assert [len(m.tasks) for _, _, m in got] == [1, 2, 3, 4, 5]
-    assert [t for _, t, _ in got] == [1000, 1001, 1002, 1003, 1004]
-    assert got[4][2].tasks[4].id == 14 and got[4][2].arms[1].joint_names[5] == 'right_joint6'
+    states = [m for topic, _, m in got if topic == '/workspace/state']
+    assert [len(m.tasks) for m in states] == [1, 2, 3, 4, 5]
+    assert [t for _, t, _ in got] == [1000, 1001, 1002, 1003, 1004, 2000, 2001, 2002]
+    assert states[4].tasks[4].id == 14 and states[4].arms[1].joint_names[5] == 'right_joint6'
+    feedback = [m for topic, _, m in got if topic == FEEDBACK]
+    assert [m.feedback.phase for m in feedback] == ['transit', 'grasp', 'transfer']
+    assert list(feedback[2].goal_id.uuid) == list(range(2, 18))
 
-    with open(next(path.glob('*.mcap')), 'rb') as f:
-        decoded = list(make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages())
-    assert len(decoded) == 5
-    schema, channel, _, msg = decoded[2]
+    decoded = read_mcap(path)
+    assert len(decoded) == 8
+    schema, channel, msg = decoded[2]
     assert schema.name == 'dual_arm_msgs/msg/WorkspaceState' and channel.topic == '/workspace/state'
     assert [t.id for t in msg.tasks] == [10, 11, 12] and msg.header.stamp.sec == 2
+    schema, channel, msg = decoded[7]
+    assert schema.name == FEEDBACK_TYPE and channel.topic == FEEDBACK
+    assert msg.feedback.phase == 'transfer' and msg.feedback.progress == pytest.approx(0.5)
+    assert list(msg.goal_id.uuid) == list(range(2, 18))
 
     info = yaml.safe_load((path / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
-    assert info['version'] == 9 and info['storage_identifier'] == 'mcap' and info['message_count'] == 5
+    assert info['version'] == 9 and info['storage_identifier'] == 'mcap' and info['message_count'] == 8
     topics = {t['topic_metadata']['name']: t for t in info['topics_with_message_count']}
     state = topics['/workspace/state']
     assert state['message_count'] == 5
     assert state['topic_metadata']['type_description_hash'] == typestore.hash_rihs01(
         'dual_arm_msgs/msg/WorkspaceState')
+    assert topics[FEEDBACK]['topic_metadata']['type_description_hash'] == typestore.hash_rihs01(
+        FEEDBACK_TYPE)
     (offered,) = state['topic_metadata']['offered_qos_profiles']
     assert (offered['reliability'], offered['durability'], offered['depth']) == ('reliable', 'transient_local', 1)
     assert offered['deadline'] == {'sec': 9223372036, 'nsec': 854775807}    # rmw's "infinite"
 
 
-def test_bag_refuses_an_existing_path_and_unknown_types(tmp_path, typestore):
+def test_bag_refuses_an_existing_path_and_unknown_types(tmp_path, bag_types):
     (tmp_path / 'old').mkdir()
     with pytest.raises(ValueError, match='exists already'):
-        BagWriter(tmp_path / 'old', typestore)
-    bag = BagWriter(tmp_path / 'new', typestore)
+        BagWriter(tmp_path / 'old', bag_types)
+    bag = BagWriter(tmp_path / 'new', bag_types)
     with pytest.raises(ValueError, match='not_msgs/msg/Nope of topic /x is not in the typestore'):
         bag.add_topic('/x', 'not_msgs/msg/Nope')
     bag.close()

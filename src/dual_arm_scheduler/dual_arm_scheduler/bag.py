@@ -84,17 +84,73 @@ def interface_definitions(share_dir: Path | str, package: str) -> dict[str, str]
     return defs
 
 
-def make_typestore(packages: Iterable[tuple[Path | str, str]] = ()) -> Typestore:
-    """ROS 2 Jazzy's typestore plus every interface of the given (share_dir, package) pairs."""
+def _jazzy_with(definitions: dict[str, str]) -> Typestore:
     store = get_typestore(Stores.ROS2_JAZZY)
     types = {}
-    for share_dir, package in packages:
-        for name, text in interface_definitions(share_dir, package).items():
-            # one type per text; keyed by our name (rosbags rewrites 'pkg/srv/X' to 'pkg/srv/msg/X')
-            (parsed,) = get_types_from_msg(text, name).values()
-            types[name] = parsed
+    for name, text in definitions.items():
+        # one type per text; keyed by our name (rosbags rewrites 'pkg/srv/X' to 'pkg/srv/msg/X')
+        (parsed,) = get_types_from_msg(text, name).values()
+        types[name] = parsed
     store.register(types)
     return store
+
+
+def _all_definitions(packages: Iterable[tuple[Path | str, str]]) -> dict[str, str]:
+    defs: dict[str, str] = {}
+    for share_dir, package in packages:
+        defs.update(interface_definitions(share_dir, package))
+    return defs
+
+
+def make_typestore(packages: Iterable[tuple[Path | str, str]] = ()) -> Typestore:
+    """ROS 2 Jazzy's typestore plus every interface of the given (share_dir, package) pairs."""
+    return _jazzy_with(_all_definitions(packages))
+
+
+def as_msg_name(msgtype: str) -> str:
+    """'pkg/action/X' or 'pkg/srv/X' -> 'pkg/msg/X' (how concatenated definitions name them)."""
+    package, _, name = msgtype.split('/')
+    return f'{package}/msg/{name}'
+
+
+class BagTypes:
+    """The types a bag can hold: a typestore to (de)serialize with, and their stored definitions.
+
+    A topic's definition is stored as ROS 2 concatenated .msg text (what MCAP readers decode
+    with), its RIHS01 hash is the real type's (equal to rosidl's). rosbags can only write that
+    text for `pkg/msg/...` types, so action- and service-derived types (`Name_FeedbackMessage`,
+    ...) are written from a second typestore that has them under msg names, then renamed back:
+    each block headed `MSG: pkg/action/Name_Feedback`, and referred to by its bare name
+    (`Name_Feedback feedback`), which both rosbags (relative to the containing `pkg/action/`
+    type, so the hash check passes) and mcap-ros2-support (relative to the package; it rejects
+    three-part names) resolve to that block.
+    """
+
+    def __init__(self, packages: Iterable[tuple[Path | str, str]] = ()) -> None:
+        defs = _all_definitions(packages)
+        self.typestore = _jazzy_with(defs)
+        renamed = {name: text for name, text in defs.items() if '/msg/' in name}
+        self._derived = sorted(name for name in defs if '/msg/' not in name)
+        for name in self._derived:
+            package = name.split('/')[0]
+            renamed[as_msg_name(name)] = re.sub(rf'\b{package}/(action|srv)/', f'{package}/msg/',
+                                                 defs[name])
+        self._as_msg = _jazzy_with(renamed)
+
+    def __contains__(self, msgtype: str) -> bool:
+        return msgtype in self.typestore.types
+
+    def definition(self, msgtype: str) -> tuple[str, str]:
+        """(concatenated msg definition, RIHS01 hash) of a known type."""
+        if '/msg/' in msgtype:
+            text, _ = self.typestore.generate_msgdef(msgtype, ros_version=2)
+            return text, self.typestore.hash_rihs01(msgtype)
+        text, _ = self._as_msg.generate_msgdef(as_msg_name(msgtype), ros_version=2)
+        for name in self._derived:
+            package, _, short = name.split('/')
+            text = re.sub(rf'^MSG: {package}/{short}$', f'MSG: {name}', text, flags=re.MULTILINE)
+            text = re.sub(rf'^{package}/{short}(?=[\[\s])', short, text, flags=re.MULTILINE)
+        return text, self.typestore.hash_rihs01(msgtype)
 
 
 # ---------------------------------------------------------------------- QoS
@@ -155,12 +211,12 @@ class BagWriter:
     the MCAP and writes metadata.yaml; writing after close is an error.
     """
 
-    def __init__(self, path: Path | str, typestore: Typestore) -> None:
+    def __init__(self, path: Path | str, types: BagTypes) -> None:
         self.path = Path(path)
         if self.path.exists():
             raise ValueError(f'bag {self.path} exists already; rosbag2 bags are never overwritten')
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.typestore = typestore
+        self.types = types
         self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.open()
         self._connections: dict[str, object] = {}
@@ -170,13 +226,14 @@ class BagWriter:
 
     def add_topic(self, topic: str, msgtype: str, offers: Sequence[QosOffer] = ()) -> None:
         """Register a topic of a (typestore-known) type with its publishers' QoS offers."""
-        if msgtype not in self.typestore.types:
+        if msgtype not in self.types:
             raise ValueError(f'message type {msgtype} of topic {topic} is not in the typestore')
+        msgdef, rihs01 = self.types.definition(msgtype)
         with self._lock:
             if topic in self._connections:
                 return
             self._connections[topic] = self._writer.add_connection(
-                topic, msgtype, typestore=self.typestore,
+                topic, msgtype, msgdef=msgdef, rihs01=rihs01,
                 offered_qos_profiles=[o.to_rosbags() for o in offers])
             self.counts[topic] = 0
 
@@ -197,3 +254,31 @@ class BagWriter:
             if not self._closed:
                 self._writer.close()
                 self._closed = True
+
+
+# ---------------------------------------------------------------------- reading
+_DERIVED_NAME = re.compile(r'\b([A-Z][A-Za-z0-9]*(?:_[A-Za-z0-9]+)+)\b')
+
+
+def mcap_ros2_schema(schema_name: str, schema_text: str) -> tuple[str, str]:
+    """A stored definition renamed so mcap-ros2-support can parse it: (schema name, text).
+
+    Its vendored rosidl parser rejects type names with an underscore, so every action- or
+    service-derived type (`Rearrange_FeedbackMessage`, ...) fails to decode (foxglove/mcap#337).
+    Dropping the underscores from type names, in the schema name, the `MSG:` headers and the
+    field types alike, leaves the layout (and so the CDR decoding) unchanged; field and
+    constant names are kept.
+    """
+    def strip(match: re.Match) -> str:
+        return match.group(1).replace('_', '')
+
+    lines = []
+    for line in schema_text.splitlines():
+        if line.startswith('MSG: '):
+            line = 'MSG: ' + _DERIVED_NAME.sub(strip, line[5:])
+        elif line and not line.startswith(('#', '=')):
+            head, sep, rest = line.partition(' ')
+            line = _DERIVED_NAME.sub(strip, head) + sep + rest
+        lines.append(line)
+    return _DERIVED_NAME.sub(strip, schema_name), '\n'.join(lines)
+

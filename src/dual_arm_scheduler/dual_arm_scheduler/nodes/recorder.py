@@ -26,7 +26,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSPro
                        ReliabilityPolicy)
 from rclpy.signals import SignalHandlerOptions
 
-from dual_arm_scheduler.bag import BagWriter, QosOffer, adapted_subscription_qos, make_typestore
+from dual_arm_scheduler.bag import BagTypes, BagWriter, QosOffer, adapted_subscription_qos
 
 # docs/ros_api.md: the suite's topics and actions (relative names)
 SUITE_TOPICS = ('joint_states', 'workspace/state', 'workspace/markers',
@@ -44,9 +44,18 @@ def suite_topics() -> list[str]:
 
 
 def message_class(type_name: str):
-    """'pkg/msg/Type' (or 'pkg/action/Type_FeedbackMessage') -> the generated Python class."""
+    """'pkg/msg/Type', 'pkg/action/Name_FeedbackMessage', 'pkg/srv/Name_Event'... -> its class.
+
+    Types derived from an action or a service are not exported by `pkg.action` / `pkg.srv`;
+    they sit in the generated module of their interface (`Name.Impl.FeedbackMessage` is the same
+    class), so they are looked up there.
+    """
     package, kind, name = type_name.split('/')
-    return getattr(importlib.import_module(f'{package}.{kind}'), name)
+    module = importlib.import_module(f'{package}.{kind}')
+    if hasattr(module, name):
+        return getattr(module, name)
+    interface = getattr(module, name.split('_')[0])
+    return getattr(sys.modules[interface.__module__], name)
 
 
 def qos_offer(profile: QoSProfile) -> QosOffer:
@@ -84,8 +93,8 @@ class Recorder(Node):
         wanted = [t for t in (given.value or []) if t] or suite_topics()
         self.wanted = sorted({self.resolve_topic_name(t) for t in wanted})
         path = Path(self.get_parameter('output_dir').value or default_bag_path())
-        typestore = make_typestore([(get_package_share_directory(p), p) for p in INTERFACE_PACKAGES])
-        self.bag = BagWriter(path, typestore)
+        types = BagTypes([(get_package_share_directory(p), p) for p in INTERFACE_PACKAGES])
+        self.bag = BagWriter(path, types)
         self.last_message_s = time.monotonic()
         self._recorded = {}
         self.create_timer(float(self.get_parameter('discovery_period_s').value), self.discover)
@@ -111,11 +120,13 @@ class Recorder(Node):
             type_name = types[topic][0]
             if len(types[topic]) > 1:
                 self.get_logger().warning(f'{topic} has several types {types[topic]}; recording {type_name}')
-            if type_name not in self.bag.typestore.types:
-                self.get_logger().error(f'{topic}: type {type_name} has no definition; not recorded')
+            try:
+                if type_name not in self.bag.types:
+                    raise ValueError(f'type {type_name} has no definition')
+                self._subscribe(topic, type_name, [qos_offer(p.qos_profile) for p in publishers])
+            except (ValueError, AttributeError, ImportError) as error:
+                self.get_logger().error(f'{topic} is not recorded: {error}')
                 self._recorded[topic] = None
-                continue
-            self._subscribe(topic, type_name, [qos_offer(p.qos_profile) for p in publishers])
 
     def _subscribe(self, topic: str, type_name: str, offers: list[QosOffer]) -> None:
         asked = adapted_subscription_qos(offers)

@@ -1,0 +1,210 @@
+"""The recorder over real DDS: a short run's bag, read back by rosbags and by mcap, counts exact."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import wait_for
+
+pytestmark = pytest.mark.ros
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from interface_fixtures import execute_joint_action_double, make_workspace_state  # noqa: E402
+
+RECORDER = [sys.executable, '-m', 'dual_arm_scheduler.nodes.recorder', '--ros-args']
+FEEDBACK = '/executor/execute_joint_action/_action/feedback'
+STATUS = '/executor/execute_joint_action/_action/status'
+
+
+def _latched():
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def _recorded_by_recorder(node, topic: str) -> bool:
+    return any(info.node_name == 'recorder' for info in node.get_subscriptions_info_by_topic(topic))
+
+
+def _stop(child: subprocess.Popen) -> str:
+    """SIGINT, as Ctrl-C would; the recorder must exit 0 and print its summary."""
+    os.killpg(child.pid, signal.SIGINT)
+    child.wait(timeout=20)
+    log = Path(child.log_path).read_text()
+    assert child.returncode == 0, log[-2000:]
+    return log
+
+
+def _read_rosbags(path: Path) -> dict[str, list]:
+    from rosbags.highlevel import AnyReader
+    out: dict[str, list] = {}
+    with AnyReader([path]) as reader:      # the bag's own embedded definitions
+        for connection in reader.connections:
+            out.setdefault(connection.topic, [])
+        for connection, _, raw in reader.messages():
+            out[connection.topic].append(reader.deserialize(raw, connection.msgtype))
+    return out
+
+
+def _read_mcap(path: Path) -> dict[str, list]:
+    """Decoded by mcap + mcap-ros2-support from the bag's own schemas (renamed where that library's
+    parser rejects underscores in type names, see bag.mcap_ros2_schema)."""
+    from mcap.reader import make_reader
+    from mcap.records import Schema
+    from mcap_ros2.decoder import DecoderFactory
+
+    from dual_arm_scheduler.bag import mcap_ros2_schema
+    factory, decoders, out = DecoderFactory(), {}, {}
+    (mcap_file,) = path.glob('*.mcap')
+    with open(mcap_file, 'rb') as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            if schema.id not in decoders:
+                name, text = mcap_ros2_schema(schema.name, schema.data.decode())
+                renamed = Schema(id=schema.id, name=name, encoding=schema.encoding, data=text.encode())
+                decoders[schema.id] = factory.decoder_for(channel.message_encoding, renamed)
+            out.setdefault(channel.topic, []).append(decoders[schema.id](message.data))
+    return out
+
+
+def test_bag_of_a_short_run_has_every_message(ros_context, spin_node, ros_process, tmp_path):
+    from action_msgs.msg import GoalStatusArray
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse
+    from rclpy.callback_groups import ReentrantCallbackGroup
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from dual_arm_msgs.action import ExecuteJointAction
+    from dual_arm_msgs.msg import JointAction, Schedule, WorkspaceState
+
+    node = spin_node(Node('run_talker', context=ros_context))
+    pubs = {
+        '/joint_states': node.create_publisher(JointState, 'joint_states', 10),
+        '/workspace/state': node.create_publisher(WorkspaceState, 'workspace/state', _latched()),
+        '/workspace/markers': node.create_publisher(MarkerArray, 'workspace/markers', _latched()),
+        '/arm_controller/joint_trajectory': node.create_publisher(
+            JointTrajectory, 'arm_controller/joint_trajectory', 10),
+        '/arm_controller/status': node.create_publisher(DiagnosticStatus, 'arm_controller/status', 10),
+        '/scheduler/status': node.create_publisher(DiagnosticStatus, 'scheduler/status', 10),
+        '/scheduler/schedule': node.create_publisher(Schedule, 'scheduler/schedule', _latched()),
+    }
+    ActionServer(node, ExecuteJointAction, 'executor/execute_joint_action',
+                 execute_callback=execute_joint_action_double,
+                 goal_callback=lambda goal: GoalResponse.ACCEPT,
+                 cancel_callback=lambda goal_handle: CancelResponse.ACCEPT,
+                 callback_group=ReentrantCallbackGroup())
+    # latched before the recorder exists: it must still be captured (transient local)
+    pubs['/workspace/state'].publish(make_workspace_state(4))
+    pubs['/workspace/markers'].publish(MarkerArray(markers=[Marker(ns='boxes', id=3)]))
+
+    bag_path = tmp_path / 'bag'
+    child = ros_process(RECORDER + ['-p', f'output_dir:={bag_path}'], name='recorder')
+    wanted = list(pubs) + [FEEDBACK, STATUS]
+    assert wait_for(lambda: all(_recorded_by_recorder(node, t) for t in wanted), 40.0), \
+        f'recorder never subscribed to {[t for t in wanted if not _recorded_by_recorder(node, t)]}'
+    time.sleep(0.5)   # the latched samples travel to the new subscription
+
+    # our own witness of what the action server publishes on its status topic
+    status_seen = []
+    node.create_subscription(GoalStatusArray, STATUS, status_seen.append, 10)
+    client = ActionClient(node, ExecuteJointAction, 'executor/execute_joint_action')
+    assert client.wait_for_server(timeout_sec=10.0)
+    time.sleep(0.3)
+
+    names = [f'{arm}_joint{k}' for arm in ('left', 'right') for k in range(1, 7)]
+    for k in range(150):
+        pubs['/joint_states'].publish(JointState(name=names, position=np.full(12, float(k)),
+                                                 velocity=np.zeros(12)))
+        time.sleep(0.002)
+    pubs['/workspace/state'].publish(make_workspace_state(5))
+    pubs['/workspace/state'].publish(make_workspace_state(6))
+    for k in range(3):
+        point = JointTrajectoryPoint(positions=np.full(12, 0.1 * k), velocities=np.zeros(12))
+        pubs['/arm_controller/joint_trajectory'].publish(JointTrajectory(joint_names=names, points=[point]))
+    for k in range(4):
+        pubs['/arm_controller/status'].publish(DiagnosticStatus(name='arm_controller', message=f'm{k}'))
+    for state in ('running', 'done'):
+        pubs['/scheduler/status'].publish(DiagnosticStatus(name='scheduler', message=state))
+    pubs['/scheduler/schedule'].publish(Schedule(steps=[JointAction(left_task=1, right_task=-1)],
+                                                 method='greedy'))
+    feedback = []
+    goal_future = client.send_goal_async(
+        ExecuteJointAction.Goal(action=JointAction(left_task=2, right_task=-1)),
+        feedback_callback=feedback.append)
+    assert wait_for(goal_future.done, 10.0)
+    result_future = goal_future.result().get_result_async()
+    assert wait_for(result_future.done, 10.0) and result_future.result().result.success
+    assert wait_for(lambda: len(feedback) == 10, 5.0)
+    assert wait_for(lambda: len(status_seen) >= 2, 5.0)
+    time.sleep(0.3)                    # the witness has seen every status message
+    # the last burst goes out right before Ctrl-C: the recorder drains it before closing
+    for k in range(150, 200):
+        pubs['/joint_states'].publish(JointState(name=names, position=np.full(12, float(k)),
+                                                 velocity=np.zeros(12)))
+    log = _stop(child)
+    assert 'recorder: wrote' in log
+
+    expected = {'/joint_states': 200, '/workspace/state': 3, '/workspace/markers': 1,
+                '/arm_controller/joint_trajectory': 3, '/arm_controller/status': 4,
+                '/scheduler/schedule': 1, '/scheduler/status': 2, FEEDBACK: 10, STATUS: len(status_seen)}
+    for reader in (_read_rosbags, _read_mcap):
+        got = reader(bag_path)
+        counts = {topic: len(got.get(topic, [])) for topic in expected}
+        assert counts == expected, f'{reader.__name__}: {counts}'
+        assert [m.position[0] for m in got['/joint_states']] == [float(k) for k in range(200)]
+        assert [len(m.tasks) for m in got['/workspace/state']] == [4, 5, 6]
+        assert got['/workspace/state'][0].arms[1].holding == 103
+        assert [m.feedback.progress for m in got[FEEDBACK]] == pytest.approx([f.feedback.progress
+                                                                              for f in feedback])
+        assert got['/scheduler/schedule'][0].method == 'greedy'
+
+    info = yaml.safe_load((bag_path / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert info['version'] == 9 and info['storage_identifier'] == 'mcap'
+    topics = {t['topic_metadata']['name']: t['topic_metadata'] for t in info['topics_with_message_count']}
+    assert topics[FEEDBACK]['type'] == 'dual_arm_msgs/action/ExecuteJointAction_FeedbackMessage'
+    latched = topics['/workspace/state']['offered_qos_profiles'][0]
+    assert (latched['reliability'], latched['durability']) == ('reliable', 'transient_local')
+    assert topics['/joint_states']['offered_qos_profiles'][0]['durability'] == 'volatile'
+
+
+def test_topics_parameter_and_namespace(ros_context, spin_node, ros_process, tmp_path):
+    """Relative names resolve in the recorder's namespace; only the listed topics are recorded."""
+    from rclpy.node import Node
+    from std_msgs.msg import String
+
+    node = spin_node(Node('ns_talker', namespace='/cell1', context=ros_context))
+    wanted = node.create_publisher(String, 'chatter', 10)
+    other = node.create_publisher(String, '/chatter', 10)
+    bag_path = tmp_path / 'bag'
+    child = ros_process(RECORDER + ['-r', '__ns:=/cell1', '-p', 'topics:=[chatter]',
+                                    '-p', f'output_dir:={bag_path}'], name='recorder')
+    assert wait_for(lambda: wanted.get_subscription_count() > 0, 40.0)
+    for k in range(7):
+        wanted.publish(String(data=f'in {k}'))
+        other.publish(String(data=f'out {k}'))
+    time.sleep(0.3)
+    _stop(child)
+    got = _read_mcap(bag_path)
+    assert list(got) == ['/cell1/chatter'] and [m.data for m in got['/cell1/chatter']] == [
+        f'in {k}' for k in range(7)]
+    assert other.get_subscription_count() == 0
+
+
+def test_existing_output_dir_exits_with_one_line(tmp_path):
+    (tmp_path / 'bag').mkdir()
+    run = subprocess.run(RECORDER + ['-p', f'output_dir:={tmp_path / "bag"}'], capture_output=True,
+                         text=True, timeout=60)
+    assert run.returncode == 2, run.stderr
+    lines = [line for line in run.stderr.splitlines() if line.startswith('recorder:')]
+    assert len(lines) == 1 and 'exists already' in lines[0], run.stderr
