@@ -40,6 +40,7 @@ class ActionRecord:
     cpu_time_s: float            # process CPU time of the evaluation (the machine may be shared)
     both_moving: bool            # both arms took reachable tasks
     arm_arm_straight: bool       # a straight segment of the action collides arm-with-arm
+    goal_collides: bool          # ... because a goal configuration itself collides
 
 
 @dataclass
@@ -85,7 +86,8 @@ def straight_collides_arm_arm(cell: Cell, oracle: MotionOracle, qa: np.ndarray, 
     return False
 
 
-def bench_collision_queries(cell: Cell, oracle: MotionOracle, n: int, rng) -> dict[str, float]:
+def bench_collision_queries(cell: Cell, oracle: MotionOracle, n: int,
+                            rng) -> dict[str, tuple[float, float]]:
     """Queries/s at configurations along task-to-task segments (where the planner spends them)."""
     tasks = [t for t in range(oracle.n) if oracle.reachable(LEFT, t) and oracle.reachable(RIGHT, t)]
     tasks = tasks or [IDLE]
@@ -98,10 +100,10 @@ def bench_collision_queries(cell: Cell, oracle: MotionOracle, n: int, rng) -> di
     out = {}
     box = tuple(cell.config.box_size_m)
     for label, held in (("no boxes", (None, None)), ("two held boxes", (box, box))):
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         for q in qs:
             cell.check_collision(q, held)
-        out[label] = n / (time.perf_counter() - t0)
+        out[label] = (n / (time.perf_counter() - t0), n / (time.process_time() - cpu0))
     return out
 
 
@@ -117,9 +119,18 @@ def random_action(n: int, rng) -> tuple[int, int]:
             return i, j
 
 
+def random_state(cell: Cell, oracle: MotionOracle, rng, tries: int = 50) -> np.ndarray:
+    """Both arms at random locations, collision-free (a rearrangement only reaches such states)."""
+    for _ in range(tries):
+        q = np.concatenate([oracle.location_q(LEFT, random_location(oracle, LEFT, rng)),
+                            oracle.location_q(RIGHT, random_location(oracle, RIGHT, rng))])
+        if not cell.check_collision(q):
+            return q
+    return cell.home_q()
+
+
 def evaluate_action(cell: Cell, oracle: MotionOracle, rng) -> ActionRecord:
-    q = np.concatenate([oracle.location_q(LEFT, random_location(oracle, LEFT, rng)),
-                        oracle.location_q(RIGHT, random_location(oracle, RIGHT, rng))])
+    q = random_state(cell, oracle, rng)
     i, j = random_action(oracle.n, rng)
     cpu0 = time.process_time()
     plan = oracle.plan_joint_action(q, i, j)
@@ -127,15 +138,17 @@ def evaluate_action(cell: Cell, oracle: MotionOracle, rng) -> ActionRecord:
     motions = [m for m in (plan.transit, plan.transfer) if m is not None]
     both = (i != IDLE and j != IDLE and oracle.reachable(LEFT, i) and oracle.reachable(RIGHT, j)
             and oracle.safety_ok(i, j))
-    arm_arm = False
+    arm_arm = goal_collides = False
     if both:
         q_grasp = oracle._targets(q, (i, j), False)
         q_place = oracle._targets(q_grasp, (i, j), True)
         held = (oracle.scenario.tasks[i].size_m, oracle.scenario.tasks[j].size_m)
         arm_arm = (straight_collides_arm_arm(cell, oracle, q, q_grasp, (None, None))
                    or straight_collides_arm_arm(cell, oracle, q_grasp, q_place, held))
+        goal_collides = cell.check_collision(q_grasp) or cell.check_collision(q_place, held)
     return ActionRecord(plan.feasible, plan.reason, any(m.used_planner for m in motions),
-                        sum(m.planning_time_s for m in motions), cpu_s, both, arm_arm)
+                        sum(m.planning_time_s for m in motions), cpu_s, both, arm_arm,
+                        goal_collides)
 
 
 def run(args: BenchArgs) -> list[tuple[str, str]]:
@@ -144,7 +157,7 @@ def run(args: BenchArgs) -> list[tuple[str, str]]:
     config = OracleConfig(planning_time_s=args.planning_time_s, seed=args.seed + 1,
                           build_trajectories=False)
     records: list[ActionRecord] = []
-    collision_rates: dict[str, float] = {}
+    collision_rates: dict[str, tuple[float, float]] = {}
     scenario_index = 0
     while len(records) < args.n_actions:
         scenario = sample_scenario(cell, args.n_tasks, seed=args.seed * 100_000 + scenario_index)
@@ -169,7 +182,7 @@ def _rate(records: list[ActionRecord]) -> str:
     return f"{len(records) / wall:.1f} wall, {len(records) / cpu:.1f} per CPU-s ({len(records)} actions)"
 
 
-def table_rows(records: list[ActionRecord], collision_rates: dict[str, float],
+def table_rows(records: list[ActionRecord], collision_rates: dict[str, tuple[float, float]],
                args: BenchArgs) -> list[tuple[str, str]]:
     times = np.array([r.planning_time_s for r in records])
     cpu = np.array([r.cpu_time_s for r in records])
@@ -181,7 +194,8 @@ def table_rows(records: list[ActionRecord], collision_rates: dict[str, float],
     reasons: dict[str, int] = {}
     for r in records:
         reasons[r.reason or "feasible"] = reasons.get(r.reason or "feasible", 0) + 1
-    rows = [(f"collision queries/s ({k})", f"{v:,.0f}") for k, v in collision_rates.items()]
+    rows = [(f"collision queries/s ({k})", f"{wall:,.0f} wall, {cpu:,.0f} per CPU-s")
+            for k, (wall, cpu) in collision_rates.items()]
     rows += [
         ("joint-action evaluations/s, straight line", _rate(straight)),
         ("joint-action evaluations/s, OMPL", _rate(ompl)),
@@ -190,6 +204,8 @@ def table_rows(records: list[ActionRecord], collision_rates: dict[str, float],
         ("interference share (all actions)", f"{np.mean([r.arm_arm_straight for r in records]):.3f}"),
         ("interference share (both arms take reachable tasks)",
          f"{np.mean([r.arm_arm_straight for r in both]):.3f} of {len(both)}" if both else "n/a"),
+        ("  of which a goal configuration collides",
+         f"{np.mean([r.goal_collides for r in both]):.3f}" if both else "n/a"),
         ("OMPL used (share of actions)", f"{np.mean([r.used_planner for r in records]):.3f}"),
         ("planning time median (s)", f"{np.median(times):.4f}"),
         ("planning time p95 (s)", f"{np.percentile(times, 95):.4f}"),

@@ -181,6 +181,7 @@ print(json.dumps([r.feasible, r.duration_s, r.trajectory.positions[len(r.traject
 """
 
 
+@pytest.mark.slow
 def test_planner_deterministic_by_seed_across_processes():
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
     outputs = [subprocess.run([sys.executable, "-c", _DETERMINISM_SCRIPT], capture_output=True,
