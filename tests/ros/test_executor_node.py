@@ -34,7 +34,8 @@ def actions():
     scenario = sample_scenario(cell, N_TASKS, SEED)
     oracle = MotionOracle(cell, scenario)
     pairs = [(i, j) for i in range(N_TASKS) for j in range(N_TASKS) if i != j]
-    feasible = next(((i, j) for i, j in pairs if oracle.plan_joint_action(cell.home_q(), i, j).feasible), None)
+    home = cell.home_q()
+    feasible = next(((i, j) for i, j in pairs if oracle.plan_joint_action(home, i, j).feasible), None)
     unsafe = next(((i, j) for i, j in pairs if not oracle.safety_ok(i, j)), None)
     assert feasible and unsafe, f'scenario (n={N_TASKS}, seed={SEED}) lacks a feasible or an unsafe pair'
     plan = oracle.plan_joint_action(cell.home_q(), *feasible)
@@ -206,8 +207,9 @@ def test_cancel_during_transit_holds_the_arms_and_reports_canceled(ros_process, 
     feedback = []
     handle = client.send(left, right, feedback)
     assert handle.accepted
-    assert wait_for(lambda: any(f.feedback.phase == 'transit' and f.feedback.progress > 0.1 for f in feedback),
-                    30.0), 'the transit never got under way'
+    def under_way() -> bool:
+        return any(f.feedback.phase == 'transit' and f.feedback.progress > 0.1 for f in feedback)
+    assert wait_for(under_way, 30.0), 'the transit never got under way'
     assert not client.send(right, left).accepted, 'a second goal was accepted while one runs'
     assert np.max(np.abs(client.joint_states[-1][2])) > 0.05, 'the arms are not moving before the cancel'
     cancel_s = time.monotonic()

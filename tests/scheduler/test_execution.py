@@ -146,7 +146,8 @@ def test_phases_of_a_real_oracle_plan(cell_oracle):
     plan = oracle.plan_joint_action(cell.home_q(), left, right)
     phases = execution_phases(plan)
     assert [p.name for p in phases] == ['transit', 'transfer']
-    assert [p.gripper_phase for p in phases] == ['grasp', 'release'] and [p.close for p in phases] == [True, False]
+    assert [p.gripper_phase for p in phases] == ['grasp', 'release']
+    assert [p.close for p in phases] == [True, False]
     assert phases[0].gripper_arms == (True, True)
     limits = JointLimits.from_cell(cell)
     for phase in phases:
@@ -218,7 +219,7 @@ def test_monitor_succeeds_once_the_arms_rest_at_the_goal_despite_measurement_lag
     status, elapsed_s, monitor = _follow(_ramp(1.0), config, lag_s=0.05)
     assert status is MotionStatus.SUCCEEDED
     assert 0.5 <= elapsed_s <= 0.6          # 1 s of cell time at 2x, plus the lag
-    assert monitor.max_path_deviation_rad < 0.01   # the lag is forgiven (tolerance 0.1 rad)
+    assert monitor.max_path_deviation_rad < 1e-9   # on the path, late: the lag is forgiven
 
 
 def test_monitor_reports_path_deviation_and_time_out():

@@ -339,7 +339,7 @@ class ExecutionConfig:
     goal_tolerance_rad: float = 0.01
     goal_velocity_tolerance_rad_s: float = 0.05
     path_tolerance_rad: float = 0.1
-    path_lag_s: float = 0.2
+    path_lag_s: float = 0.1
     time_limit_scaling: float = 1.1
     time_limit_margin_s: float = 0.5
 
@@ -360,9 +360,6 @@ class ExecutionConfig:
     def time_limit_wall_s(self, duration_s: float) -> float:
         """Wall seconds a motion of `duration_s` cell seconds may take before TIMED_OUT."""
         return duration_s / self.time_scale * self.time_limit_scaling + self.time_limit_margin_s
-
-
-MAX_WINDOW_SAMPLES = 400      # cap on the commanded positions compared per measurement
 
 
 class MotionStatus(enum.Enum):
@@ -412,16 +409,23 @@ class TrajectoryMonitor:
         return 1.0 if duration <= 0 else min(1.0, max(0.0, self.elapsed_cell_s(now_wall_s) / duration))
 
     def path_deviation_rad(self, now_wall_s: float, q: np.ndarray) -> float:
-        """Smallest max-joint error between q and the commands of the last `path_lag_s` wall s."""
-        t_now = self.elapsed_cell_s(now_wall_s)
-        lag_cell = self.config.path_lag_s * self.config.time_scale
-        # sampled at a quarter of the trajectory's finest spacing: linear pieces are resolved
+        """Distance (largest joint error) from q to the commanded path of the last `path_lag_s`.
+
+        The commanded path over that window is a polyline through the trajectory's samples; q is
+        compared with every vertex and with its projection onto every segment, so a measurement
+        that lies on the path, however late, has deviation 0.
+        """
+        t1 = self.elapsed_cell_s(now_wall_s)
+        t0 = t1 - self.config.path_lag_s * self.config.time_scale
         times = self.trajectory.times_s
-        spacing = float(np.min(np.diff(times))) / 4 if len(times) > 1 else lag_cell
-        count = int(min(MAX_WINDOW_SAMPLES, max(2, math.ceil(lag_cell / max(spacing, 1e-9)) + 1)))
-        window = np.linspace(t_now - lag_cell, t_now, count)
-        expected = interpolate_positions(self.trajectory, window)
-        return float(np.min(np.max(np.abs(expected - q[None, :]), axis=1)))
+        knots = np.concatenate([[t0], times[(times > t0) & (times < t1)], [t1]])
+        vertices = interpolate_positions(self.trajectory, knots)             # [K, n_dof]
+        start, step = vertices[:-1], np.diff(vertices, axis=0)
+        length2 = np.sum(step * step, axis=1)
+        s = np.sum((q[None, :] - start) * step, axis=1) / np.where(length2 > 0, length2, 1.0)
+        projections = start + np.clip(s, 0.0, 1.0)[:, None] * step
+        candidates = np.vstack([vertices, projections])
+        return float(np.min(np.max(np.abs(candidates - q[None, :]), axis=1)))
 
     def update(self, now_wall_s: float, q: np.ndarray, v: np.ndarray) -> MotionStatus:
         """Status of the motion given the latest measured positions q and velocities v [n_dof]."""

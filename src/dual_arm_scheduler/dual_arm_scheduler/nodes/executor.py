@@ -20,6 +20,7 @@ import math
 import sys
 import threading
 import time
+import traceback
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,7 +104,7 @@ class ExecutorNode(Node):
         self._measured: Measured | None = None
         self._workspace: WorkspaceSnapshot | None = None
         self._workspace_count = 0
-        self._controller_errors: list[tuple[float, str]] = []
+        self._controller_error: tuple[float, str] = (-math.inf, '')   # latest ERROR: (wall s, why)
         self._oracle: MotionOracle | None = None
         self._busy = False
         self._make_interfaces()
@@ -118,12 +119,15 @@ class ExecutorNode(Node):
             ('cell_config', '', "cell YAML; '' = dual_arm_sim's config/cell.yaml (read at start-up)"),
             ('time_scale', defaults.time_scale, 'cell seconds per wall second (> 0); must equal the '
                                                 "simulator's"),
-            ('goal_tolerance_rad', defaults.goal_tolerance_rad, 'goal and start tolerance per joint [rad] (> 0)'),
+            ('goal_tolerance_rad', defaults.goal_tolerance_rad,
+             'goal and start tolerance per joint [rad] (> 0)'),
             ('path_tolerance_rad', defaults.path_tolerance_rad, 'largest deviation from the trajectory while '
                                                                 'moving [rad]; <= 0 = unchecked'),
             ('time_limit_scaling', defaults.time_limit_scaling, 'time limit = duration / time_scale x this '
                                                                 '+ margin (> 0)'),
             ('time_limit_margin_s', defaults.time_limit_margin_s, 'time limit margin [wall s] (>= 0)'),
+            ('path_lag_s', defaults.path_lag_s, 'measurement lag forgiven by the path tolerance [wall s] '
+                                                '(>= 0)'),
             ('planning_time_s', OracleConfig().planning_time_s, 'OMPL time budget per motion [s] (> 0)'),
         )
         for name, default, description in table:
@@ -134,7 +138,7 @@ class ExecutorNode(Node):
                         'PLANNING_FAILED (fault injection for step-back tests)'))
 
     def _parameter_values(self) -> dict:
-        names = ('cell_config', 'time_scale', 'goal_tolerance_rad', 'path_tolerance_rad',
+        names = ('cell_config', 'time_scale', 'goal_tolerance_rad', 'path_tolerance_rad', 'path_lag_s',
                  'time_limit_scaling', 'time_limit_margin_s', 'planning_time_s', 'fail_actions')
         values = {}
         for name in names:
@@ -150,6 +154,7 @@ class ExecutorNode(Node):
         config = ExecutionConfig(
             time_scale=float(values['time_scale']), goal_tolerance_rad=float(values['goal_tolerance_rad']),
             path_tolerance_rad=float(values['path_tolerance_rad']),
+            path_lag_s=float(values['path_lag_s']),
             time_limit_scaling=float(values['time_limit_scaling']),
             time_limit_margin_s=float(values['time_limit_margin_s']))
         planning_time_s = float(values['planning_time_s'])
@@ -213,8 +218,7 @@ class ExecutorNode(Node):
 
     def _on_controller_status(self, msg: DiagnosticStatus) -> None:
         if msg.level == DiagnosticStatus.ERROR:
-            with self._lock:
-                self._controller_errors.append((time.monotonic(), msg.message))
+            self._controller_error = (time.monotonic(), msg.message)
 
     def _on_goal(self, goal_request) -> GoalResponse:
         with self._lock:
@@ -247,6 +251,14 @@ class ExecutorNode(Node):
             self.get_logger().warning(f'joint action ({action.left_task}, {action.right_task}) '
                                       f'failed: {failure.message}')
             return self._result(failure.code, failure.message, run, config)
+        except Exception as error:   # a defect, not a verdict: stop, say so, let the scheduler step back
+            self.get_logger().error(f'executor error during {run.phase}: {error!r}\n'
+                                    f'{traceback.format_exc()}')
+            if run.phase in ('transit', 'transfer') and self._measured is not None:
+                self._hold(run, config, 'executor error')
+            goal_handle.abort()
+            return self._result(Result.PLANNING_FAILED, f'executor error during {run.phase}: {error!r}',
+                                run, config)
         finally:
             with self._lock:
                 self._busy = False
@@ -300,15 +312,23 @@ class ExecutorNode(Node):
         return phases
 
     def _wait_for_state(self) -> tuple[WorkspaceSnapshot, Measured]:
+        """The latest workspace state and a fresh measurement of arms at rest (bounded wait)."""
         deadline = time.monotonic() + STATE_WAIT_S
-        while time.monotonic() < deadline and (self._workspace is None or not self._fresh_measurement()):
+        while time.monotonic() < deadline and not (self._workspace is not None and self._fresh_measurement()
+                                                   and self._at_rest()):
             time.sleep(LOOP_PERIOD_S)
         if self._workspace is None:
             raise GoalFailed(Result.INVALID_GOAL, f'no workspace/state received within {STATE_WAIT_S} s')
         if not self._fresh_measurement():
             raise GoalFailed(Result.INVALID_JOINTS, f'no joint_states for {list(self._limits.names)} '
                                                     f'within the last {STALE_JOINT_STATES_S} s')
+        if not self._at_rest():
+            raise GoalFailed(Result.INVALID_JOINTS, f'the arms are still moving after {STATE_WAIT_S} s '
+                                                    f'(max {np.max(np.abs(self._measured.v)):.3f} rad/s)')
         return self._workspace, self._measured
+
+    def _at_rest(self) -> bool:
+        return float(np.max(np.abs(self._measured.v))) <= self._config.goal_velocity_tolerance_rad_s
 
     def _fresh_measurement(self) -> bool:
         m = self._measured
@@ -354,17 +374,17 @@ class ExecutorNode(Node):
             if status is not MotionStatus.RUNNING:
                 self._fail_motion(status, monitor, phase, run, config, now - sent_s)
             if now >= next_feedback_s:
-                self._feedback(goal_handle, phase.name, phase_progress(phases, k, monitor.progress(now), False))
+                progress = phase_progress(phases, k, monitor.progress(now), False)
+                self._feedback(goal_handle, phase.name, progress)
                 next_feedback_s = now + FEEDBACK_PERIOD_S
             time.sleep(LOOP_PERIOD_S)
 
     def _check_controller(self, sent_s: float, phase: Phase, run: '_Run', config: ExecutionConfig) -> None:
-        with self._lock:
-            errors = [m for t, m in self._controller_errors if t >= sent_s]
-        if errors:
+        received_s, reason = self._controller_error
+        if received_s >= sent_s:
             self._hold(run, config, 'controller rejected the trajectory')
             raise GoalFailed(Result.INVALID_GOAL, f'the controller rejected the {phase.name} trajectory: '
-                                                  f'{errors[0]}')
+                                                  f'{reason}')
 
     def _fail_motion(self, status: MotionStatus, monitor: TrajectoryMonitor, phase: Phase, run: '_Run',
                      config: ExecutionConfig, elapsed_wall_s: float) -> None:
