@@ -1,0 +1,25 @@
+"""bench/bench_sim.py runs end to end on a tiny budget and prints its table."""
+
+import importlib.util
+import os
+import sys
+
+import pytest
+
+BENCH = os.path.join(os.path.dirname(__file__), "..", "..", "bench", "bench_sim.py")
+
+
+@pytest.mark.slow
+def test_bench_prints_table(capsys):
+    spec = importlib.util.spec_from_file_location("bench_sim", BENCH)
+    bench = importlib.util.module_from_spec(spec)
+    sys.modules["bench_sim"] = bench          # dataclasses look their module up there
+    spec.loader.exec_module(bench)
+    bench.main(["--n-actions", "6", "--n-tasks", "4", "--actions-per-scenario", "3",
+                "--collision-queries", "50", "--planning-time-s", "0.5"])
+    out = capsys.readouterr().out
+    for metric in ("collision queries/s (no boxes)", "joint-action evaluations/s, straight line",
+                   "joint-action evaluations/s, OMPL", "feasibility share", "interference share",
+                   "planning time median (s)", "planning time p95 (s)"):
+        assert metric in out
+    assert "6 (scenarios of n = 4)" in out
