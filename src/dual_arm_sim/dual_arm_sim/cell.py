@@ -8,6 +8,8 @@ are not part of the collision world: the oracle plans above them at `approach_he
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -89,9 +91,24 @@ class CellConfig:
     ik_orientation_tol_rad: float = math.radians(1.0)
 
     def config_hash(self) -> str:
-        """Short stable hash of the configuration, so scenarios remember which cell they fit."""
-        text = json.dumps(asdict(self), sort_keys=True, default=list)
+        """Short stable hash of the configuration, so scenarios remember which cell they fit.
+
+        URDFs enter by content, not by path, so the hash is the same wherever the files live.
+        """
+        data = asdict(self)
+        for arm in data["arms"]:
+            arm["urdf"] = _file_digest(arm["urdf"])
+        text = json.dumps(data, sort_keys=True, default=list)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=64)
+def _file_digest(urdf: str) -> str:
+    path = _urdf_path(urdf)
+    if not os.path.isfile(path):
+        return urdf
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
 
 
 def _tuple_or_none(values) -> tuple[float, ...] | None:
@@ -128,6 +145,11 @@ def cell_config_from_dict(d: dict) -> CellConfig:
         raise ValueError(f"cell config: expected 2 arms (left, right), got {len(arms)}")
     t = d["table"]
     r = d["box_region"]
+    for name, given, allowed in (("table", t, TableConfig.__dataclass_fields__),
+                                 ("box_region", r, BoxRegion.__dataclass_fields__)):
+        unknown = set(given) - set(allowed)
+        if unknown:
+            raise ValueError(f"cell config: {name} has unknown fields {sorted(unknown)}")
     extra = {k: d[k] for k in ("approach_height_m", "safety_distance_m", "collision_margin_m",
                                "ik_position_tol_m", "ik_orientation_tol_rad") if k in d}
     return CellConfig(
@@ -147,15 +169,14 @@ def load_cell_config(path: str | None = None) -> CellConfig:
         data = yaml.safe_load(f)
     config = cell_config_from_dict(data)
     base_dir = os.path.dirname(os.path.abspath(path))
-    arms = tuple(_resolve_urdf(a, base_dir) for a in config.arms)
-    return CellConfig(**{**config.__dict__, "arms": arms})
+    return dataclasses.replace(config, arms=tuple(_resolve_urdf(a, base_dir) for a in config.arms))
 
 
 def _resolve_urdf(arm: ArmConfig, base_dir: str) -> ArmConfig:
     """Keep `pybullet_data://` and absolute URDF paths; make relative ones relative to the YAML."""
     if arm.urdf.startswith(PYBULLET_DATA_SCHEME) or os.path.isabs(arm.urdf):
         return arm
-    return ArmConfig(**{**arm.__dict__, "urdf": os.path.join(base_dir, arm.urdf)})
+    return dataclasses.replace(arm, urdf=os.path.join(base_dir, arm.urdf))
 
 
 def _urdf_path(urdf: str) -> str:
