@@ -60,8 +60,10 @@ class DecoderLayer(nn.Module):
 
 
 def _masked_clipped_logits(raw: torch.Tensor, allowed: torch.Tensor, clip: float) -> torch.Tensor:
-    """tanh clipping (as attention-learn-to-route) keeps early exploration; blocked choices -> -inf."""
-    logits = clip * torch.tanh(raw) if clip > 0 else raw
+    """Soft clipping to [-clip, clip] (tanh, as attention-learn-to-route) bounds how peaked a policy
+    can get; raw / clip inside keeps the slope 1 near zero, so the initial policy is near uniform and
+    one optimizer step moves it no more than an unclipped head would. Blocked choices -> -inf."""
+    logits = clip * torch.tanh(raw / clip) if clip > 0 else raw
     return logits.masked_fill(~allowed, float("-inf"))
 
 

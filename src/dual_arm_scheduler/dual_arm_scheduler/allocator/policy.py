@@ -5,8 +5,8 @@ distributions filtered by the global mask and renormalized (the paper's joint pr
 ``log p(i, j) = log p_L(i) + log p_R(j) - log Z`` over the feasible cells. Each arm's own softmax only
 admits choices that have at least one feasible partner, so every feasible cell has a finite score.
 
-The policy also carries a value head (for PPO) on the pooled encodings: the encoders are shared by actor
-and critic, which halves the compute per step on a CPU.
+The policy also carries a value head (for PPO) on the pooled encodings: one encoder pass serves actor
+and critic, which halves the compute per step on a CPU; the critic's gradient stops at the encodings.
 """
 
 from __future__ import annotations
@@ -179,7 +179,10 @@ class AllocatorPolicy(nn.Module):
         arm = torch.arange(2, device=obs.mask.device).repeat_interleave(b)         # [2B]
         logits = self.action_generator(x, coop, allowed, arm)                     # [2B, N]
         joint_logp = joint_log_probs(logits[:b], logits[b:], obs.mask)
-        return PolicyOutput(joint_logp=joint_logp, value=self._value(node_h, coop_h, obs))
+        # the critic reads the encodings but does not train them: its large early regression errors
+        # would otherwise swamp the policy gradient in the shared encoders
+        value = self._value(node_h.detach(), coop_h.detach(), obs)
+        return PolicyOutput(joint_logp=joint_logp, value=value)
 
     def _value(self, node_h: torch.Tensor, coop_h: torch.Tensor, obs: PolicyInput) -> torch.Tensor:
         b, n = obs.done.shape
