@@ -140,8 +140,7 @@ def evaluate_action(cell: Cell, oracle: MotionOracle, rng) -> ActionRecord:
             and oracle.safety_ok(i, j))
     arm_arm = goal_collides = False
     if both:
-        q_grasp = oracle._targets(q, (i, j), False)
-        q_place = oracle._targets(q_grasp, (i, j), True)
+        q_grasp, q_place = oracle.joint_action_targets(q, i, j)
         held = (oracle.scenario.tasks[i].size_m, oracle.scenario.tasks[j].size_m)
         arm_arm = (straight_collides_arm_arm(cell, oracle, q, q_grasp, (None, None))
                    or straight_collides_arm_arm(cell, oracle, q_grasp, q_place, held))

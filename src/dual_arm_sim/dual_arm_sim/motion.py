@@ -491,6 +491,19 @@ class MotionOracle:
                 goal[arm * n:(arm + 1) * n] = self._task_q(arm, task, holding)[0]
         return goal
 
+    def joint_action_targets(self, q: np.ndarray, left_task: int,
+                             right_task: int) -> tuple[np.ndarray, np.ndarray]:
+        """(pre-grasp [12], pre-place [12]) goals of a joint action whose tasks are reachable.
+
+        An idle arm keeps its configuration in q.
+        """
+        tasks = (int(left_task), int(right_task))
+        for arm, task in zip((LEFT, RIGHT), tasks):
+            if task != IDLE and not self.reachable(arm, task):
+                raise ValueError(f"arm {arm} cannot reach task {task}")
+        q_grasp = self._targets(np.asarray(q, dtype=float), tasks, False)
+        return q_grasp, self._targets(q_grasp, tasks, True)
+
     def plan_joint_action(self, q: np.ndarray, left_task: int, right_task: int) -> JointActionPlan:
         """Transit to both pre-grasps, then transfer to both pre-places holding the boxes.
 
@@ -507,13 +520,12 @@ class MotionOracle:
         if early:
             failed = MotionResult(False, early, math.nan, None, False, 0.0)
             return JointActionPlan(tasks[0], tasks[1], failed, None, False, early, math.nan, q.copy())
-        transit = self.plan_motion(q, self._targets(q, tasks, False))
+        q_grasp, q_place = self.joint_action_targets(q, *tasks)
+        transit = self.plan_motion(q, q_grasp)
         if not transit.feasible:
             return JointActionPlan(tasks[0], tasks[1], transit, None, False, transit.reason,
                                    math.nan, q.copy())
-        q_grasp = self._targets(q, tasks, False)
         held = tuple(None if t == IDLE else self.scenario.tasks[t].size_m for t in tasks)
-        q_place = self._targets(q_grasp, tasks, True)
         transfer = self.plan_motion(q_grasp, q_place, held)
         if not transfer.feasible:
             return JointActionPlan(tasks[0], tasks[1], transit, transfer, False, transfer.reason,
