@@ -269,6 +269,30 @@ def test_arms_slower_than_commanded_abort_and_hold(ros_process, client, actions,
     assert len(client.trajectories) == 2 and len(client.trajectories[1].points) == 1   # transit, hold
 
 
+def test_a_grasp_the_gripper_refuses_reports_gripper_failed(ros_process, client, actions, tmp_path):
+    """An executor whose cell config approaches 0.12 m above the boxes (the simulator grasps up to
+    0.07 m): the transit ends out of reach, the close is refused, nothing stays grasped."""
+    from action_msgs.msg import GoalStatus
+    from dual_arm_msgs.action import ExecuteJointAction
+    from dual_arm_msgs.msg import ObjectTask
+    from dual_arm_sim.cell import DEFAULT_CONFIG_PATH
+
+    text = open(DEFAULT_CONFIG_PATH, encoding='utf-8').read()
+    assert 'approach_height_m: 0.05' in text
+    config = tmp_path / 'cell_high_approach.yaml'
+    config.write_text(text.replace('approach_height_m: 0.05', 'approach_height_m: 0.12'), encoding='utf-8')
+    _start(ros_process, FAST, executor_params=(f'cell_config:={config}',))
+    client.wait_ready()
+    left, right = actions['feasible']
+    status, result = client.execute(left, right)
+    assert status == GoalStatus.STATUS_ABORTED
+    assert result.error_code == ExecuteJointAction.Result.GRIPPER_FAILED, result.message
+    assert result.message.startswith('grasp refused (left:') and 'right:' in result.message, result.message
+    assert result.duration > 0.0                      # the transit was executed and measured
+    assert all(client.task(t).status == ObjectTask.PENDING for t in (left, right))
+    assert [a.holding for a in client.states[-1].arms] == [-1, -1]
+
+
 def test_parameters_are_validated_at_run_time(ros_process, client):
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
