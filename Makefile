@@ -5,6 +5,8 @@ ENV := source scripts/env.sh &&
 PYTEST_ARGS ?=
 
 .PHONY: setup test test-unit test-ros demo bench clean
+DEMO_ARGS ?=
+BENCH_ARGS ?=
 
 setup:
 	@bash scripts/setup_env.sh
@@ -17,6 +19,15 @@ test-unit: setup
 
 test-ros: setup
 	@$(ENV) python -m pytest -m ros $(PYTEST_ARGS)
+
+demo: setup
+	@$(ENV) python -m dual_arm_scheduler.nodes.demo $(DEMO_ARGS)
+
+# Benchmarks print tables of figures (ratios against baselines measured in the same run); each
+# script says what it measured and how to run the full version.
+bench: setup
+	@$(ENV) set -e; for script in $(sort $(wildcard bench/bench_*.py)); do \
+		echo "=== $$script"; python $$script --quick $(BENCH_ARGS); done
 
 clean:
 	rm -rf build install log .stamps

@@ -53,6 +53,8 @@ class CellRenderer:
         self._arm_bodies = [self._load_arm(arm) for arm in self.config.arms]
         self._joint_indices = [self._indices(body, arm.joints)
                                for body, arm in zip(self._arm_bodies, self.config.arms)]
+        self._ee_indices = [self._link_index(body, arm.ee_link)
+                            for body, arm in zip(self._arm_bodies, self.config.arms)]
         self._add_table()
         self._boxes: list[int] = []
         self._targets: list[int] = []
@@ -66,6 +68,27 @@ class CellRenderer:
         by_name = {pybullet.getJointInfo(body, i, physicsClientId=self._client)[1].decode(): i
                    for i in range(pybullet.getNumJoints(body, physicsClientId=self._client))}
         return [by_name[name] for name in joint_names]
+
+    def _link_index(self, body: int, link_name: str) -> int:
+        for i in range(pybullet.getNumJoints(body, physicsClientId=self._client)):
+            if pybullet.getJointInfo(body, i, physicsClientId=self._client)[12].decode() == link_name:
+                return i
+        raise ValueError(f'link {link_name!r} not in the URDF')
+
+    def set_joints(self, q: np.ndarray) -> None:
+        """Pose both arms at q [12] (left then right)."""
+        n = len(self._joint_indices[0])
+        for arm, body in enumerate(self._arm_bodies):
+            for k, joint in enumerate(self._joint_indices[arm]):
+                pybullet.resetJointState(body, joint, float(q[arm * n + k]), physicsClientId=self._client)
+
+    def fingertip_xyz(self, arm: int) -> np.ndarray:
+        """The fingertip position of `arm` at the joints last set (where a held box hangs)."""
+        state = pybullet.getLinkState(self._arm_bodies[arm], self._ee_indices[arm],
+                                      computeForwardKinematics=True, physicsClientId=self._client)
+        offset = self.config.arms[arm].tcp_offset_xyz
+        position, _ = pybullet.multiplyTransforms(state[4], state[5], offset, (0, 0, 0, 1))
+        return np.asarray(position)
 
     def _add_table(self) -> None:
         table = self.config.table
@@ -95,10 +118,7 @@ class CellRenderer:
 
     def render(self, q: np.ndarray, boxes: Sequence[BoxView]) -> np.ndarray:
         """RGB image [height, width, 3] uint8 of the arms at q [12] (left then right) and the boxes."""
-        n = len(self._joint_indices[0])
-        for arm, body in enumerate(self._arm_bodies):
-            for k, joint in enumerate(self._joint_indices[arm]):
-                pybullet.resetJointState(body, joint, float(q[arm * n + k]), physicsClientId=self._client)
+        self.set_joints(q)
         while len(self._boxes) < len(boxes):
             self._boxes.append(self._box_body(boxes[len(self._boxes)].size_m, _PENDING_RGBA))
         for body, view in zip(self._boxes, boxes):

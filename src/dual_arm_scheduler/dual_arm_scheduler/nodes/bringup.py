@@ -77,9 +77,11 @@ class Bringup(Node):
         return tuple(argv)
 
     def start_all(self) -> int:
+        """Start every child at once (they do not depend on each other to start), then wait for each."""
         for member in self.members:
             self.supervisor.start(ChildSpec(member.name, self.child_argv(member)))
             self.get_logger().info(f'started {member.name}')
+        for member in self.members:
             status = self.wait_ready(member)
             if status != EXIT_OK:
                 return status

@@ -1,0 +1,117 @@
+"""Round-trip latency of cost_predictor/predict_costs over DDS, against the same call in-process.
+
+    python bench/bench_ros_services.py [--quick] [--n 40] [--calls 300] [--model PATH]
+
+Starts the cost_predictor node as a child process (its own ROS_DOMAIN_ID, localhost discovery),
+sends the same n-task WorkspaceState `--calls` times, and prints p50 / p99 of the round trip next to
+the in-process matrix computation, so the DDS + message-conversion overhead shows as a ratio on
+the same machine in the same run. Target (issue 4): p99 <= 20 ms at n = 40 on a 2-core machine.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path[:0] = [str(HERE.parent / 'tests' / 'ros')]
+
+
+def percentile_ms(samples_s: list[float], q: float) -> float:
+    return 1e3 * float(np.percentile(samples_s, q))
+
+
+def in_process_latency(state, model_path: str, calls: int) -> list[float]:
+    from dual_arm_scheduler.nodes.conversions import snapshot_from_workspace_state
+    from dual_arm_scheduler.predictor.inference import CostPredictor, PredictedCostModel
+    from dual_arm_sim.cell import Cell
+    from dual_arm_sim.motion import MotionOracle
+
+    cell = Cell()
+    snapshot = snapshot_from_workspace_state(state)
+    scenario = snapshot.scenario(cell.config.config_hash())
+    model = PredictedCostModel.from_oracle(CostPredictor.load(model_path, threads=1),
+                                           MotionOracle(cell, scenario), scenario)
+    q = snapshot.configuration(cell.all_joint_names)
+    done = np.zeros(snapshot.n, bool)
+    samples = []
+    for _ in range(calls):
+        t0 = time.perf_counter()
+        model.matrices(q, done)
+        samples.append(time.perf_counter() - t0)
+    cell.close()
+    return samples
+
+
+def dds_latency(state, model_path: str, calls: int) -> list[float]:
+    import rclpy
+    from rclpy.node import Node
+
+    from dual_arm_msgs.srv import PredictCosts
+
+    child = subprocess.Popen(
+        [sys.executable, '-m', 'dual_arm_scheduler.nodes.cost_predictor', '--ros-args',
+         '-p', f'model_path:={model_path}', '-p', 'max_tasks:=60'],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    rclpy.init()
+    node = Node('bench_predict_costs')
+    client = node.create_client(PredictCosts, 'cost_predictor/predict_costs')
+    try:
+        if not client.wait_for_service(timeout_sec=60.0):
+            raise RuntimeError('cost_predictor did not come up within 60 s')
+        request = PredictCosts.Request(state=state)
+        samples = []
+        for k in range(calls + 5):
+            t0 = time.perf_counter()
+            future = client.call_async(request)
+            rclpy.spin_until_future_complete(node, future, timeout_sec=10.0)
+            if not future.done() or not future.result().success:
+                raise RuntimeError(f'call {k} failed: {future.result().message if future.done() else "timeout"}')
+            if k >= 5:  # the first calls pay for IK and warm-up
+                samples.append(time.perf_counter() - t0)
+        return samples
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        os.killpg(child.pid, signal.SIGINT)
+        child.wait(timeout=20)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--quick', action='store_true', help='100 calls instead of --calls')
+    parser.add_argument('--n', type=int, default=40, help='tasks in the workspace state')
+    parser.add_argument('--calls', type=int, default=300)
+    parser.add_argument('--model', default='', help="checkpoint ('' = the shipped one)")
+    args = parser.parse_args()
+    from domain_coordinator import domain_id
+
+    from dual_arm_scheduler.paths import shipped_model
+    from suite_helpers import scenario_state
+
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    calls = 100 if args.quick else args.calls
+    model_path = args.model or str(shipped_model('cost_predictor.pt'))
+    state, _ = scenario_state(args.n, seed=11)
+    with domain_id() as domain:
+        os.environ['ROS_DOMAIN_ID'] = str(domain)
+        local = in_process_latency(state, model_path, calls)
+        remote = dds_latency(state, model_path, calls)
+    print(f'cost matrix latency, n = {args.n} ({calls} calls, 1 torch thread)')
+    print(f"{'':28s}{'p50 [ms]':>10s}{'p99 [ms]':>10s}")
+    print(f"{'in-process matrices()':28s}{percentile_ms(local, 50):10.2f}{percentile_ms(local, 99):10.2f}")
+    print(f"{'service round trip (DDS)':28s}{percentile_ms(remote, 50):10.2f}{percentile_ms(remote, 99):10.2f}")
+    print(f"{'ratio DDS / in-process':28s}{np.median(remote) / np.median(local):10.2f}"
+          f"{np.percentile(remote, 99) / np.percentile(local, 99):10.2f}")
+    print(f"target p99 <= 20 ms: {'met' if percentile_ms(remote, 99) <= 20.0 else 'NOT met'}")
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,38 @@
+# Parameters of the whole suite, one file for every node (bringup passes it to each child).
+# `/**` matches every node in any namespace; per-node sections override it. Units: SI.
+/**:
+  ros__parameters:
+    cell_config: ''            # '' = dual_arm_sim's config/cell.yaml; every node must use the same cell
+    time_scale: 1.0            # cell seconds per wall second; simulator and executor must agree
+
+/**/simulator:
+  ros__parameters:
+    scenario_file: ''          # '' = sample n_tasks boxes with seed
+    n_tasks: 10
+    seed: 0
+    publish_rate_hz: 100.0
+    place_tolerance_m: 0.01
+
+/**/cost_predictor:
+  ros__parameters:
+    model_path: ''             # '' = the shipped models/cost_predictor.pt
+    max_tasks: 40
+    torch_threads: 1
+    feasibility_threshold: 0.5
+
+/**/executor:
+  ros__parameters:
+    goal_tolerance_rad: 0.01
+    time_limit_scaling: 1.5
+    time_limit_margin_s: 2.0
+    # fail_actions: ["3,-1"]  # fault injection: these joint actions (task ids) fail once
+
+/**/scheduler:
+  ros__parameters:
+    method: greedy             # rl, greedy, matching, exact, mtsp, each optionally +ls
+    allocator_model: ''        # '' = the shipped models/allocator.pt
+    server_wait_s: 5.0
+    predictor_timeout_s: 10.0
+    executor_timeout_s: 120.0
+    max_step_backs: 20
+    planning_time_limit_s: 60.0
