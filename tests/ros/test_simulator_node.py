@@ -145,7 +145,30 @@ def test_follows_a_trajectory_until_joint_states_reach_its_end(simulator):
     assert 0.5 < elapsed_s < 2.0, f'2 s at time_scale 2 took {elapsed_s:.2f} s of real time'
     # the arm came to rest: the latched state carries the new configuration and fingertip pose
     assert wait_for(lambda: np.allclose(client.states[-1].arms[0].positions, q1[:6], atol=1e-6), 5.0)
+
+    # a trajectory into the other arm is followed as commanded (a driver does not plan), with a warning
+    from pathlib import Path
+    q_hit = _arm_arm_collision()
+    assert client.send(_trajectory_msg(msg.name, [0.0, 1.0], [q1, q_hit], [np.zeros(12)] * 2)).message == 'accepted'
+    assert _wait_at(client, q_hit, 10.0)
+    assert wait_for(lambda: 'the followed trajectory collides' in Path(child.log_path).read_text(), 5.0)
     assert child.poll() is None
+
+
+def _arm_arm_collision() -> np.ndarray:
+    """A configuration where the two arms touch, found in the cell itself (deterministic search)."""
+    from dual_arm_sim.cell import Cell
+    cell = Cell()
+    rng = np.random.default_rng(0)
+    home = cell.home_q()
+    for _ in range(5000):
+        q = home.copy()
+        q[[1, 2, 7, 8]] += rng.uniform(-1.0, 1.0, 4)
+        q = np.clip(q, cell.lower_limits, cell.upper_limits)
+        if any(a[:4] != b[:4] and 'box' not in a + b and 'table' not in a + b
+               for a, b in cell.colliding_pairs(q)):
+            return q
+    pytest.fail('no arm-arm collision found near home')
 
 
 def _carry_plan():
@@ -302,6 +325,36 @@ def test_load_scenario_and_reset_services(simulator):
     assert answer.success
     assert _wait_at(client, q_home, 5.0, tol=1e-9), 'reset did not bring the arms home'
     assert all(t.status == ObjectTask.PENDING for t in client.states[-1].tasks)
+    assert child.poll() is None
+
+
+def test_parameters_are_validated_at_run_time(simulator):
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    child, client = simulator()
+    params = AsyncParameterClient(client.node, 'simulator')
+    assert params.wait_for_services(timeout_sec=10.0)
+
+    def set_one(name, value):
+        future = params.set_parameters([Parameter(name, value=value)])
+        assert wait_for(future.done, 10.0)
+        return future.result().results[0]
+
+    for name, value, reason in (('time_scale', 0.0, 'time_scale must be in (0, 100.0]'),
+                                ('grasp_reach_m', -0.1, 'grasp_reach_m must be in (0, inf]'),
+                                ('n_tasks', 4, 'n_tasks is read at start-up'),
+                                ('cell_config', '/x.yaml', 'cell_config is read at start-up')):
+        result = set_one(name, value)
+        assert not result.successful and reason in result.reason, (name, result.reason)
+    assert set_one('time_scale', 3.0).successful
+    q0 = client.q()
+    q1 = q0.copy(); q1[5] += 0.5
+    names = list(client.joint_states[-1].name)
+    client.send(_trajectory_msg(names, [0.0, 3.0], [q0, q1], [np.zeros(12)] * 2))
+    started = time.monotonic()
+    assert _wait_at(client, q1, 10.0)
+    assert time.monotonic() - started < 2.0, '3 cell seconds at time_scale 3 took too long'
     assert child.poll() is None
 
 

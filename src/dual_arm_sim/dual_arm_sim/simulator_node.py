@@ -60,6 +60,8 @@ PARAMETERS = {
     'start_tolerance_rad': (0.05, 'largest jump from the current state to a first point at t = 0 '
                                   '[rad], > 0', True),
     'gui': (False, 'show the cell in a PyBullet GUI window (needs a display)', False),
+    'check_collisions': (True, 'log a warning when a followed trajectory makes the arms (or a held '
+                               'box) collide; the motion goes on, as commanded', True),
 }
 _POSITIVE = {'time_scale': 100.0, 'publish_rate_hz': 1000.0, 'grasp_reach_m': math.inf,
              'place_tolerance_m': math.inf, 'start_tolerance_rad': math.inf}
@@ -117,8 +119,10 @@ class SimulatorNode(Node):
         self.world = self._make_world(self._scenario_from(p['scenario_file'], p['n_tasks'], p['seed']))
         self.follower = TrajectoryFollower(self.cell.home_q())
         self.time_scale = float(p['time_scale'])
+        self.check_collisions = bool(p['check_collisions'])
         self._anchor = (self._ros_now_s(), 0.0)  # (ROS seconds, cell seconds) of the last re-anchor
         self._was_moving = False
+        self._collision_logged = False
         self._last_markers_s = 0.0
         self.viewer = self._make_viewer() if p['gui'] else None
 
@@ -160,6 +164,8 @@ class SimulatorNode(Node):
         if 'time_scale' in values:
             self._anchor = (self._ros_now_s(), self._cell_time_s())
             self.time_scale = float(values['time_scale'])
+        if 'check_collisions' in values:
+            self.check_collisions = bool(values['check_collisions'])
         changes = {k: float(values[k]) for k in ('grasp_reach_m', 'place_tolerance_m') if k in values}
         if changes:
             self.world.with_config(**changes)
@@ -216,6 +222,8 @@ class SimulatorNode(Node):
         msg.velocity = v
         self.joint_pub.publish(msg)
         moving = self.follower.moving(t)
+        if moving and self.check_collisions and not self._collision_logged:
+            self._check_collision(q)
         if self._was_moving and not moving:
             self._arrived(q)
         elif any(self.world.holding(arm) is not None for arm in (LEFT, RIGHT)) and moving:
@@ -224,6 +232,15 @@ class SimulatorNode(Node):
         self._was_moving = moving
         if self.viewer is not None:
             self.viewer.update(q, self._box_views(q))
+
+    def _check_collision(self, q: np.ndarray) -> None:
+        """Warn (once per trajectory) when the commanded motion makes something collide."""
+        held = tuple(None if self.world.holding(arm) is None
+                     else self.world.scenario.tasks[self.world.holding(arm)].size_m for arm in (LEFT, RIGHT))
+        pairs = self.cell.colliding_pairs(q, held)
+        if pairs:
+            self._collision_logged = True
+            self.get_logger().warning(f'the followed trajectory collides: {sorted(set(pairs))[:4]}')
 
     def _arrived(self, q: np.ndarray) -> None:
         """A trajectory ended: the arms rest; an arm at home has location -1."""
@@ -253,6 +270,7 @@ class SimulatorNode(Node):
             return
         self.follower.start(traj, t)
         self._was_moving = True
+        self._collision_logged = False
         self._report(DiagnosticStatus.OK, 'accepted', msg, traj.duration_s)
         self.get_logger().info(f'following a trajectory of {len(points)} points, '
                                f'{traj.duration_s:.3f} s, {len(msg.joint_names)} joints')
