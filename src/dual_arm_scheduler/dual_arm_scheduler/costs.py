@@ -318,12 +318,19 @@ class OracleCostModel:
                 self._transfer_cache[key] = self._plan(q0, q1, held)
         return self._transfer_cache[key]
 
+    def _possible(self, ll: int, lr: int) -> bool:
+        """Whether both arms can be at these locations (an arm never rests at a task it cannot
+        reach; exhaustive callers such as the exact search still ask about such states)."""
+        return (ll == HOME or bool(self._reach[0, ll])) and (lr == HOME or bool(self._reach[1, lr]))
+
     def _matrix(self, cell_fn, loc_left: int, loc_right: int) -> tuple[np.ndarray, np.ndarray]:
         ll = check_location(self.n, loc_left, "left")
         lr = check_location(self.n, loc_right, "right")
         size = self.n + 1
         dur = np.full((size, size), np.nan)
         ok = np.zeros((size, size), bool)
+        if not self._possible(ll, lr):
+            return dur, ok
         for i in range(size):
             for j in range(size):
                 dur[i, j], ok[i, j] = cell_fn(ll, lr, i, j)
@@ -340,6 +347,8 @@ class OracleCostModel:
     def return_home(self, loc_left: int, loc_right: int) -> tuple[float, bool]:
         """See `CostModel.return_home`; one oracle call per location pair, cached."""
         key = (check_location(self.n, loc_left, "left"), check_location(self.n, loc_right, "right"))
+        if not self._possible(*key):
+            return float("nan"), False
         if key not in self._home_cache:
             q = np.concatenate([self.oracle.location_q(0, key[0]), self.oracle.location_q(1, key[1])])
             self.planner_calls += 1
