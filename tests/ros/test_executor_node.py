@@ -175,6 +175,15 @@ def test_joint_action_carries_both_boxes_to_their_place_poses(ros_process, clien
     # the same tasks again: both DONE now
     status, result = client.execute(left, right)
     assert result.error_code == ExecuteJointAction.Result.INVALID_GOAL and 'DONE' in result.message
+    # both tasks IDLE = return home: the arms end at their home configurations
+    status, result = client.execute(-1, -1)
+    assert result.error_code == ExecuteJointAction.Result.SUCCESSFUL, result.message
+    assert result.duration > 0.1
+    from dual_arm_sim.cell import Cell
+    cell = Cell()
+    home = np.concatenate([cell.home(0), cell.home(1)])
+    cell.close()
+    np.testing.assert_allclose(client.q(), home, atol=0.02)
 
 
 def test_bad_goals_get_invalid_goal_with_a_message_and_nothing_moves(ros_process, client, actions):
@@ -186,7 +195,7 @@ def test_bad_goals_get_invalid_goal_with_a_message_and_nothing_moves(ros_process
     a, b = actions['feasible']
     q0 = client.q().copy()
     cases = {(999, b): 'left task id 999 is unknown', (a, a): f'task id {a} given to both arms',
-             (-1, -1): 'both arms idle', actions['unsafe']: 'break the safety rule'}
+             actions['unsafe']: 'break the safety rule'}
     for (left, right), expected in cases.items():
         status, result = client.execute(left, right)
         assert status == GoalStatus.STATUS_ABORTED and not result.success

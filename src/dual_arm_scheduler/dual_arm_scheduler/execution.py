@@ -31,7 +31,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from dual_arm_sim.motion import IDLE, JointActionPlan, Trajectory
+from dual_arm_sim.motion import IDLE, JointActionPlan, MotionResult, Trajectory
 from dual_arm_sim.scenario import Scenario, Task
 
 PENDING, ACTIVE, DONE = 0, 1, 2          # ObjectTask status values (dual_arm_msgs/ObjectTask)
@@ -149,7 +149,8 @@ def resolve_joint_action(snapshot: WorkspaceSnapshot, left_id: int, right_id: in
     """
     ids = (int(left_id), int(right_id))
     if ids == (IDLE, IDLE):
-        raise InvalidGoal('both arms idle: a joint action needs at least one task')
+        raise InvalidGoal('both arms idle: a joint action needs at least one task '
+                          '(the executor takes both idle as "return home")')
     if ids[0] == ids[1]:
         raise InvalidGoal(f'task id {ids[0]} given to both arms')
     indices = []
@@ -300,6 +301,13 @@ def execution_phases(plan: JointActionPlan) -> list[Phase]:
     arms = (plan.left_task != IDLE, plan.right_task != IDLE)
     return [Phase('transit', plan.transit.trajectory, 'grasp', arms, True),
             Phase('transfer', plan.transfer.trajectory, 'release', arms, False)]
+
+
+def return_home_phases(motion: MotionResult) -> list[Phase]:
+    """The return home (a goal with both tasks IDLE): one motion, no gripper command."""
+    if not motion.feasible or motion.trajectory is None:
+        raise ValueError(f'cannot execute an infeasible return home ({motion.reason})')
+    return [Phase('transit', motion.trajectory, 'release', (False, False), False)]
 
 
 GRIPPER_WEIGHT_S = 0.5   # nominal cell seconds a gripper phase counts for in the progress

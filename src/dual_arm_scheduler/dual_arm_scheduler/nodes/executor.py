@@ -44,6 +44,7 @@ from dual_arm_scheduler.execution import (
     ACTIVE, ARM_NAMES, DONE, ExecutionConfig, FaultInjector, InvalidGoal, JointLimits, MotionStatus,
     Phase, TrajectoryError, TrajectoryMonitor, WorkspaceSnapshot, check_safety_rule, clip_measured,
     execution_phases, hold_trajectory, parse_fail_actions, phase_progress, resolve_joint_action,
+    return_home_phases,
     start_deviation_rad, validate_trajectory)
 from dual_arm_scheduler.nodes.conversions import (
     joint_state_arrays, snapshot_from_workspace_state, trajectory_to_msg)
@@ -279,6 +280,8 @@ class ExecutorNode(Node):
         self._feedback(goal_handle, 'planning', 0.0)
         snapshot, measured = self._wait_for_state()
         oracle = self._oracle_for(snapshot)
+        if (left_id, right_id) == (IDLE, IDLE):
+            return self._prepare_return_home(snapshot, measured, oracle, run)
         try:
             left, right = resolve_joint_action(snapshot, left_id, right_id)
             check_safety_rule(snapshot, left, right, oracle.safety_ok, oracle.safety_distance_m)
@@ -309,6 +312,30 @@ class ExecutorNode(Node):
         if goal_handle.is_cancel_requested:
             run.stop_note = 'nothing moved'
             raise Canceled()
+        return phases
+
+    def _prepare_return_home(self, snapshot, measured, oracle, run: '_Run') -> list[Phase]:
+        """Both tasks IDLE: plan the motion of both arms back to their home configurations."""
+        for arm, held in enumerate(snapshot.holding):
+            if held != IDLE:
+                raise GoalFailed(Result.INVALID_GOAL, f'return home refused: the {ARM_NAMES[arm]} arm '
+                                                      f'holds task id {held}')
+        try:
+            q = clip_measured(measured.q, self._limits)
+        except ValueError as error:
+            raise GoalFailed(Result.INVALID_JOINTS, str(error)) from None
+        t0 = time.monotonic()
+        motion = oracle.plan_return_home(q)
+        run.planning_s = time.monotonic() - t0
+        if not motion.feasible:
+            raise GoalFailed(Result.PLANNING_FAILED, f'no feasible return home: {motion.reason}')
+        phases = return_home_phases(motion)
+        try:
+            validate_trajectory(phases[0].trajectory, self._limits)
+        except TrajectoryError as error:
+            raise GoalFailed(Result.PLANNING_FAILED,
+                             f'the planned return-home trajectory failed validation: {error}') from None
+        run.planned_s = motion.duration_s
         return phases
 
     def _wait_for_state(self) -> tuple[WorkspaceSnapshot, Measured]:
