@@ -51,7 +51,8 @@ class BenchArgs:
     n_tasks: int = 10
     actions_per_scenario: int = 50
     collision_queries: int = 5000
-    planning_time_s: float = 1.0
+    planning_time_s: float = OracleConfig.planning_time_s
+    max_collision_checks: int = OracleConfig.max_collision_checks
     seed: int = 0
 
 
@@ -61,11 +62,14 @@ def parse_args(argv: list[str] | None = None) -> BenchArgs:
     p.add_argument("--n-tasks", type=int, default=10, help="tasks per random scenario")
     p.add_argument("--actions-per-scenario", type=int, default=50)
     p.add_argument("--collision-queries", type=int, default=5000)
-    p.add_argument("--planning-time-s", type=float, default=1.0, help="OMPL budget per motion")
+    p.add_argument("--planning-time-s", type=float, default=OracleConfig.planning_time_s,
+                   help="OMPL wall-clock cap per motion")
+    p.add_argument("--max-collision-checks", type=int, default=OracleConfig.max_collision_checks,
+                   help="OMPL budget per motion in collision checks (deterministic)")
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
     return BenchArgs(a.n_actions, a.n_tasks, a.actions_per_scenario, a.collision_queries,
-                     a.planning_time_s, a.seed)
+                     a.planning_time_s, a.max_collision_checks, a.seed)
 
 
 def _arm_arm_pair(a: str, b: str) -> bool:
@@ -153,7 +157,8 @@ def evaluate_action(cell: Cell, oracle: MotionOracle, rng) -> ActionRecord:
 def run(args: BenchArgs) -> list[tuple[str, str]]:
     cell = Cell()
     rng = np.random.default_rng(args.seed)
-    config = OracleConfig(planning_time_s=args.planning_time_s, seed=args.seed + 1,
+    config = OracleConfig(planning_time_s=args.planning_time_s,
+                          max_collision_checks=args.max_collision_checks, seed=args.seed + 1,
                           build_trajectories=False)
     records: list[ActionRecord] = []
     collision_rates: dict[str, tuple[float, float]] = {}

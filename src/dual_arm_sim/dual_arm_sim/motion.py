@@ -89,9 +89,11 @@ class OracleConfig:
 
     check_resolution_rad: largest joint step between two configurations checked for collision.
     planner: OMPL geometric planner class name (RRTConnect unless there is a reason).
-    planning_time_s: OMPL wall-clock budget per motion; when it runs out the reason is 'timeout'.
-    max_collision_checks: OMPL budget in collision checks, the same on every machine (so labels
-        do not depend on machine load); when it runs out the reason is 'timeout' too.
+    planning_time_s: OMPL wall-clock cap per motion; when it runs out the reason is 'timeout'.
+    max_collision_checks: OMPL budget in collision checks (about 0.4 s of CPU at the default),
+        the same on every machine, so results do not depend on machine load; when it runs out
+        the reason is 'timeout' too. Measured: solved motions need 800-4,200 checks including
+        simplification. The wall-clock cap is the binding one only on a very slow machine.
     simplify: shortcut and smooth OMPL's path (then re-checked).
     simplify_time_s, max_simplify_checks: budgets of the simplifier.
     planner_range_rad: RRT step length in the 12-D joint space (L2 norm).
@@ -104,8 +106,8 @@ class OracleConfig:
 
     check_resolution_rad: float = 0.02
     planner: str = "RRTConnect"
-    planning_time_s: float = 1.0
-    max_collision_checks: int = 20000
+    planning_time_s: float = 5.0
+    max_collision_checks: int = 10000
     simplify: bool = True
     simplify_time_s: float = 0.2
     max_simplify_checks: int = 5000
