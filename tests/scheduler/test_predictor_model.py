@@ -105,3 +105,18 @@ def test_shipped_model_contract():
     p, d = net.predict(torch.from_numpy(random_rows(64)))
     assert p.shape == d.shape == (64,)
     assert torch.all(torch.isfinite(d)) and torch.all(d > 0)
+
+
+def test_straight_head_predicts_the_lower_bound_exactly():
+    """A motion the straight head calls unobstructed takes exactly the slowest joint's time."""
+    torch.manual_seed(0)
+    net = CostPredictorNet(PredictorConfig(hidden=(8,)), VEL, ACC)
+    x = torch.from_numpy(random_rows(16))
+    with torch.no_grad():
+        net.mlp[-1].weight.zero_()
+        net.mlp[-1].bias.copy_(torch.tensor([0.0, 5.0, 1.0]))  # straight logit > 0
+        _, d_straight = net.predict(x)
+        net.mlp[-1].bias.copy_(torch.tensor([0.0, -5.0, 1.0]))  # needs the planner
+        _, d_planned = net.predict(x)
+    torch.testing.assert_close(d_straight, net.lower_bound_s(x))
+    assert torch.all(d_planned > d_straight)  # residual exp(1 * std + mean) > 1 with unit statistics

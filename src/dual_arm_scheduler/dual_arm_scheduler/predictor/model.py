@@ -6,8 +6,11 @@ duration. Two things are folded into the network so that a checkpoint needs noth
   rest-to-rest time lower bound per joint (the straight, synchronized motion the oracle prefers
   takes about as long as its slowest joint, so the bound carries most of the duration signal);
 - the input and output normalization fitted on the training data.
-The duration head predicts log(duration / lower bound), normalized: relative error is what
-scheduling cares about, and a log residual makes the loss measure it directly.
+Three heads: a feasibility logit; a "straight" logit (the straight joint-space segment is free,
+so the oracle's duration is exactly the lower bound: ruckig, phase-synchronized, acceleration-
+limited); and, for motions that need the planner, log(duration / lower bound), normalized. Relative
+error is what scheduling cares about, and a log residual makes the loss measure it directly; the
+straight head lets the common case be predicted exactly instead of approximately.
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ class PredictorConfig:
 
 
 class CostPredictorNet(nn.Module):
-    """MLP from raw motion rows [B, D] to (feasibility logit [B], normalized log-residual [B])."""
+    """MLP from raw motion rows [B, D] to (feasibility logit, straight logit, normalized log-residual)."""
 
     def __init__(
         self,
@@ -73,7 +76,7 @@ class CostPredictorNet(nn.Module):
         for hidden in config.hidden:
             layers += [nn.Linear(width, int(hidden)), nn.ReLU()]
             width = int(hidden)
-        layers.append(nn.Linear(width, 2))
+        layers.append(nn.Linear(width, 3))
         self.mlp = nn.Sequential(*layers)
 
     # --- features -----------------------------------------------------------------------------
@@ -102,15 +105,21 @@ class CostPredictorNet(nn.Module):
         return torch.cat([x, delta, delta.abs(), times, per_arm, slowest, log_slowest], dim=1)
 
     # --- forward / predict --------------------------------------------------------------------
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(feasibility logit [B], straight logit [B], normalized log-residual [B])."""
         z = (self.features(x) - self.feature_mean) / self.feature_std
         out = self.mlp(z)
-        return out[:, 0], out[:, 1]
+        return out[:, 0], out[:, 1], out[:, 2]
 
-    def duration_from_output(self, x: torch.Tensor, residual_norm: torch.Tensor) -> torch.Tensor:
-        """Seconds [B] from the normalized log-residual head."""
+    def duration_from_output(
+        self, x: torch.Tensor, residual_norm: torch.Tensor, straight_logit: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Seconds [B]: the lower bound where the straight head says so, else bound * residual."""
         log_residual = residual_norm * self.target_std + self.target_mean
-        return self.lower_bound_s(x) * torch.exp(log_residual)
+        duration = self.lower_bound_s(x) * torch.exp(log_residual)
+        if straight_logit is not None:
+            duration = torch.where(straight_logit >= 0, self.lower_bound_s(x), duration)
+        return duration
 
     def target_from_duration(self, x: torch.Tensor, duration_s: torch.Tensor) -> torch.Tensor:
         """The normalized log-residual that `duration_from_output` maps back to `duration_s`."""
@@ -120,17 +129,22 @@ class CostPredictorNet(nn.Module):
     @torch.inference_mode()
     def predict(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(feasibility probability [B], duration_s [B]) for raw rows [B, D]."""
-        logit, residual = self.forward(x)
-        return torch.sigmoid(logit), self.duration_from_output(x, residual)
+        logit, straight, residual = self.forward(x)
+        return torch.sigmoid(logit), self.duration_from_output(x, residual, straight)
 
     # --- normalization ------------------------------------------------------------------------
     @torch.no_grad()
-    def fit_normalization(self, x: torch.Tensor, feasible: torch.Tensor, duration_s: torch.Tensor) -> None:
-        """Fit feature and target statistics on training rows (targets on feasible rows only)."""
+    def fit_normalization(
+        self, x: torch.Tensor, feasible: torch.Tensor, duration_s: torch.Tensor, used_planner: torch.Tensor | None = None
+    ) -> None:
+        """Fit feature and target statistics on training rows (the residual's on feasible motions
+        that needed the planner, the ones the residual head learns; all feasible ones if too few)."""
         feats = self.features(x)
         self.feature_mean.copy_(feats.mean(dim=0))
         self.feature_std.copy_(feats.std(dim=0).clamp_min(1e-6))
         ok = feasible & torch.isfinite(duration_s)
+        if used_planner is not None and int((ok & used_planner).sum()) >= 2:
+            ok = ok & used_planner
         if int(ok.sum()) >= 2:
             log_residual = torch.log(duration_s[ok].clamp_min(MIN_DURATION_S)) - torch.log(
                 self.lower_bound_s(x[ok])

@@ -32,6 +32,7 @@ LOG_FIELDS = (
     "step",
     "train_loss",
     "train_bce",
+    "train_straight_bce",
     "train_mse",
     "val_loss",
     "val_feasibility_accuracy",
@@ -85,15 +86,18 @@ def build_net(config: TrainConfig, manifest: dict) -> CostPredictorNet:
     return CostPredictorNet(net_config, manifest["velocity_limits"], manifest["acceleration_limits"])
 
 
-def loss_terms(net: CostPredictorNet, x: torch.Tensor, feasible: torch.Tensor, target: torch.Tensor):
-    """(BCE of feasibility over all rows, MSE of the normalized log-residual over feasible rows)."""
-    logit, residual = net(x)
+def loss_terms(net: CostPredictorNet, x: torch.Tensor, feasible: torch.Tensor, planner: torch.Tensor,
+               target: torch.Tensor):
+    """(BCE of feasibility over all rows, BCE of "straight" over feasible rows, MSE of the
+    normalized log-residual over feasible rows that needed the planner)."""
+    logit, straight, residual = net(x)
+    zero = torch.zeros((), dtype=x.dtype)
     bce = F.binary_cross_entropy_with_logits(logit, feasible.float())
-    if bool(feasible.any()):
-        mse = F.mse_loss(residual[feasible], target[feasible])
-    else:
-        mse = torch.zeros((), dtype=x.dtype)
-    return bce, mse
+    bce_straight = F.binary_cross_entropy_with_logits(straight[feasible], (~planner[feasible]).float()) if bool(
+        feasible.any()) else zero
+    planned = feasible & planner
+    mse = F.mse_loss(residual[planned], target[planned]) if bool(planned.any()) else zero
+    return bce, bce_straight, mse
 
 
 @torch.no_grad()
@@ -102,13 +106,14 @@ def evaluate(net: CostPredictorNet, data: MotionDataset, duration_weight: float,
     net.eval()
     x = torch.from_numpy(data.x)
     feasible = torch.from_numpy(data.feasible)
+    planner = torch.from_numpy(data.used_planner)
     duration = torch.from_numpy(np.nan_to_num(data.duration_s, nan=1.0))
     probs, preds, losses = [], [], []
     for start in range(0, len(data), batch_size):
         sl = slice(start, start + batch_size)
         target = net.target_from_duration(x[sl], duration[sl])
-        bce, mse = loss_terms(net, x[sl], feasible[sl], target)
-        losses.append(float(bce + duration_weight * mse) * (x[sl].shape[0]))
+        bce, bce_straight, mse = loss_terms(net, x[sl], feasible[sl], planner[sl], target)
+        losses.append(float(bce + bce_straight + duration_weight * mse) * (x[sl].shape[0]))
         p, d = net.predict(x[sl])
         probs.append(p.numpy())
         preds.append(d.numpy())
@@ -124,7 +129,7 @@ def _log_initial(net: CostPredictorNet, train_data: MotionDataset, val_data: Mot
     before = evaluate(net, sample, config.duration_weight)
     val = evaluate(net, val_data, config.duration_weight)
     with open(out / "log.csv", "a", newline="") as fh:
-        csv.writer(fh).writerow([0, 0, before["loss"], "", "", val["loss"], val["feasibility_accuracy"],
+        csv.writer(fh).writerow([0, 0, before["loss"], "", "", "", val["loss"], val["feasibility_accuracy"],
                                  val["false_feasible_rate"], val["rel_duration_error"], val["spearman"], 0.0, 0.0])
 
 
@@ -153,7 +158,8 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True,
     x = torch.from_numpy(train_data.x)
     feasible = torch.from_numpy(train_data.feasible)
     duration = torch.from_numpy(np.nan_to_num(train_data.duration_s, nan=1.0))
-    net.fit_normalization(x, feasible, torch.from_numpy(train_data.duration_s))
+    planner = torch.from_numpy(train_data.used_planner)
+    net.fit_normalization(x, feasible, torch.from_numpy(train_data.duration_s), planner)
     optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     steps_per_epoch = math.ceil(len(train_data) / config.batch_size)
     scheduler = torch.optim.lr_scheduler.OneCycleLR(
@@ -195,19 +201,19 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True,
         t0 = time.perf_counter()
         net.train()
         order = torch.randperm(len(train_data), generator=generator)
-        sums = np.zeros(3)
+        sums = np.zeros(4)
         bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{config.epochs}", disable=not show_progress,
                    unit="batch", mininterval=2.0)
         for b in bar:
             idx = order[b * config.batch_size : (b + 1) * config.batch_size]
-            bce, mse = loss_terms(net, x[idx], feasible[idx], target_all[idx])
-            loss = bce + config.duration_weight * mse
+            bce, bce_straight, mse = loss_terms(net, x[idx], feasible[idx], planner[idx], target_all[idx])
+            loss = bce + bce_straight + config.duration_weight * mse
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
             scheduler.step()
             step += 1
-            sums += np.array([loss.item(), bce.item(), mse.item()]) * idx.numel()
+            sums += np.array([loss.item(), bce.item(), bce_straight.item(), mse.item()]) * idx.numel()
             if b % 20 == 0:
                 bar.set_postfix(loss=f"{loss.item():.4f}")
         sums /= len(train_data)
