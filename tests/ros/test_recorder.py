@@ -201,6 +201,31 @@ def test_topics_parameter_and_namespace(ros_context, spin_node, ros_process, tmp
     assert other.get_subscription_count() == 0
 
 
+def test_resubscribes_when_a_publisher_offers_other_qos(ros_context, spin_node, ros_process, tmp_path):
+    """A latched topic that later gains a volatile publisher: both publishers are recorded."""
+    from rclpy.node import Node
+    from std_msgs.msg import String
+
+    node = spin_node(Node('qos_talker', context=ros_context))
+    latched = node.create_publisher(String, 'chatter', _latched())
+    latched.publish(String(data='a'))
+    bag_path = tmp_path / 'bag'
+    child = ros_process(RECORDER + ['-p', 'topics:=[chatter]', '-p', f'output_dir:={bag_path}'],
+                        name='recorder')
+    assert wait_for(lambda: latched.get_subscription_count() > 0, 40.0)
+    time.sleep(0.3)
+    volatile = node.create_publisher(String, 'chatter', 10)
+    assert wait_for(lambda: volatile.get_subscription_count() > 0, 10.0), 'never re-subscribed'
+    time.sleep(0.3)
+    volatile.publish(String(data='b'))
+    volatile.publish(String(data='c'))
+    latched.publish(String(data='d'))
+    time.sleep(0.3)
+    log = _stop(child)
+    assert 're-subscribing' in log
+    assert [m.data for m in _read_mcap(bag_path)['/chatter']] == ['a', 'b', 'c', 'd']
+
+
 def test_existing_output_dir_exits_with_one_line(tmp_path):
     (tmp_path / 'bag').mkdir()
     run = subprocess.run(RECORDER + ['-p', f'output_dir:={tmp_path / "bag"}'], capture_output=True,

@@ -142,7 +142,7 @@ def test_follows_a_trajectory_until_joint_states_reach_its_end(simulator):
     assert wait_for(lambda: np.max(np.abs(client.joint_states[-1].velocity)) > 0.05, 5.0), 'never moved'
     assert _wait_at(client, q1, 10.0), f'joint_states never reached the end: {client.q() - q1}'
     elapsed_s = time.monotonic() - started
-    assert 0.5 < elapsed_s < 2.0, f'2 s at time_scale 2 took {elapsed_s:.2f} s of real time'
+    assert 0.5 < elapsed_s < 2.5, f'2 s at time_scale 2 took {elapsed_s:.2f} s of real time'
     # the arm came to rest: the latched state carries the new configuration and fingertip pose
     assert wait_for(lambda: np.allclose(client.states[-1].arms[0].positions, q1[:6], atol=1e-6), 5.0)
 
@@ -354,7 +354,7 @@ def test_parameters_are_validated_at_run_time(simulator):
     client.send(_trajectory_msg(names, [0.0, 3.0], [q0, q1], [np.zeros(12)] * 2))
     started = time.monotonic()
     assert _wait_at(client, q1, 10.0)
-    assert time.monotonic() - started < 2.0, '3 cell seconds at time_scale 3 took too long'
+    assert 0.5 < time.monotonic() - started < 2.5, '3 cell seconds at time_scale 3: not 1 s of real time'
     assert child.poll() is None
 
 

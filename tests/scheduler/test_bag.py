@@ -9,8 +9,8 @@ import pytest
 import yaml
 
 from dual_arm_scheduler.bag import (BagTypes, BagWriter, QosOffer, adapted_subscription_qos,
-                                    interface_definitions, make_typestore, mcap_ros2_schema,
-                                    qualify_types)
+                                    interface_definitions, make_typestore, matches_every_offer,
+                                    mcap_ros2_schema, qualify_types)
 
 REPO = Path(__file__).resolve().parents[2]
 MSGS_SRC = REPO / 'src' / 'dual_arm_msgs'                 # same msg/ srv/ action/ layout as share/
@@ -89,6 +89,15 @@ def test_missing_share_dir_is_a_clear_error(tmp_path):
 def test_subscription_qos_matches_every_offer(offers, expected):
     asked = adapted_subscription_qos(offers)
     assert (asked.reliability, asked.durability, asked.depth) == expected
+    assert matches_every_offer(asked, offers)
+
+
+def test_a_new_offer_that_the_subscription_does_not_match_is_detected():
+    latched = adapted_subscription_qos([LATCHED])
+    assert matches_every_offer(latched, [LATCHED])
+    assert not matches_every_offer(latched, [LATCHED, VOLATILE])        # volatile: never matched
+    assert not matches_every_offer(adapted_subscription_qos([VOLATILE]), [BEST_EFFORT])
+    assert matches_every_offer(adapted_subscription_qos([BEST_EFFORT]), [VOLATILE, LATCHED])
 
 
 def _workspace_state(typestore, n_tasks: int, stamp_s: int):

@@ -203,6 +203,13 @@ def adapted_subscription_qos(offers: Sequence[QosOffer], min_depth: int = 100) -
                            'transient_local' if latched else 'volatile', depth)
 
 
+def matches_every_offer(asked: SubscriptionQos, offers: Sequence[QosOffer]) -> bool:
+    """True when a subscription with `asked` receives from every publisher offering `offers`."""
+    return all((asked.reliability == 'best_effort' or o.reliability == 'reliable')
+               and (asked.durability == 'volatile' or o.durability == 'transient_local')
+               for o in offers)
+
+
 # ---------------------------------------------------------------------- writer
 class BagWriter:
     """One rosbag2 (MCAP, version 9): connections added as topics appear, CDR written as received.

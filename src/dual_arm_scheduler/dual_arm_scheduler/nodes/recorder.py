@@ -13,6 +13,7 @@ import importlib
 import signal
 import sys
 import time
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
@@ -26,7 +27,8 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSPro
                        ReliabilityPolicy)
 from rclpy.signals import SignalHandlerOptions
 
-from dual_arm_scheduler.bag import BagTypes, BagWriter, QosOffer, adapted_subscription_qos
+from dual_arm_scheduler.bag import (BagTypes, BagWriter, QosOffer, SubscriptionQos,
+                                    adapted_subscription_qos, matches_every_offer)
 
 # docs/ros_api.md: the suite's topics and actions (relative names)
 SUITE_TOPICS = ('joint_states', 'workspace/state', 'workspace/markers',
@@ -76,6 +78,13 @@ def default_bag_path() -> Path:
     return Path(datetime.now().strftime('rosbag2_%Y_%m_%d-%H_%M_%S'))
 
 
+@dataclass
+class _Recorded:
+    subscription: object
+    type_name: str
+    asked: SubscriptionQos
+
+
 class Recorder(Node):
     """Subscribes to each wanted topic as it appears and writes it to one bag."""
 
@@ -109,14 +118,18 @@ class Recorder(Node):
         return SetParametersResult(successful=True)
 
     def discover(self) -> None:
-        """Subscribe to every wanted topic that has publishers and is not recorded yet."""
+        """Subscribe to every wanted topic that has publishers; re-subscribe when a new publisher's
+        offer would not match the current subscription (e.g. a volatile one on a latched topic)."""
         types = dict(self.get_topic_names_and_types())
         for topic in self.wanted:
-            if topic in self._recorded or topic not in types:
+            if topic not in types or (topic in self._recorded and self._recorded[topic] is None):
                 continue
             publishers = self.get_publishers_info_by_topic(topic)
             if not publishers:
                 continue          # only subscribers so far: wait to see what is offered
+            if topic in self._recorded:
+                self._adapt(topic, [qos_offer(p.qos_profile) for p in publishers])
+                continue
             type_name = types[topic][0]
             if len(types[topic]) > 1:
                 self.get_logger().warning(f'{topic} has several types {types[topic]}; recording {type_name}')
@@ -135,10 +148,23 @@ class Recorder(Node):
             durability=(DurabilityPolicy.TRANSIENT_LOCAL if asked.durability == 'transient_local'
                         else DurabilityPolicy.VOLATILE))
         self.bag.add_topic(topic, type_name, offers)
-        self._recorded[topic] = self.create_subscription(
+        subscription = self.create_subscription(
             message_class(type_name), topic, lambda data, topic=topic: self._on_message(topic, data),
             qos, raw=True)
+        self._recorded[topic] = _Recorded(subscription, type_name, asked)
         self.get_logger().info(f'recording {topic} [{type_name}] ({asked.reliability}, {asked.durability})')
+
+    def _adapt(self, topic: str, offers: list[QosOffer]) -> None:
+        recorded = self._recorded[topic]
+        if matches_every_offer(recorded.asked, offers):
+            return
+        # the new subscription is made before the old one goes, so publishing never meets a gap
+        # (what the old one had queued but not yet handed over is dropped with it)
+        old = recorded.subscription
+        self.get_logger().warning(f'{topic}: a publisher offers QoS the subscription does not match; '
+                                  're-subscribing')
+        self._subscribe(topic, recorded.type_name, offers)
+        self.destroy_subscription(old)
 
     def _on_message(self, topic: str, data: bytes) -> None:
         self.bag.write(topic, self.get_clock().now().nanoseconds, data)
