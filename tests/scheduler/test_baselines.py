@@ -73,7 +73,7 @@ def test_dp_with_unreachable_task_and_first_mask():
     assert alt[0] != seq[0]
     assert all(a[0] != 1 for a in alt)  # left never takes task 1
     with pytest.raises(ValueError, match="max_n"):
-        ExactValueTable(*make(15, 0))
+        ExactValueTable(*make(19, 0))
 
 
 def assert_legal(inst, model, steps):

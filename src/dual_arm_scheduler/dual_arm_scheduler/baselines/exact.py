@@ -9,9 +9,11 @@ cost-to-go V(done, l, r) satisfies
 
 with l' = i unless the left arm idles (likewise r'). The table has 2^n (n+1)^2 entries and each
 takes a min over (n+1)^2 actions: O(2^n n^4) work, done layer by layer (descending number of done
-tasks) with numpy over whole chunks of done sets at once. The paper's exhaustive search needed
-more than 1000 s at n = 10; this takes well under a second there (see bench/bench_table1.py and
-the report for the largest n within a minute on this machine).
+tasks) with numpy over whole chunks of done sets at once. Only valid states are computed (an arm
+rests at home or at a done task) and only useful actions (free tasks or idle), which divides the
+work by about ten. The paper's exhaustive search needed more than 1000 s at n = 10; this takes
+0.06 s there and 17 s at n = 16 on this machine under load (bench/bench_table1.py measures the
+largest n within a minute).
 
 The whole cost-to-go table is kept, so re-planning from any state after a step-back is immediate.
 """
@@ -31,10 +33,10 @@ from .common import PlanFollower
 
 @dataclass(frozen=True)
 class ExactConfig:
-    """max_n: refuse larger instances (time and memory grow as 2^n n^4).
-    chunk_elements: work-array size per numpy chunk (memory: ~16 bytes each)."""
+    """max_n: refuse larger instances (time grows as 2^n n^4, memory as 2^n n^2: 10 bytes per
+    state, 1.1 GB at n = 18). chunk_elements: work-array size per numpy chunk (~40 bytes each)."""
 
-    max_n: int = 14
+    max_n: int = 18
     chunk_elements: int = 4_000_000
 
 
@@ -56,29 +58,52 @@ class ExactValueTable:
         home = np.array([model.return_home(int(a), int(b)) for a, b in zip(ll.ravel(), rr.ravel())], dtype=object)
         home_s = np.array([c if ok else np.inf for c, ok in home], float).reshape(L, L)
 
-        bit = np.array([1 << i for i in range(n)] + [0], np.int64)        # [A], idle adds nothing
-        nxt = np.where(np.arange(A)[None, :] == n, np.arange(L)[:, None], np.arange(A)[None, :])  # [L, A] l'
         full = (1 << n) - 1
         self.value = np.full((1 << n, L, L), np.inf)
-        self.policy = np.zeros((1 << n, L, L), np.int32)                 # flat action index i * A + j
+        self.policy = np.zeros((1 << n, L, L), np.int16)                 # flat action index i * A + j (< 41^2)
         self.value[full] = home_s
         masks = np.arange(1 << n, dtype=np.int64)
-        popcount = np.array([bin(m).count("1") for m in range(1 << n)])
-        chunk = max(1, config.chunk_elements // (L * L * A * A))
+        popcount = ((masks[:, None] >> np.arange(n)) & 1).sum(axis=1)
         for k in range(n - 1, -1, -1):
-            layer = masks[popcount == k]
-            for c0 in range(0, len(layer), chunk):
-                ms = layer[c0:c0 + chunk]                                  # [M]
-                free = (ms[:, None] & bit[None, :]) == 0                  # [M, A]; idle always free
-                new = ms[:, None, None] | bit[None, :, None] | bit[None, None, :]  # [M, A, A]
-                v_next = self.value[new[:, None, None, :, :], nxt[None, :, None, :, None], nxt[None, None, :, None, :]]
-                q = self.cost[None] + v_next                               # [M, L, L, A, A]
-                q = np.where(free[:, None, None, :, None] & free[:, None, None, None, :], q, np.inf)
-                q = q.reshape(len(ms), L, L, A * A)
-                best = q.argmin(axis=-1)
-                self.policy[ms] = best
-                self.value[ms] = np.take_along_axis(q, best[..., None], axis=-1)[..., 0]
+            self._layer(masks[popcount == k], k, config.chunk_elements)
         self.build_time_s = time.perf_counter() - t0
+
+    def _layer(self, layer: np.ndarray, k: int, chunk_elements: int) -> None:
+        """Fill V and the policy for every done set of `layer` (k tasks done each).
+
+        Only valid states and useful actions are computed: an arm rests at home or at a done task
+        (k + 1 locations), and takes a free task or idles (n - k + 1 choices), so a done set costs
+        (k+1)^2 (n-k+1)^2 work instead of (n+1)^4.
+        """
+        n = self.n
+        A = n + 1
+        f = n - k
+        per_mask = (k + 1) ** 2 * (f + 1) ** 2
+        chunk = max(1, chunk_elements // per_mask)
+        bit = np.array([1 << i for i in range(n)] + [0], np.int64)       # [A], idle adds nothing
+        for c0 in range(0, len(layer), chunk):
+            ms = layer[c0:c0 + chunk]                                     # [M]
+            m = len(ms)
+            bits = ((ms[:, None] >> np.arange(n)) & 1).astype(bool)       # [M, n]
+            done_idx = np.argsort(~bits, axis=1, kind="stable")[:, :k]    # [M, k] done tasks
+            free_idx = np.argsort(bits, axis=1, kind="stable")[:, :f]     # [M, f] free tasks
+            home = np.full((m, 1), n)
+            locs = np.concatenate([done_idx, home], axis=1)               # [M, k+1] (n = home)
+            acts = np.concatenate([free_idx, home], axis=1)               # [M, f+1] (n = idle)
+            cost = self.cost[locs[:, :, None, None, None], locs[:, None, :, None, None],
+                             acts[:, None, None, :, None], acts[:, None, None, None, :]]  # [M, k+1, k+1, f+1, f+1]
+            new = ms[:, None, None] | bit[acts][:, :, None] | bit[acts][:, None, :]      # [M, f+1, f+1]
+            idle = acts == n                                              # [M, f+1]
+            nxt = np.where(idle[:, None, :], locs[:, :, None], acts[:, None, :])         # [M, k+1, f+1]
+            v_next = self.value[new[:, None, None, :, :], nxt[:, :, None, :, None], nxt[:, None, :, None, :]]
+            q = (cost + v_next).reshape(m, k + 1, k + 1, (f + 1) ** 2)
+            best = q.argmin(axis=-1)                                      # [M, k+1, k+1]
+            bi, bj = np.divmod(best, f + 1)
+            rows = np.arange(m)[:, None, None]
+            flat = acts[rows, bi] * A + acts[rows, bj]
+            li, ri = locs[:, :, None], locs[:, None, :]
+            self.value[ms[:, None, None], li, ri] = np.take_along_axis(q, best[..., None], axis=-1)[..., 0]
+            self.policy[ms[:, None, None], li, ri] = flat
 
     def _index(self, state: RearrangementState) -> tuple[int, int, int]:
         n = self.n
