@@ -192,6 +192,7 @@ def table_rows(records: list[ActionRecord], collision_rates: dict[str, tuple[flo
     cpu = np.array([r.cpu_time_s for r in records])
     planned = [r for r in records if r.reason not in ("safety_rule", "same_task", "unreachable",
                                                       "ik_failed")]
+    planned_times = np.array([r.planning_time_s for r in planned])
     straight = [r for r in planned if not r.used_planner]
     ompl = [r for r in planned if r.used_planner]
     both = [r for r in records if r.both_moving]
@@ -214,6 +215,9 @@ def table_rows(records: list[ActionRecord], collision_rates: dict[str, tuple[flo
         ("planning time median (s)", f"{np.median(times):.4f}"),
         ("planning time p95 (s)", f"{np.percentile(times, 95):.4f}"),
         ("CPU time median / p95 (s)", f"{np.median(cpu):.4f} / {np.percentile(cpu, 95):.4f}"),
+        ("planning time median / p95, actions past the cheap checks (s)",
+         f"{np.median(planned_times):.4f} / {np.percentile(planned_times, 95):.4f}"
+         if planned else "n/a"),
         ("outcomes", ", ".join(f"{k}: {v}" for k, v in sorted(reasons.items()))),
     ]
     return rows
