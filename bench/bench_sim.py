@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dual_arm_sim.cell import LEFT, RIGHT, Cell
+from dual_arm_sim.cell import LEFT, RIGHT, Cell, load_cell_config
 from dual_arm_sim.motion import IDLE, MotionOracle, OracleConfig
 from dual_arm_sim.scenario import sample_scenario
 
@@ -54,6 +54,8 @@ class BenchArgs:
     planning_time_s: float = OracleConfig.planning_time_s
     max_collision_checks: int = OracleConfig.max_collision_checks
     seed: int = 0
+    cell_config: str | None = None
+    reach_grid: int = 11
 
 
 def parse_args(argv: list[str] | None = None) -> BenchArgs:
@@ -67,9 +69,13 @@ def parse_args(argv: list[str] | None = None) -> BenchArgs:
     p.add_argument("--max-collision-checks", type=int, default=OracleConfig.max_collision_checks,
                    help="OMPL budget per motion in collision checks (deterministic)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--cell-config", default=None, help="cell YAML (default: the package's)")
+    p.add_argument("--reach-grid", type=int, default=11,
+                   help="grid points per side of the box region for the reachability shares")
     a = p.parse_args(argv)
     return BenchArgs(a.n_actions, a.n_tasks, a.actions_per_scenario, a.collision_queries,
-                     a.planning_time_s, a.max_collision_checks, a.seed)
+                     a.planning_time_s, a.max_collision_checks, a.seed, a.cell_config,
+                     a.reach_grid)
 
 
 def _arm_arm_pair(a: str, b: str) -> bool:
@@ -109,6 +115,22 @@ def bench_collision_queries(cell: Cell, oracle: MotionOracle, n: int,
             cell.check_collision(q, held)
         out[label] = (n / (time.perf_counter() - t0), n / (time.process_time() - cpu0))
     return out
+
+
+def reachability_shares(cell: Cell, n_side: int, rng) -> tuple[float, float]:
+    """Shares of a grid over the box region where both arms / at least one arm can pick a box."""
+    r = cell.config.box_region
+    size = tuple(cell.config.box_size_m)
+    z = cell.config.table.top_z_m + 0.5 * size[2]
+    both = anyone = 0
+    for x in np.linspace(r.x_min, r.x_max, n_side):
+        for y in np.linspace(r.y_min, r.y_max, n_side):
+            yaw = float(rng.uniform(-math.pi, math.pi))
+            ok = [cell.approach_q(arm, (x, y, z), yaw, size, True)[0] is not None
+                  for arm in (LEFT, RIGHT)]
+            both += all(ok)
+            anyone += any(ok)
+    return both / n_side ** 2, anyone / n_side ** 2
 
 
 def random_location(oracle: MotionOracle, arm: int, rng) -> int:
@@ -155,8 +177,9 @@ def evaluate_action(cell: Cell, oracle: MotionOracle, rng) -> ActionRecord:
 
 
 def run(args: BenchArgs) -> list[tuple[str, str]]:
-    cell = Cell()
+    cell = Cell(load_cell_config(args.cell_config))
     rng = np.random.default_rng(args.seed)
+    reach = reachability_shares(cell, args.reach_grid, rng)
     config = OracleConfig(planning_time_s=args.planning_time_s,
                           max_collision_checks=args.max_collision_checks, seed=args.seed + 1,
                           build_trajectories=False)
@@ -175,7 +198,7 @@ def run(args: BenchArgs) -> list[tuple[str, str]]:
             records.append(evaluate_action(cell, oracle, rng))
         print(f"\r{len(records)}/{args.n_actions} joint actions", end="", file=sys.stderr, flush=True)
     print(file=sys.stderr)
-    return table_rows(records, collision_rates, args)
+    return table_rows(records, collision_rates, reach, args)
 
 
 def _rate(records: list[ActionRecord]) -> str:
@@ -187,7 +210,7 @@ def _rate(records: list[ActionRecord]) -> str:
 
 
 def table_rows(records: list[ActionRecord], collision_rates: dict[str, tuple[float, float]],
-               args: BenchArgs) -> list[tuple[str, str]]:
+               reach: tuple[float, float], args: BenchArgs) -> list[tuple[str, str]]:
     times = np.array([r.planning_time_s for r in records])
     cpu = np.array([r.cpu_time_s for r in records])
     planned = [r for r in records if r.reason not in ("safety_rule", "same_task", "unreachable",
@@ -204,6 +227,8 @@ def table_rows(records: list[ActionRecord], collision_rates: dict[str, tuple[flo
     rows += [
         ("joint-action evaluations/s, straight line", _rate(straight)),
         ("joint-action evaluations/s, OMPL", _rate(ompl)),
+        ("box region reachable by both arms / by at least one",
+         f"{reach[0]:.2f} / {reach[1]:.2f} (pre-place IK on a {args.reach_grid}x{args.reach_grid} grid)"),
         ("joint actions evaluated", f"{len(records)} (scenarios of n = {args.n_tasks})"),
         ("feasibility share", f"{np.mean([r.feasible for r in records]):.3f}"),
         ("interference share (all actions)", f"{np.mean([r.arm_arm_straight for r in records]):.3f}"),
