@@ -178,6 +178,64 @@ def test_bag_of_a_short_run_has_every_message(ros_context, spin_node, ros_proces
     assert topics['/joint_states']['offered_qos_profiles'][0]['durability'] == 'volatile'
 
 
+def test_bag_of_a_simulator_run_misses_nothing(ros_context, spin_node, ros_process, tmp_path):
+    """The real simulator moving the arms: the bag holds exactly the joint_states a subscriber saw
+    over the same window, every workspace state (the first one latched) and every status."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from dual_arm_msgs.msg import WorkspaceState
+
+    sim = ros_process([sys.executable, '-m', 'dual_arm_sim.simulator_node', '--ros-args', '-p', 'n_tasks:=2',
+                       '-p', 'time_scale:=4.0'], name='simulator')
+    node = spin_node(Node('witness', context=ros_context))
+    seen = {'/joint_states': [], '/workspace/state': [], '/arm_controller/status': []}
+    node.create_subscription(JointState, 'joint_states', seen['/joint_states'].append, 1000)
+    node.create_subscription(WorkspaceState, 'workspace/state', seen['/workspace/state'].append, _latched())
+    node.create_subscription(DiagnosticStatus, 'arm_controller/status', seen['/arm_controller/status'].append, 10)
+    trajectories = node.create_publisher(JointTrajectory, 'arm_controller/joint_trajectory', 10)
+    assert wait_for(lambda: seen['/joint_states'] and seen['/workspace/state'], 40.0), 'no simulator'
+    bag_path = tmp_path / 'bag'
+    recorder = ros_process(RECORDER + ['-p', f'output_dir:={bag_path}'], name='recorder')
+    sim_topics = list(seen) + ['/workspace/markers', '/arm_controller/joint_trajectory']
+    assert wait_for(lambda: all(_recorded_by_recorder(node, t) for t in sim_topics), 40.0)
+
+    msg = seen['/joint_states'][-1]
+    q0 = np.asarray(msg.position)
+    q1 = q0.copy()
+    q1[0] += 0.5
+    for k in range(3):                  # out and back and out: three accepted trajectories
+        start, goal = (q0, q1) if k % 2 == 0 else (q1, q0)
+        trajectory = JointTrajectory(joint_names=list(msg.name), points=[
+            JointTrajectoryPoint(positions=start, velocities=np.zeros(12)),
+            JointTrajectoryPoint(positions=goal, velocities=np.zeros(12))])
+        trajectory.points[1].time_from_start.sec = 1
+        trajectories.publish(trajectory)
+        assert wait_for(lambda: np.allclose(seen['/joint_states'][-1].position, goal, atol=1e-6), 10.0)
+        time.sleep(0.1)
+    assert len(seen['/arm_controller/status']) == 3
+    os.killpg(sim.pid, signal.SIGINT)     # the simulator stops first: the bag then holds its end
+    sim.wait(timeout=20)
+    time.sleep(0.5)
+    _stop(recorder)
+
+    def stamp(m):
+        return (m.header.stamp.sec, m.header.stamp.nanosec)
+
+    for reader in (_read_rosbags, _read_mcap):
+        got = reader(bag_path)
+        recorded = [stamp(m) for m in got['/joint_states']]
+        assert recorded == sorted(recorded) and len(recorded) > 100
+        witnessed = [s for s in map(stamp, seen['/joint_states']) if s >= recorded[0]]
+        assert recorded == witnessed, f'{reader.__name__}: {len(recorded)} recorded, {len(witnessed)} seen'
+        assert [stamp(m) for m in got['/workspace/state']] == [stamp(m) for m in seen['/workspace/state']]
+        assert [m.message for m in got['/arm_controller/status']] == ['accepted'] * 3
+        assert len(got['/arm_controller/joint_trajectory']) == 3
+        assert len(got['/workspace/markers']) >= 1
+
+
 def test_topics_parameter_and_namespace(ros_context, spin_node, ros_process, tmp_path):
     """Relative names resolve in the recorder's namespace; only the listed topics are recorded."""
     from rclpy.node import Node
