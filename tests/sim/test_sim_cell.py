@@ -68,7 +68,7 @@ def test_ik_symmetric_prefers_home_branch(cell):
     for k in range(4):
         q = cell.ik_top_down(LEFT, target, 2.5 + k * math.pi / 2)
         if q is not None:
-            assert np.max(np.abs(q_sym - cell.home(LEFT))) <= np.max(np.abs(q - cell.home(LEFT))) + 1e-9
+            assert np.linalg.norm(q_sym - cell.home(LEFT)) <= np.linalg.norm(q - cell.home(LEFT)) + 1e-6
 
 
 def test_far_target_has_no_ik(cell):

@@ -439,24 +439,54 @@ class Cell:
             q = self._wrap_into_limits(arm, q)
             if q is None or not self._fk_confirms(arm, q, target, quat):
                 continue
-            dist = float(np.max(np.abs(q - m.home)))
+            dist = float(np.linalg.norm(q - m.home))
             if dist < best_dist:
                 best, best_dist = q, dist
         return best
 
     def ik_top_down_symmetric(self, arm: int, position, yaw_rad: float,
                               symmetry_rad: float = 0.5 * math.pi) -> np.ndarray | None:
-        """`ik_top_down` over yaw + k*symmetry_rad; returns the solution closest to home."""
+        """`ik_top_down` over yaw + k*symmetry_rad; returns the solution closest to home.
+
+        When the last joint turns the fingertip about its own (vertical) axis, as on the xArm6,
+        the other yaws are the first solution with the last joint turned by k*symmetry_rad: each
+        such candidate is confirmed by FK like any IK solution, and a full IK per yaw runs only
+        for the yaws that shortcut does not give.
+        """
         n_yaws = max(1, int(round(2.0 * math.pi / symmetry_rad)))
+        yaws = [yaw_rad + k * symmetry_rad for k in range(n_yaws)]
+        target = np.asarray(position, dtype=float)
+        found: dict[int, np.ndarray] = {}
+        for k, yaw in enumerate(yaws):
+            if k in found:
+                continue
+            q = self.ik_top_down(arm, target, yaw)
+            if q is None:
+                continue
+            found[k] = q
+            for other, other_yaw in enumerate(yaws):
+                if other not in found:
+                    turned = self._turn_last_joint(arm, q, other_yaw - yaw, target, other_yaw)
+                    if turned is not None:
+                        found[other] = turned
         home = self._arms[arm].home
-        best, best_dist = None, math.inf
-        for k in range(n_yaws):
-            q = self.ik_top_down(arm, position, yaw_rad + k * symmetry_rad)
-            if q is not None:
-                dist = float(np.max(np.abs(q - home)))
-                if dist < best_dist:
-                    best, best_dist = q, dist
-        return best
+        return min(found.values(), key=lambda q: float(np.linalg.norm(q - home)), default=None)
+
+    def _turn_last_joint(self, arm: int, q: np.ndarray, delta_rad: float, target: np.ndarray,
+                         yaw_rad: float) -> np.ndarray | None:
+        """q with the last joint turned by -/+delta_rad (wrapped toward home), if FK confirms it.
+
+        Both signs are tried: with the joint axis pointing down the fingertip's yaw turns by
+        -delta, with it pointing up by +delta.
+        """
+        quat = top_down_quat(yaw_rad)
+        for sign in (-1.0, 1.0):
+            out = q.copy()
+            out[-1] += sign * delta_rad
+            out = self._wrap_into_limits(arm, out)
+            if out is not None and self._fk_confirms(arm, out, target, quat):
+                return out
+        return None
 
     def max_reach_m(self, arm: int) -> float:
         """Upper bound of the fingertip's distance from the first joint's link frame (m).
