@@ -98,6 +98,47 @@ def check_parameter(name: str, value) -> str:
     return ''
 
 
+def workspace_state_msg(world: World, cell: Cell, q: np.ndarray, tips, stamp) -> WorkspaceState:
+    """The latched state: every task (current pick pose, status), both arms (q, fingertip, holding)."""
+    msg = WorkspaceState()
+    msg.header.stamp = stamp
+    msg.header.frame_id = 'world'
+    for k, task in enumerate(world.scenario.tasks):
+        item = ObjectTask(id=int(task.id), status=int(world.status[k]))
+        item.pick_pose = _box_pose_msg(world.picks[k])
+        item.place_pose = _box_pose_msg(task.place)
+        item.size.x, item.size.y, item.size.z = (float(s) for s in task.size_m)
+        msg.tasks.append(item)
+    n = cell.n_joints
+    for arm in (LEFT, RIGHT):
+        held = world.holding(arm)
+        msg.arms.append(ArmState(
+            name=ARM_NAMES[arm], joint_names=cell.joint_names(arm),
+            positions=q[arm * n:(arm + 1) * n].copy(), ee_pose=_pose_msg(*tips[arm]),
+            holding=-1 if held is None else int(world.scenario.tasks[held].id),
+            location=int(world.location[arm])))
+    return msg
+
+
+def marker_array_msg(world: World, tips, table_top_z_m: float, stamp) -> MarkerArray:
+    """RViz markers: DELETEALL, then each box where it is (coloured by status) and its place target."""
+    markers = [Marker(action=Marker.DELETEALL)]
+    for k, task in enumerate(world.scenario.tasks):
+        box = Marker(ns='boxes', id=int(task.id), type=Marker.CUBE, action=Marker.ADD)
+        box.pose = _pose_msg(*world.box_pose(k, tips))
+        box.scale.x, box.scale.y, box.scale.z = (float(s) for s in task.size_m)
+        box.color.r, box.color.g, box.color.b, box.color.a = _COLOURS[world.status[k]]
+        target = Marker(ns='targets', id=int(task.id), type=Marker.CUBE, action=Marker.ADD)
+        target.pose = _box_pose_msg(task.place)
+        target.pose.position.z = table_top_z_m + 0.001
+        target.scale.x, target.scale.y, target.scale.z = float(task.size_m[0]), float(task.size_m[1]), 0.002
+        target.color.r, target.color.g, target.color.b, target.color.a = 0.3, 0.3, 0.9, 0.4
+        for marker in (box, target):
+            marker.header.frame_id, marker.header.stamp = 'world', stamp
+            markers.append(marker)
+    return MarkerArray(markers=markers)
+
+
 class SimulatorNode(Node):
     """The simulated cell; see the module docstring."""
 
@@ -346,48 +387,14 @@ class SimulatorNode(Node):
         if q is None:
             q, _ = self.follower.sample(self._cell_time_s())
         tips = self._tips(q)
-        self.state_pub.publish(self._workspace_state(q, tips))
+        self.state_pub.publish(workspace_state_msg(self.world, self.cell, q, tips,
+                                                   self.get_clock().now().to_msg()))
         self._publish_markers(q, tips)
-
-    def _workspace_state(self, q: np.ndarray, tips) -> WorkspaceState:
-        msg = WorkspaceState()
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.header.frame_id = 'world'
-        world = self.world
-        for k, task in enumerate(world.scenario.tasks):
-            item = ObjectTask(id=int(task.id), status=int(world.status[k]))
-            item.pick_pose = _box_pose_msg(world.picks[k])
-            item.place_pose = _box_pose_msg(task.place)
-            item.size.x, item.size.y, item.size.z = (float(s) for s in task.size_m)
-            msg.tasks.append(item)
-        n = self.cell.n_joints
-        for arm in (LEFT, RIGHT):
-            held = world.holding(arm)
-            msg.arms.append(ArmState(
-                name=ARM_NAMES[arm], joint_names=self.cell.joint_names(arm),
-                positions=q[arm * n:(arm + 1) * n].copy(), ee_pose=_pose_msg(*tips[arm]),
-                holding=-1 if held is None else int(world.scenario.tasks[held].id),
-                location=int(world.location[arm])))
-        return msg
 
     def _publish_markers(self, q: np.ndarray, tips=None) -> None:
         tips = tips if tips is not None else self._tips(q)
-        stamp = self.get_clock().now().to_msg()
-        markers = [Marker(action=Marker.DELETEALL)]
-        for k, task in enumerate(self.world.scenario.tasks):
-            box = Marker(ns='boxes', id=int(task.id), type=Marker.CUBE, action=Marker.ADD)
-            box.pose = _pose_msg(*self.world.box_pose(k, tips))
-            box.scale.x, box.scale.y, box.scale.z = (float(s) for s in task.size_m)
-            box.color.r, box.color.g, box.color.b, box.color.a = _COLOURS[self.world.status[k]]
-            target = Marker(ns='targets', id=int(task.id), type=Marker.CUBE, action=Marker.ADD)
-            target.pose = _box_pose_msg(task.place)
-            target.pose.position.z = self.cell.config.table.top_z_m + 0.001
-            target.scale.x, target.scale.y, target.scale.z = float(task.size_m[0]), float(task.size_m[1]), 0.002
-            target.color.r, target.color.g, target.color.b, target.color.a = 0.3, 0.3, 0.9, 0.4
-            for marker in (box, target):
-                marker.header.frame_id, marker.header.stamp = 'world', stamp
-                markers.append(marker)
-        self.marker_pub.publish(MarkerArray(markers=markers))
+        self.marker_pub.publish(marker_array_msg(self.world, tips, self.cell.config.table.top_z_m,
+                                                 self.get_clock().now().to_msg()))
         self._last_markers_s = time.monotonic()
 
     def _box_views(self, q: np.ndarray):
