@@ -291,3 +291,20 @@ def test_existing_output_dir_exits_with_one_line(tmp_path):
     assert run.returncode == 2, run.stderr
     lines = [line for line in run.stderr.splitlines() if line.startswith('recorder:')]
     assert len(lines) == 1 and 'exists already' in lines[0], run.stderr
+
+
+def test_message_classes_and_qos_offers_are_translated():
+    from rclpy.qos import qos_profile_sensor_data
+    from std_msgs.msg import String
+
+    from dual_arm_msgs.action import Rearrange
+    from dual_arm_msgs.srv import LoadScenario
+    from dual_arm_scheduler.nodes.recorder import message_class, qos_offer, suite_topics
+
+    assert message_class('std_msgs/msg/String') is String
+    assert message_class('dual_arm_msgs/action/Rearrange_FeedbackMessage') is Rearrange.Impl.FeedbackMessage
+    assert message_class('dual_arm_msgs/srv/LoadScenario_Event') is LoadScenario.Event
+    offer = qos_offer(_latched())
+    assert (offer.reliability, offer.durability, offer.depth) == ('reliable', 'transient_local', 1)
+    assert qos_offer(qos_profile_sensor_data).reliability == 'best_effort'
+    assert 'dual_arm/rearrange/_action/feedback' in suite_topics() and 'joint_states' in suite_topics()
