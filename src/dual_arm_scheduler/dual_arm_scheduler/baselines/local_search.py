@@ -11,9 +11,10 @@ kept when it lowers the cumulative cost (eq. 1, return home included) under the 
 - split: a pair becomes two singles, one after the other;
 - merge: two singles become one pair (in either arm assignment).
 
-Illegal sequences (hard rules or the model's feasibility) cost inf and are never kept. A plain
-first-improvement hill climb with random restarts of the move choice: simple, and a strong
-classical reference for the RL allocator because the moves are exactly the decisions it makes.
+Illegal sequences (hard rules or the model's feasibility) cost inf and are never kept. The search
+is simulated annealing cooling to a hill climb within the time budget (see `improve`): simple, and
+a strong classical reference for the RL allocator because the moves are exactly the decisions it
+makes.
 """
 
 from __future__ import annotations
@@ -35,11 +36,13 @@ Seq = list[tuple[int, int]]
 class LocalSearchConfig:
     """time_budget_s: wall time of the first improvement (the whole plan); replan_budget_s: of
     each later one (re-planning the rest after a failure); max_iterations: moves tried at most;
-    seed: move sampling."""
+    start_temperature: simulated-annealing temperature at the start, as a fraction of the
+    initial cost (0 = plain hill climbing); seed: move sampling."""
 
     time_budget_s: float = 1.0
     replan_budget_s: float = 0.1
-    max_iterations: int = 20000
+    max_iterations: int = 200_000
+    start_temperature: float = 0.02
     seed: int = 0
 
 
@@ -86,7 +89,13 @@ def _moves(seq: Seq, n: int, rng: np.random.Generator) -> Seq | None:
 
 def improve(costs: LocationCosts, seq: Seq, start: RearrangementState, first_mask: np.ndarray | None = None,
             config: LocalSearchConfig = LocalSearchConfig()) -> tuple[Seq, float]:
-    """Hill-climb `seq` (cell indices from `start`); returns (best sequence, its cost)."""
+    """Improve `seq` (cell indices from `start`); returns (best sequence found, its cost).
+
+    Simulated annealing over the moves above: a worse neighbour is accepted with probability
+    exp(-delta / T), T falling linearly from `start_temperature` x the initial cost to 0 over the
+    time budget (hill climbing at the end); the best sequence seen is returned, so the result is
+    never worse than `seq`.
+    """
     rng = np.random.default_rng(config.seed)
     n = costs.n
 
@@ -95,17 +104,27 @@ def improve(costs: LocationCosts, seq: Seq, start: RearrangementState, first_mas
             return float("inf")
         return sequence_cost(costs, s, start)
 
-    best, best_cost = list(seq), cost(seq)
-    deadline = time.perf_counter() + config.time_budget_s
-    for _ in range(config.max_iterations):
-        if time.perf_counter() > deadline:
-            break
-        cand = _moves(best, n, rng)
+    cur, cur_cost = list(seq), cost(seq)
+    best, best_cost = cur, cur_cost
+    t0 = time.perf_counter()
+    budget = max(config.time_budget_s, 1e-6)
+    t_start = config.start_temperature * cur_cost if np.isfinite(cur_cost) else 0.0
+    for it in range(config.max_iterations):
+        if it % 64 == 0:
+            frac = (time.perf_counter() - t0) / budget
+            if frac >= 1.0:
+                break
+            temperature = t_start * (1.0 - frac)
+        cand = _moves(cur, n, rng)
         if cand is None:
             continue
         c = cost(cand)
-        if c < best_cost - 1e-9:
-            best, best_cost = cand, c
+        if not np.isfinite(c):
+            continue
+        if c < cur_cost or (temperature > 0 and rng.random() < np.exp(-(c - cur_cost) / temperature)):
+            cur, cur_cost = cand, c
+            if c < best_cost - 1e-12:
+                best, best_cost = cand, c
     return best, best_cost
 
 
@@ -127,7 +146,8 @@ class LocalSearchSolver:
             return seq
         budget = self.config.time_budget_s if self._solves == 0 else self.config.replan_budget_s
         self._solves += 1
-        cfg = LocalSearchConfig(budget, budget, self.config.max_iterations, self.config.seed + self._solves)
+        cfg = LocalSearchConfig(budget, budget, self.config.max_iterations, self.config.start_temperature,
+                                self.config.seed + self._solves)
         best, best_cost = improve(self.costs, seq, start, first_mask, cfg)
         return best if np.isfinite(best_cost) else seq
 
