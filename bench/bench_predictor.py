@@ -66,7 +66,7 @@ def _scenario_model(predictor: CostPredictor, n: int, seed: int):
     return model, time.perf_counter() - t0
 
 
-def bench_matrices(predictor: CostPredictor, n: int, reps: int, seed: int = 7) -> dict:
+def bench_matrices(predictor: CostPredictor, n: int, reps: int, all_pairs_max_n: int, seed: int = 7) -> dict:
     model, ik_s = _scenario_model(predictor, n, seed)
     rng = np.random.default_rng(seed)
     locs = [(-1, -1)] + [
@@ -85,9 +85,11 @@ def bench_matrices(predictor: CostPredictor, n: int, reps: int, seed: int = 7) -
         model.matrices(q, done)
         times.append(time.perf_counter() - t0)
     ll, lr = [a.ravel() for a in np.meshgrid(np.arange(-1, n), np.arange(-1, n), indexing="ij")]
-    t0 = time.perf_counter()
-    model.step_costs_batch(ll, lr)
-    batch_s = time.perf_counter() - t0
+    batch_s = float("nan")
+    if n <= all_pairs_max_n:  # (n+1)^4 cells: 2.8 million model rows at n = 40
+        t0 = time.perf_counter()
+        model.step_costs_batch(ll, lr)
+        batch_s = time.perf_counter() - t0
     times_ms = 1e3 * np.array(times)
     return {
         "n": n,
@@ -108,10 +110,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--reps", type=int, default=50, help="matrix calls per size")
     parser.add_argument("--sizes", type=int, nargs="+", default=[10, 20, 40])
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch thread counts to time")
+    parser.add_argument("--all-pairs-max-n", type=int, default=20, help="time step_costs_batch over all pairs up to this n")
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
+    import logging
+
     import torch
 
+    # Each oracle here reseeds OMPL; only the first seed of a process counts, and that is fine here.
+    logging.getLogger("dual_arm_sim.motion").setLevel(logging.ERROR)
     out: dict = {"model": args.model}
     if args.label_motions > 0:
         lab = bench_labels(args.label_motions)
@@ -130,11 +137,11 @@ def main(argv: list[str] | None = None) -> int:
     for threads in args.threads:
         torch.set_num_threads(threads)
         for n in args.sizes:
-            r = bench_matrices(predictor, n, args.reps)
+            r = bench_matrices(predictor, n, args.reps, args.all_pairs_max_n)
             r["threads"] = threads
             out["matrices"].append(r)
             print(f"| {n} | {threads} | {r['rows']} | {r['first_ms']:.1f} | {r['p50_ms']:.2f} | {r['p99_ms']:.2f} | "
-                  f"{r['all_pairs_s']:.2f} | {r['geometry_s']:.2f} |")
+                  f"{'skipped' if np.isnan(r['all_pairs_s']) else format(r['all_pairs_s'], '.2f')} | {r['geometry_s']:.2f} |")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
     return 0
