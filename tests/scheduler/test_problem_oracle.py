@@ -138,3 +138,28 @@ def test_batched_env_on_oracle_costs(cell):
     np.testing.assert_allclose(es.transit_s[0].numpy(), cm.transit_s, rtol=1e-5, atol=1e-5)
     sched = plan("exact", inst, model)
     assert sched.success
+
+
+def test_predicted_model_plugs_into_dp_env_and_loop(world):
+    """A (randomly initialized) learned cost model drives the DP, the batched env and the loop."""
+    import torch
+
+    from dual_arm_scheduler.baselines import ExactValueTable, LocationCosts, sequence_cost
+    from dual_arm_scheduler.predictor.inference import CostPredictor, PredictedCostModel
+    from dual_arm_scheduler.predictor.model import CostPredictorNet, PredictorConfig
+
+    _, oracle, inst = world
+    torch.manual_seed(0)
+    net = CostPredictorNet(PredictorConfig(n_joints=6, hidden=(32, 32)), np.full(12, 3.14), np.full(12, 6.0))
+    model = PredictedCostModel.from_oracle(CostPredictor(net), oracle)
+    table = ExactValueTable(inst, model)
+    start = initial_state(inst)
+    seq = table.plan_from(start)
+    if seq is not None:
+        assert sequence_cost(LocationCosts(inst, model), seq, start) == pytest.approx(table.cost_to_go(start), rel=1e-6)
+    env = BatchedRearrangementEnv([inst], [model])
+    es = env.reset()
+    cm = cost_matrix(inst, model, start)
+    np.testing.assert_array_equal(es.mask[0].numpy(), cm.mask)
+    sched = run_planning(inst, model, make_method("greedy"), OracleExecutor(inst, oracle))
+    assert sched.success or sched.reason

@@ -150,7 +150,7 @@ class EvalConfig:
     allocator_path: str = ""          # '' = the shipped RL allocator
     loss_n: int = 10                  # set on which planning on oracle costs is compared
     loss_method: str = "greedy"
-    exact_max_n: int = 10             # exact search only up to this n (it is exponential)
+    exact_max_n: int = 16             # exact search only up to this n (exponential; < 1 min at 16)
     time_limit_s: float = 120.0       # per planning run
     max_step_backs: int = 200
     oracle_planning_time_s: float = 1.0
@@ -221,8 +221,12 @@ def _run_method(method: str, instance, model, oracle, config: EvalConfig) -> dic
         rec.update(status="unavailable", reason=f"{type(exc).__name__}: {exc}")
         return rec
     executor = OracleExecutor(instance, oracle)
-    sched = run_planning(instance, model, alloc, executor,
-                         PlanningConfig(max_step_backs=config.max_step_backs, time_limit_s=config.time_limit_s))
+    try:
+        sched = run_planning(instance, model, alloc, executor,
+                             PlanningConfig(max_step_backs=config.max_step_backs, time_limit_s=config.time_limit_s))
+    except Exception as exc:  # a method's bug must not take the other methods' results with it
+        rec.update(status="error", reason=f"{type(exc).__name__}: {exc}")
+        return rec
     rec.update(
         status="ok", success=bool(sched.success), reason=sched.reason,
         cost_s=float(sched.cost_s) if sched.success else None,
@@ -531,7 +535,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--allocator", default="", help="RL allocator checkpoint ('' = shipped)")
     r.add_argument("--loss-n", type=int, default=10, help="set on which planning on oracle costs is compared")
     r.add_argument("--loss-method", default="greedy")
-    r.add_argument("--exact-max-n", type=int, default=10)
+    r.add_argument("--exact-max-n", type=int, default=16)
     r.add_argument("--time-limit-s", type=float, default=120.0, help="per planning run")
     r.add_argument("--oracle-planning-time-s", type=float, default=1.0, help="OMPL budget per motion")
     r.add_argument("--workers", type=int, default=2)
