@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from dual_arm_scheduler.predictor import labels
+from dual_arm_scheduler.predictor import labels, report
 from dual_arm_scheduler.predictor.dataset import MANIFEST_NAME, load_dataset, read_shard
 from dual_arm_scheduler.predictor.features import MotionLayout
 from dual_arm_scheduler.predictor.model import load_checkpoint
@@ -110,6 +110,21 @@ def test_training_lowers_the_loss_and_resumes(dataset, tmp_path):
         torch.testing.assert_close(a[key], b[key], rtol=1e-4, atol=1e-5)
     with pytest.raises(ValueError, match="other settings"):
         train_main([*args[:-2], "--threads", "2", "--out", str(cut), "--resume"])
+
+    # the held-out report, written into a model card between its markers
+    small = tmp_path / "small64"
+    assert train_main([*args[:2], "--hidden", "64,64", "--epochs", "3", "--out", str(small)]) == 0
+    card = tmp_path / "card.md"
+    card.write_text(f"# Card\n\n{report.CARD_BEGIN}\nold\n{report.CARD_END}\n\ntail\n")
+    out = tmp_path / "report.md"
+    assert report.main(["--model", str(full / "best.pt"), "--ablation", str(small / "best.pt"), "--test", str(dataset),
+                        "--train", str(dataset), "--out", str(out), "--card", str(card), "--threads", "1"]) == 0
+    text = out.read_text()
+    for row in ("learned MLP 3x512", "learned MLP 2x64", "Euclidean distance", "Joint-space distance"):
+        assert f"| {row}" in text
+    assert "Held-out label set: seed 3: 120 motions in 2 shards" in text
+    new_card = card.read_text()
+    assert "old" not in new_card and "| learned MLP 3x512" in new_card and new_card.endswith("tail\n")
 
 
 def test_ray_runs_the_same_shards(dataset, tmp_path):

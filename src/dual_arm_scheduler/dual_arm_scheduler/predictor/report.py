@@ -78,6 +78,8 @@ def checkpoint_predictions(path: str, data: MotionDataset) -> tuple[np.ndarray, 
         "size_bytes": Path(path).stat().st_size,
         "train_motions": meta.get("train_motions"),
         "training_time_s": meta.get("training_time_s"),
+        "best_epoch": (meta.get("best_val") or {}).get("epoch"),
+        "epochs": (meta.get("train_config") or {}).get("epochs"),
         "rows_per_s": len(data) / elapsed if elapsed > 0 else float("nan"),
     }
     return p, d, info
@@ -120,9 +122,25 @@ def _fmt(value, pct: bool = False, digits: int = 4) -> str:
     return f"{100 * value:.2f}%" if pct else f"{value:.{digits}f}"
 
 
-def render_markdown(result: dict, test: MotionDataset, test_manifests: list[dict], train_count: int | None) -> str:
+def _dataset_line(role: str, manifests: list[dict]) -> str:
+    parts = []
+    for m in manifests:
+        parts.append(
+            f"seed {m['settings']['seed']}: {m['total_motions']} motions in {len(m['shards'])} shards "
+            f"({m['total_feasible']} feasible), {m['label_seconds']:.0f} s of oracle time"
+        )
+    cell = manifests[0]["cell_hash"] if manifests else "?"
+    return f"{role}: " + "; ".join(parts) + f" (cell {cell})."
+
+
+def render_markdown(result: dict, test: MotionDataset, test_manifests: list[dict], train_count: int | None,
+                    train_manifests: list[dict] | None = None) -> str:
     """The report's tables (deterministic given the inputs)."""
     lines = []
+    if train_manifests:
+        lines.append(_dataset_line("Training label set", train_manifests))
+    lines.append(_dataset_line("Held-out label set", test_manifests))
+    lines.append("")
     reasons = {REASONS[k]: int((test.reason == k).sum()) for k in np.unique(test.reason)}
     seeds = [m["settings"]["seed"] for m in test_manifests]
     lines.append(
@@ -151,7 +169,8 @@ def render_markdown(result: dict, test: MotionDataset, test_manifests: list[dict
         if "parameters" in info:
             lines.append(
                 f"- {name}: hidden {info['hidden']}, {info['parameters']} parameters, {info['size_bytes'] / 1e6:.2f} MB, "
-                f"trained on {info['train_motions']} motions in {_fmt(info['training_time_s'], digits=0)} s, "
+                f"trained on {info['train_motions']} motions in {_fmt(info['training_time_s'], digits=0)} s "
+                f"(best validation loss at epoch {info['best_epoch']} of {info['epochs']}), "
                 f"{info['rows_per_s']:.0f} motions/s batched inference here"
             )
         else:
@@ -204,12 +223,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
     test, test_manifests = load_dataset(args.test)
-    train = None
+    train, train_manifests = None, None
     if args.train:
-        train, _ = load_dataset(args.train, max_motions=args.max_train)
+        train, train_manifests = load_dataset(args.train, max_motions=args.max_train)
     models = {_model_name(p): p for p in [args.model, *args.ablation]}
     result = evaluate_all(models, test, train, test_manifests[0])
-    text = render_markdown(result, test, test_manifests, None if train is None else len(train))
+    text = render_markdown(result, test, test_manifests, None if train is None else len(train), train_manifests)
     print(text)
     if args.out:
         Path(args.out).write_text("# Cost predictor: held-out evaluation\n\n" + text)
