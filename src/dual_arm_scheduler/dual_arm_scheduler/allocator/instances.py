@@ -19,7 +19,7 @@ from typing import Callable
 import numpy as np
 
 from ..costs import CostModel, EuclideanConfig, EuclideanCostModel
-from ..problem import RearrangementInstance
+from ..problem import RearrangementInstance, wrap_angle
 
 #: Nominal fingertip speed and acceleration of the synthetic Cartesian model (m/s, m/s^2): about what
 #: the xArm6 reaches over table-top distances at its configured limits.
@@ -79,13 +79,19 @@ def synthetic_instance(n: int, seed: int, cell: SyntheticCell = SyntheticCell()
     picks = _sample_points(rng, n, cell)
     places = _sample_points(rng, n, cell, avoid=picks)
     half_h = cell.box_size_m[2] / 2
-    yaw = rng.uniform(-np.pi / 4, np.pi / 4, size=(2, n))
+    yaw = rng.uniform(-np.pi, np.pi, size=(2, n))  # as dual_arm_sim.scenario samples yaws
     pick = np.column_stack([picks, np.full(n, half_h), yaw[0]])
     place = np.column_stack([places, np.full(n, half_h), yaw[1]])
     home = np.asarray(cell.home_ee_pos, float)
-    inst = RearrangementInstance.from_arrays(
+    geo = RearrangementInstance.from_arrays(
         pick, place, home, size_m=np.tile(cell.box_size_m, (n, 1)),
         approach_height_m=cell.approach_height_m, safety_distance_m=cell.safety_distance_m)
+    # Home orientations as the real cell's FK gives them: both fingertips point down, the right
+    # arm (turned by pi about z) with yaw pi; from_arrays would give both yaw 0.
+    ee_euler = geo.ee_euler.copy()
+    ee_euler[1, n, 2] = wrap_angle(np.pi)
+    inst = RearrangementInstance(geo.pick, geo.place, geo.size_m, geo.reachable, geo.ee_pos, ee_euler,
+                                 geo.safety_distance_m)
     lift = half_h * 2 + cell.approach_height_m
     pre_g = np.broadcast_to(pick[:, :3] + [0, 0, lift], (2, n, 3))
     pre_p = np.broadcast_to(place[:, :3] + [0, 0, lift], (2, n, 3))

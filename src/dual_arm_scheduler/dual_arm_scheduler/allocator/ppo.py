@@ -308,15 +308,20 @@ def ppo_update(policy: AllocatorPolicy, optimizer: torch.optim.Optimizer, rollou
 
 @torch.no_grad()
 def greedy_cell_costs(env: BatchedRearrangementEnv) -> torch.Tensor:
-    """Cost of the lowest-cost-cell rule on every instance of ``env`` (a training-time yardstick; the
-    benchmark's greedy with step-back lives in ``baselines.py``). Failed episodes count as inf."""
+    """Cost of the per-task greedy rule (the cheapest legal cell, a pair's cost divided by its two
+    tasks, as ``baselines.greedy``) on every instance of ``env``, without step-back: a training-time
+    yardstick. Failed episodes count as inf."""
     state = env.reset()
-    n1 = env.n + 1
+    n, n1 = env.n, env.n + 1
+    tasks = torch.full((n1, n1), 2.0)
+    tasks[n, :] -= 1
+    tasks[:, n] -= 1
+    tasks[n, n] = 1.0
     while not bool(state.finished.all()):
-        total = torch.where(state.mask, state.transit_s + state.transfer_s, torch.inf).flatten(1)
-        flat = total.argmin(1)
+        per_task = (state.transit_s + state.transfer_s) / tasks
+        flat = torch.where(state.mask, per_task, torch.inf).flatten(1).argmin(1)
         act = torch.stack([flat // n1, flat % n1], 1)
-        act = torch.where(state.finished[:, None], torch.full_like(act, env.n), act)
+        act = torch.where(state.finished[:, None], torch.full_like(act, n), act)
         state, _, _ = env.step(act)
     return torch.where(state.success, state.cost_s, torch.full_like(state.cost_s, float("inf")))
 
@@ -352,7 +357,7 @@ def append_log(run_dir: Path, row: dict) -> None:
 
 
 def plot_curve(run_dir: Path) -> None:
-    """PNG of the evaluation cost ratio to the lowest-cost-cell rule and the training return."""
+    """PNG of the training return and the held-out cost ratio to the per-task greedy rule."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -377,7 +382,7 @@ def plot_curve(run_dir: Path) -> None:
         ax2.plot(*zip(*ev), marker=".")
     ax2.axhline(1.0, color="grey", ls="--", lw=0.8)
     ax2.set_xlabel("training episodes")
-    ax2.set_ylabel("greedy-decoding cost / lowest-cell rule")
+    ax2.set_ylabel("greedy-decoding cost / greedy rule")
     ax2.set_title(f"held-out n = {rows[-1].get('n_tasks', '?')}")
     fig.tight_layout()
     fig.savefig(run_dir / CURVE, dpi=110)

@@ -1,0 +1,69 @@
+"""PPO tests of the allocator: GAE, a learning signal on a toy instance, the CLI's checkpoint + resume."""
+
+import csv
+
+import torch
+
+from dual_arm_scheduler.allocator import ppo
+from dual_arm_scheduler.allocator.instances import synthetic_instance
+from dual_arm_scheduler.allocator.policy import AllocatorPolicy
+from dual_arm_scheduler.problem import BatchedRearrangementEnv
+
+
+def test_gae_with_gamma_one_and_lambda_one_is_the_return_to_go_minus_value():
+    rewards = torch.tensor([[-1.0, -2.0], [-3.0, -4.0], [-5.0, 0.0]])
+    values = torch.tensor([[0.5, 0.1], [0.2, 0.3], [0.4, 0.0]])
+    alive = torch.tensor([[True, True], [True, True], [True, False]])
+    adv, ret = ppo.compute_gae(rewards, values, alive, gamma=1.0, gae_lambda=1.0)
+    assert torch.allclose(ret[:, 0], torch.tensor([-9.0, -8.0, -5.0]))
+    assert torch.allclose(ret[:2, 1], torch.tensor([-6.0, -4.0]))
+    assert adv[2, 1] == 0                                    # after the episode ended: nothing
+
+
+def _toy_env(copies: int) -> BatchedRearrangementEnv:
+    inst, model = synthetic_instance(4, seed=7)
+    return BatchedRearrangementEnv([inst] * copies, [model] * copies)
+
+
+def test_ppo_updates_raise_the_return_on_a_toy_instance():
+    torch.manual_seed(0)
+    torch.set_num_threads(1)
+    args = ppo.Args(d_model=16, n_heads=2, d_coop=8, learning_rate=3e-3, update_epochs=4,
+                    num_minibatches=2, target_kl=None, ent_coef=0.0)
+    env = _toy_env(16)
+    probe = env.reset()
+    policy = AllocatorPolicy(ppo.policy_config(args, probe.task_features.shape[-1] + 1,
+                                               probe.depot_features.shape[-1]))
+    optimizer = torch.optim.Adam(policy.parameters(), lr=args.learning_rate)
+    gen = torch.Generator().manual_seed(1)
+
+    def mean_return() -> float:
+        policy.eval()
+        return ppo.collect_rollout(policy, _toy_env(64), generator=gen).episode_return.mean().item()
+
+    before = mean_return()
+    for _ in range(6):
+        policy.eval()
+        rollout = ppo.collect_rollout(policy, env, generator=gen)
+        policy.train()
+        metrics = ppo.ppo_update(policy, optimizer, rollout, args)
+        assert metrics["losses/approx_kl"] == metrics["losses/approx_kl"]   # not NaN
+    after = mean_return()
+    assert after > before + 0.3, (before, after)
+
+
+def test_cli_tiny_run_checkpoints_and_resumes(tmp_path):
+    argv = ["--run-dir", str(tmp_path), "--n-tasks", "3", "--num-envs", "8", "--pool-size", "16",
+            "--pool-refresh", "8", "--eval-instances", "8", "--eval-every", "1", "--checkpoint-every", "1",
+            "--d-model", "16", "--n-heads", "2", "--d-coop", "8", "--total-iterations", "2"]
+    ppo.main(argv)
+    rows = list(csv.DictReader((tmp_path / ppo.LOG).open()))
+    assert [int(r["iteration"]) for r in rows] == [1, 2]
+    assert (tmp_path / ppo.CURVE).is_file()
+    argv[argv.index("--total-iterations") + 1] = "3"
+    ppo.main(argv)                                            # resumes at iteration 2
+    rows = list(csv.DictReader((tmp_path / ppo.LOG).open()))
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
+    assert float(rows[-1]["charts/episodes"]) == 24
+    blob = torch.load(tmp_path / ppo.CHECKPOINT, weights_only=False)
+    assert blob["meta"]["iteration"] == 3 and "optimizer" in blob
