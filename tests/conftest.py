@@ -18,7 +18,8 @@ from typing import Callable, Iterator
 
 import pytest
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
+from harness import REPO_ROOT, start_child, stop_all_children, stop_child, wait_for  # noqa: F401
+
 for package_dir in ('src/dual_arm_sim', 'src/dual_arm_scheduler'):
     # The cores import without a colcon build (symlink-install points at the same files).
     path = str(REPO_ROOT / package_dir)
@@ -26,7 +27,6 @@ for package_dir in ('src/dual_arm_sim', 'src/dual_arm_scheduler'):
         sys.path.insert(0, path)
 
 _domain_reservation: contextlib.ExitStack | None = None
-_children: list[subprocess.Popen] = []
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -41,24 +41,13 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:
-    for child in list(_children):
-        _stop_process(child)
+    stop_all_children()
     if _domain_reservation is not None:
         _domain_reservation.close()
 
 
 def pytest_report_header(config: pytest.Config) -> str:
     return f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID')} discovery=LOCALHOST"
-
-
-def wait_for(predicate: Callable[[], bool], timeout_s: float, period_s: float = 0.02) -> bool:
-    """Poll until predicate() holds; False on timeout (tests assert on it with their own message)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(period_s)
-    return predicate()
 
 
 @pytest.fixture
@@ -115,39 +104,13 @@ def ros_process(tmp_path) -> Iterator[Callable[..., subprocess.Popen]]:
 
     Output goes to a log file under tmp_path whose tail is printed if the test fails.
     """
-    started: list[tuple[subprocess.Popen, Path]] = []
+    started: list[subprocess.Popen] = []
 
     def start(args: list[str], name: str = 'child', env: dict | None = None) -> subprocess.Popen:
-        log_path = tmp_path / f'{name}.log'
-        log = open(log_path, 'wb')
-        child = subprocess.Popen(
-            args, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, **(env or {})},
-            start_new_session=True, cwd=REPO_ROOT)
-        log.close()
-        child.log_path = log_path  # type: ignore[attr-defined]
-        _children.append(child)
-        started.append((child, log_path))
+        child = start_child(args, tmp_path / f'{name}.log', env)
+        started.append(child)
         return child
 
     yield start
-    for child, log_path in started:
-        _stop_process(child)
-        if log_path.exists():
-            tail = log_path.read_text(errors='replace')[-3000:]
-            sys.stdout.write(f'\n--- {log_path.name} (exit {child.returncode}) ---\n{tail}\n')
-
-
-def _stop_process(child: subprocess.Popen, grace_s: float = 5.0) -> None:
-    if child.poll() is None:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(child.pid, signal.SIGINT)
-        try:
-            child.wait(timeout=grace_s)
-        except subprocess.TimeoutExpired:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(child.pid, signal.SIGKILL)
-            child.wait(timeout=grace_s)
-    with contextlib.suppress(ProcessLookupError, PermissionError):
-        os.killpg(child.pid, signal.SIGKILL)  # grandchildren left in the group
-    if child in _children:
-        _children.remove(child)
+    for child in started:
+        stop_child(child)

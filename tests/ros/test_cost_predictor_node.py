@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import wait_for
+from harness import wait_for
 from suite_helpers import node_command, scenario_state
 
 pytestmark = pytest.mark.ros

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import wait_for
+from harness import wait_for
 
 pytestmark = pytest.mark.ros
 HERE = Path(__file__).resolve().parent

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import wait_for
+from harness import wait_for
 
 pytestmark = pytest.mark.ros
 HERE = Path(__file__).resolve().parent

@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import wait_for
+from harness import wait_for
 
 pytestmark = pytest.mark.ros
 

@@ -64,3 +64,31 @@ def test_stop_request_ends_between_steps():
                         should_stop=lambda: len(executor.attempts) >= 2)
     assert not result.success and result.reason == 'canceled' and len(result.steps) == 2
     assert np.count_nonzero(result.state.done) >= 2
+
+
+class BlockedAtExecutor(FailingExecutor):
+    """Every joint action fails from the state reached after the first step (an arm resting in the
+    way of everything), as long as the arms are not home."""
+
+    def __init__(self, instance, model):
+        super().__init__(instance, model, fail_first=0)
+        self.blocked_done = None
+
+    def execute(self, state, action):
+        self.calls += 1
+        if self.blocked_done is None and state.done.any():
+            self.blocked_done = state.done.tobytes()
+        if state.done.tobytes() == self.blocked_done and state.loc != (-1, -1):
+            return StepOutcome(False, float('nan'), 'goal_in_collision')
+        return self.inner.execute(state, action)
+
+
+def test_a_real_dead_end_is_left_by_retreating_home():
+    instance = sample_geometric_instance(6, seed=5)
+    model = EuclideanCostModel.from_instance(instance)
+    executor = BlockedAtExecutor(instance, model)
+    result = run_online(instance, model, make_method('greedy'), executor, OnlineConfig(max_step_backs=200))
+    assert result.success, result.reason
+    retreats = [k for k, s in enumerate(result.steps) if (s.left_task, s.right_task) == (-1, -1)]
+    assert len(retreats) == 1 and retreats[0] == 1, 'one retreat, right after the blocking step'
+    assert result.steps[1].cost_s > 0 and result.state.complete

@@ -5,7 +5,9 @@ box cannot. Here every step is executed for real, so a failed joint action is ma
 where it failed and the method re-decides *from that real state*: the run resumes from where the
 failure happened, never from scratch. Before each step the method's proposal is checked by planning
 the remainder on the cost model (`run_planning` with the model executor, known failures banned), so
-the cell is never led into a state the model already sees as a dead end.
+the cell is never led into a state the model already sees as a dead end. When the real cell
+reaches one anyway (an arm resting where it blocks every task left), both arms retreat home and the
+method re-decides from there.
 
 The executor is anything with the `planning.Executor` interface: the motion-planning oracle in
 tests and benchmarks, the ROS executor action in the scheduler node.
@@ -18,8 +20,8 @@ from typing import Callable
 
 from .costs import CostModel
 from .planning import Allocator, Executor, PlanningConfig, Schedule, StepOutcome, run_planning
-from .problem import (RearrangementInstance, RearrangementState, apply_action, cell_to_task,
-                      cost_matrix, initial_state)
+from .problem import (HOME, IDLE, RearrangementInstance, RearrangementState, apply_action,
+                      cell_to_task, cost_matrix, initial_state)
 
 
 @dataclass(frozen=True)
@@ -88,6 +90,7 @@ def run_online(
     state = initial_state(instance) if start is None else start
     result = OnlineResult(success=False, reason='', state=state)
     banned: dict[tuple, set[tuple[int, int]]] = {}
+    retreated_from: set[bytes] = set()   # done sets at which the arms already went home
     first_plan = True
     while not state.complete:
         if should_stop is not None and should_stop():
@@ -100,8 +103,12 @@ def run_online(
             result.predicted_cost_s = plan.predicted_cost_s
             first_plan = False
         if not plan.success or not plan.steps:
-            result.reason = f'no feasible plan from the current state: {plan.reason}'
-            return result
+            retreated = _retreat_home(executor, state, result, retreated_from)
+            if retreated is None:
+                result.reason = f'no feasible plan from the current state: {plan.reason}'
+                return result
+            state = retreated
+            continue
         action = _cells(plan.steps[0], instance.n)
         matrix = cost_matrix(instance, model, state)
         try:
@@ -132,6 +139,28 @@ def run_online(
 def _plan_remainder(instance, model, allocator, state, banned, config, reset) -> Schedule:
     return run_planning(instance, model, allocator, config=config.lookahead, start=state,
                         banned=banned, reset_allocator=reset)
+
+
+def _retreat_home(executor: Executor, state: RearrangementState, result: OnlineResult,
+                  retreated_from: set[bytes]) -> RearrangementState | None:
+    """A dead end in the real cell: an arm resting where it blocks every remaining task. A real
+    step cannot be undone, but both arms can go home (a step (IDLE, IDLE) in the schedule) and the
+    method re-decide from there; once per done set. None when that is not possible."""
+    done_key = state.key()[0]
+    if state.loc == (HOME, HOME) or done_key in retreated_from:
+        return None
+    retreated_from.add(done_key)
+    try:
+        outcome = executor.return_home(state)
+    except (StopRequested, ExecutionAborted):
+        return None
+    if not outcome.feasible:
+        return None
+    result.step_backs += 1
+    result.steps.append(OnlineStep(IDLE, IDLE, 0.0, 0.0, float(outcome.cost_s)))
+    state = RearrangementState(state.done, (HOME, HOME), state.cost_s + float(outcome.cost_s))
+    result.state = state
+    return state
 
 
 def _return_home(executor: Executor, state: RearrangementState, result: OnlineResult) -> OnlineResult:

@@ -1,0 +1,71 @@
+"""Helpers shared by the test files (imported as `harness`; conftest.py holds the fixtures).
+
+Kept out of conftest.py because tests/sim has a conftest.py too: `from conftest import ...` would
+then depend on which of the two Python imported first.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+_children: list[subprocess.Popen] = []
+
+
+def wait_for(predicate: Callable[[], bool], timeout_s: float, period_s: float = 0.02) -> bool:
+    """Poll until predicate() holds; False on timeout (tests assert on it with their own message)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(period_s)
+    return predicate()
+
+
+def start_child(args: list[str], log_path: Path, env: dict | None = None) -> subprocess.Popen:
+    """A child process in its own process group, output to log_path; always stopped at session end."""
+    log = open(log_path, 'wb')
+    child = subprocess.Popen(
+        args, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, **(env or {})},
+        start_new_session=True, cwd=REPO_ROOT)
+    log.close()
+    child.log_path = log_path  # type: ignore[attr-defined]
+    _children.append(child)
+    return child
+
+
+def stop_child(child: subprocess.Popen) -> None:
+    """Stop a child from start_child (SIGINT, then SIGKILL) and print the tail of its log."""
+    _stop_process(child)
+    log_path = getattr(child, 'log_path', None)
+    if log_path is not None and log_path.exists():
+        tail = log_path.read_text(errors='replace')[-3000:]
+        sys.stdout.write(f'\n--- {log_path.name} (exit {child.returncode}) ---\n{tail}\n')
+
+
+def _stop_process(child: subprocess.Popen, grace_s: float = 5.0) -> None:
+    if child.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(child.pid, signal.SIGINT)
+        try:
+            child.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(child.pid, signal.SIGKILL)
+            child.wait(timeout=grace_s)
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(child.pid, signal.SIGKILL)  # grandchildren left in the group
+    if child in _children:
+        _children.remove(child)
+
+
+def stop_all_children() -> None:
+    """Stop every child still running: the session's last line of defence against orphans."""
+    for child in list(_children):
+        _stop_process(child)

@@ -1,0 +1,287 @@
+"""The whole suite over real DDS, as a cell controller meets it: bringup starts simulator,
+cost_predictor, executor, scheduler and recorder as separate processes; the test plans, rearranges,
+cancels, sends bad goals, and reads the bag back with two independent readers.
+
+One suite serves the whole module (starting it costs seconds); the tests run in file order.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from harness import start_child, stop_child, wait_for
+
+pytestmark = pytest.mark.ros
+
+N_TASKS, SEED, TIME_SCALE = 6, 4, 5.0
+METHOD = 'greedy'
+SUITE_TIMEOUT_S = 120.0
+STOP_WITHIN_S = 3.0         # wall seconds from a cancel to arms at rest (braking / time_scale + margins)
+
+
+def predictor_model() -> str:
+    """The shipped model, unless DUAL_ARM_PREDICTOR_MODEL names another checkpoint."""
+    from dual_arm_scheduler.paths import shipped_model
+    return os.environ.get('DUAL_ARM_PREDICTOR_MODEL') or str(shipped_model('cost_predictor.pt'))
+
+
+class Watcher:
+    """The test's node: a cell controller plus subscriptions to what it checks."""
+
+    def __init__(self, context):
+        from rclpy.executors import MultiThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+        from sensor_msgs.msg import JointState
+        from std_srvs.srv import Trigger
+        from trajectory_msgs.msg import JointTrajectory
+        from visualization_msgs.msg import MarkerArray
+
+        from dual_arm_msgs.action import Rearrange
+        from dual_arm_msgs.msg import WorkspaceState
+        from dual_arm_msgs.srv import PlanSchedule
+        from rclpy.action import ActionClient
+
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.node = Node('suite_test_controller', context=context)
+        self.joint_states: list = []
+        self.states: list = []
+        self.markers: list = []
+        self.trajectories: list = []
+        self.feedback: list = []
+        n = self.node
+        n.create_subscription(JointState, 'joint_states', self._on_joint_state, qos_profile_sensor_data)
+        n.create_subscription(WorkspaceState, 'workspace/state', self.states.append, latched)
+        n.create_subscription(MarkerArray, 'workspace/markers', self.markers.append, latched)
+        n.create_subscription(JointTrajectory, 'arm_controller/joint_trajectory', self.trajectories.append,
+                              QoSProfile(depth=50))
+        self.rearrange = ActionClient(n, Rearrange, 'dual_arm/rearrange')
+        self.plan = n.create_client(PlanSchedule, 'dual_arm/plan')
+        self.reset = n.create_client(Trigger, 'simulator/reset')
+        self.executor = MultiThreadedExecutor(num_threads=3, context=context)
+        self.executor.add_node(n)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def _on_joint_state(self, msg) -> None:
+        self.joint_states.append((time.monotonic(), np.asarray(msg.position), np.asarray(msg.velocity)))
+
+    def call(self, future, timeout_s: float, what: str):
+        assert wait_for(future.done, timeout_s), f'{what}: no answer within {timeout_s} s'
+        return future.result()
+
+    def send(self, method: str = METHOD, task_ids=()):
+        from dual_arm_msgs.action import Rearrange
+        goal = Rearrange.Goal(method=method, task_ids=list(task_ids))
+        handle = self.call(self.rearrange.send_goal_async(goal, feedback_callback=self.feedback.append),
+                           10.0, 'send rearrange goal')
+        assert handle.accepted
+        return handle
+
+    def outcome(self, handle, timeout_s: float = 180.0):
+        return self.call(handle.get_result_async(), timeout_s, 'rearrange result')
+
+    def task(self, task_id: int):
+        return next(t for t in self.states[-1].tasks if t.id == task_id)
+
+    def box_xyz(self, task_id: int) -> np.ndarray:
+        marker = next(m for m in self.markers[-1].markers if m.ns == 'boxes' and m.id == task_id)
+        return np.array([marker.pose.position.x, marker.pose.position.y, marker.pose.position.z])
+
+    def at_rest(self, tolerance_rad_s: float = 1e-2) -> bool:
+        return bool(self.joint_states) and float(np.max(np.abs(self.joint_states[-1][2]))) < tolerance_rad_s
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=2.0)
+        self.node.destroy_node()
+
+
+@pytest.fixture(scope='module')
+def suite(tmp_path_factory):
+    """bringup of the whole suite (recording) and the test's controller node; stopped at the end."""
+    import rclpy
+    from rclpy.context import Context
+
+    from dual_arm_scheduler.paths import package_data_dir
+
+    out = tmp_path_factory.mktemp('suite')
+    params = yaml.safe_load((package_data_dir('config') / 'suite.yaml').read_text())
+    params['/**']['ros__parameters']['time_scale'] = TIME_SCALE
+    params['/**/simulator']['ros__parameters'].update(n_tasks=N_TASKS, seed=SEED)
+    params['/**/cost_predictor']['ros__parameters']['model_path'] = predictor_model()
+    params['/**/scheduler']['ros__parameters']['method'] = METHOD
+    params_file = out / 'params.yaml'
+    params_file.write_text(yaml.safe_dump(params))
+
+    context = Context()
+    rclpy.init(context=context)
+    watcher = Watcher(context)   # subscribed before anything is published: counts are complete
+    bringup = start_child([sys.executable, '-m', 'dual_arm_scheduler.nodes.bringup', '--ros-args',
+                           '-p', f'params_file:={params_file}', '-p', 'record:=true',
+                           '-p', f'output_dir:={out}'], out / 'bringup.log')
+    try:
+        assert watcher.rearrange.wait_for_server(timeout_sec=SUITE_TIMEOUT_S), 'the suite never came up'
+        assert wait_for(lambda: watcher.states and watcher.joint_states, 30.0)
+        yield dict(watcher=watcher, bringup=bringup, out=out)
+    finally:
+        stop_child(bringup)
+        watcher.close()
+        rclpy.try_shutdown(context=context)
+
+
+def _task_ids(watcher) -> list[int]:
+    return [t.id for t in watcher.states[-1].tasks]
+
+
+def test_plan_returns_a_valid_schedule_without_moving_the_arms(suite):
+    from dual_arm_msgs.srv import PlanSchedule
+
+    watcher = suite['watcher']
+    q0 = watcher.joint_states[-1][1].copy()
+    n_trajectories = len(watcher.trajectories)
+    response = watcher.call(watcher.plan.call_async(PlanSchedule.Request(method=METHOD)), 60.0, 'plan')
+    assert response.success, response.message
+    schedule = response.schedule
+    taken = [t for s in schedule.steps for t in (s.left_task, s.right_task) if t >= 0]
+    assert sorted(taken) == sorted(_task_ids(watcher)), 'every task exactly once'
+    suite['first_step'] = (schedule.steps[0].left_task, schedule.steps[0].right_task)
+    assert schedule.method == METHOD and schedule.predicted_cost > 0 and schedule.planning_time > 0
+    assert all(s.predicted_transit > 0 or s.predicted_transfer > 0 for s in schedule.steps)
+    time.sleep(0.3)
+    assert len(watcher.trajectories) == n_trajectories, 'planning must not move anything'
+    np.testing.assert_allclose(watcher.joint_states[-1][1], q0, atol=1e-6)
+
+
+@pytest.mark.parametrize('method, task_ids, message', [
+    ('greedy', [999], 'unknown task ids [999]'),
+    ('bogus', [], "unknown method 'bogus'"),
+])
+def test_bad_goals_get_their_message(suite, method, task_ids, message):
+    from action_msgs.msg import GoalStatus
+
+    watcher = suite['watcher']
+    outcome = watcher.outcome(watcher.send(method, task_ids), 30.0)
+    assert outcome.status == GoalStatus.STATUS_ABORTED and not outcome.result.success
+    assert message in outcome.result.message
+
+
+def inject_failure(watcher, left_id: int, right_id: int) -> None:
+    """Tell the executor (fail_actions parameter) to fail this joint action once."""
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(watcher.node, 'executor')
+    assert client.wait_for_services(timeout_sec=10.0)
+    parameter = Parameter('fail_actions', Parameter.Type.STRING_ARRAY, [f'{left_id},{right_id}'])
+    results = watcher.call(client.set_parameters([parameter]), 10.0, 'set fail_actions').results
+    assert results[0].successful, results[0].reason
+
+
+def test_whole_rearrangement_recovers_from_a_failure_by_step_back(suite):
+    """The plan's first joint action (what the scheduler tries first) fails once in the executor."""
+    from action_msgs.msg import GoalStatus
+
+    watcher = suite['watcher']
+    inject_failure(watcher, *suite['first_step'])
+    handle = watcher.send()
+    second = watcher.outcome(watcher.send(), 30.0)      # while the first one runs
+    assert second.status == GoalStatus.STATUS_ABORTED
+    assert 'another rearrangement is running' in second.result.message
+    outcome = watcher.outcome(handle)
+    result = outcome.result
+    assert outcome.status == GoalStatus.STATUS_SUCCEEDED and result.success, result.message
+    assert result.step_backs >= 1, 'the injected failure must have been stepped back from'
+    first = result.executed.steps[0]
+    assert (first.left_task, first.right_task) != suite['first_step']
+    taken = [t for s in result.executed.steps for t in (s.left_task, s.right_task) if t >= 0]
+    assert sorted(taken) == sorted(_task_ids(watcher))
+    assert result.total_cost > 0 and result.executed.planning_time > 0
+    assert wait_for(lambda: all(t.status == t.DONE for t in watcher.states[-1].tasks), 5.0)
+    for task in watcher.states[-1].tasks:
+        place = task.place_pose.position
+        error_m = np.linalg.norm(watcher.box_xyz(task.id) - np.array([place.x, place.y, place.z]))
+        assert error_m < 0.01, f'task {task.id} box {error_m * 1e3:.1f} mm from its place pose'
+    assert watcher.feedback and watcher.feedback[-1].feedback.tasks_done == N_TASKS
+
+
+def test_done_tasks_are_rejected_with_a_message(suite):
+    watcher = suite['watcher']
+    done_id = _task_ids(watcher)[0]
+    outcome = watcher.outcome(watcher.send(METHOD, [done_id]), 30.0)
+    assert not outcome.result.success and f'task ids [{done_id}] are already DONE' in outcome.result.message
+    outcome = watcher.outcome(watcher.send(METHOD, []), 30.0)
+    assert not outcome.result.success and 'nothing to do' in outcome.result.message
+
+
+def test_cancel_stops_the_arms(suite):
+    from action_msgs.msg import GoalStatus
+
+    watcher = suite['watcher']
+    reset = watcher.call(watcher.reset.call_async(__import__('std_srvs.srv', fromlist=['Trigger']).Trigger.Request()),
+                         10.0, 'simulator/reset')
+    assert reset.success, reset.message
+    assert wait_for(lambda: all(t.status == t.PENDING for t in watcher.states[-1].tasks), 5.0)
+    before = len(watcher.trajectories)
+    handle = watcher.send()
+    assert wait_for(lambda: len(watcher.trajectories) > before and not watcher.at_rest(), 60.0), \
+        'the arms never started moving'
+    t_cancel = time.monotonic()
+    watcher.call(handle.cancel_goal_async(), 10.0, 'cancel')
+    outcome = watcher.outcome(handle, 60.0)
+    assert outcome.status == GoalStatus.STATUS_CANCELED and outcome.result.message == 'canceled'
+    assert wait_for(watcher.at_rest, STOP_WITHIN_S), f'arms still moving {STOP_WITHIN_S} s after the cancel'
+    stopped_s = time.monotonic() - t_cancel
+    assert stopped_s < STOP_WITHIN_S + 1.0
+
+
+def test_the_bag_reads_back_with_the_published_counts(suite):
+    """Stop the suite (the recorder closes the bag), then read it with rosbags and with mcap."""
+    from ament_index_python.packages import get_package_share_directory
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.rosbag2 import Reader
+
+    from dual_arm_scheduler.bag import make_typestore
+
+    watcher, out = suite['watcher'], suite['out']
+    n_trajectories, n_feedback = len(watcher.trajectories), len(watcher.feedback)
+    stop_child(suite['bringup'])
+    assert suite['bringup'].returncode == 0, 'bringup must stop cleanly on SIGINT'
+    bag = out / 'bag'
+    assert (bag / 'metadata.yaml').is_file(), 'the recorder did not close the bag'
+    typestore = make_typestore([(get_package_share_directory('dual_arm_msgs'), 'dual_arm_msgs')])
+    counts: dict[str, int] = {}
+    with Reader(bag) as reader:
+        for connection, _, raw in reader.messages():
+            typestore.deserialize_cdr(raw, connection.msgtype)
+            counts[connection.topic] = counts.get(connection.topic, 0) + 1
+    assert counts['/arm_controller/joint_trajectory'] == n_trajectories
+    assert counts['/dual_arm/rearrange/_action/feedback'] == n_feedback
+    assert counts['/joint_states'] > 100 and counts['/workspace/state'] >= 2
+    assert counts.get('/scheduler/schedule', 0) >= 1
+    # mcap's own reader: every record counted; the ROS 2 decoder (whose vendored parser rejects the
+    # '_FeedbackMessage' style names rosidl derives for actions) decodes every plain-message topic.
+    (mcap_file,) = bag.glob('*.mcap')
+    mcap_counts: dict[str, int] = {}
+    with open(mcap_file, 'rb') as stream:
+        for _, channel, _ in make_reader(stream).iter_messages():
+            mcap_counts[channel.topic] = mcap_counts.get(channel.topic, 0) + 1
+    assert mcap_counts == counts
+    plain = [topic for topic in counts if '/_action/' not in topic]
+    decoded_counts: dict[str, int] = {}
+    with open(mcap_file, 'rb') as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for _, channel, _, decoded in reader.iter_decoded_messages(topics=plain):
+            decoded_counts[channel.topic] = decoded_counts.get(channel.topic, 0) + 1
+            if channel.topic == '/scheduler/schedule':
+                assert decoded.method == METHOD
+    assert decoded_counts == {topic: counts[topic] for topic in plain}
