@@ -163,3 +163,16 @@ def test_predicted_model_plugs_into_dp_env_and_loop(world):
     np.testing.assert_array_equal(es.mask[0].numpy(), cm.mask)
     sched = run_planning(inst, model, make_method("greedy"), OracleExecutor(inst, oracle))
     assert sched.success or sched.reason
+
+
+def test_planning_on_oracle_costs_executes_the_same_motions(world):
+    _, oracle, inst = world
+    model = OracleCostModel(oracle)
+    ex = OracleExecutor(inst, oracle, model)
+    sched = run_planning(inst, model, make_method("greedy"), ex)
+    assert sched.success, sched.reason
+    # the executor re-used the model's motions: what was planned on is what was measured
+    assert sched.cost_s == pytest.approx(sched.predicted_cost_s, rel=1e-9)
+    with pytest.raises(ValueError, match="same MotionOracle"):
+        from dual_arm_sim.motion import MotionOracle
+        OracleExecutor(inst, oracle, OracleCostModel(MotionOracle(oracle.cell, oracle.scenario)))

@@ -259,9 +259,10 @@ class OracleCostModel:
         self.n = len(self.scenario.tasks)
         self._sizes = [tuple(t.size_m) for t in self.scenario.tasks]
         self._reach = np.array([[oracle.reachable(a, t) for t in range(self.n)] for a in (0, 1)], bool)
-        self._transit_cache: dict[tuple[int, int, int, int], tuple[float, bool]] = {}
-        self._transfer_cache: dict[tuple[int, int, int, int], tuple[float, bool]] = {}
-        self._home_cache: dict[tuple[int, int], tuple[float, bool]] = {}
+        # (duration_s, feasible, MotionResult | None) per cell
+        self._transit_cache: dict[tuple[int, int, int, int], tuple[float, bool, object]] = {}
+        self._transfer_cache: dict[tuple[int, int, int, int], tuple[float, bool, object]] = {}
+        self._home_cache: dict[tuple[int, int], object] = {}  # MotionResult
         self.planner_calls = 0
 
     @property
@@ -289,34 +290,48 @@ class OracleCostModel:
             return False
         return True
 
-    def _plan(self, q_start: np.ndarray, q_goal: np.ndarray, held) -> tuple[float, bool]:
+    def _plan(self, q_start: np.ndarray, q_goal: np.ndarray, held) -> tuple[float, bool, object]:
         self.planner_calls += 1
         res = self.oracle.plan_motion(q_start, q_goal, held=held)
-        return (float(res.duration_s), True) if res.feasible else (float("nan"), False)
+        return (float(res.duration_s), True, res) if res.feasible else (float("nan"), False, res)
 
-    def _transit_cell(self, ll: int, lr: int, i: int, j: int) -> tuple[float, bool]:
+    def _transit_cell(self, ll: int, lr: int, i: int, j: int) -> tuple[float, bool, object]:
         key = (ll, lr, i, j)
         if key not in self._transit_cache:
             if not self._hard_ok(i, j):
-                self._transit_cache[key] = (float("nan"), False)
+                self._transit_cache[key] = (float("nan"), False, None)
             else:
                 q0 = np.concatenate([self.oracle.location_q(0, ll), self.oracle.location_q(1, lr)])
                 q1 = np.concatenate([self._arm_q(0, i, ll, "pregrasp"), self._arm_q(1, j, lr, "pregrasp")])
                 self._transit_cache[key] = self._plan(q0, q1, (None, None))
         return self._transit_cache[key]
 
-    def _transfer_cell(self, ll: int, lr: int, i: int, j: int) -> tuple[float, bool]:
+    def _transfer_cell(self, ll: int, lr: int, i: int, j: int) -> tuple[float, bool, object]:
         # Only an idle arm's location matters: key it, and drop the other arm's location.
         key = (ll if i == self.n else -2, lr if j == self.n else -2, i, j)
         if key not in self._transfer_cache:
             if not self._hard_ok(i, j):
-                self._transfer_cache[key] = (float("nan"), False)
+                self._transfer_cache[key] = (float("nan"), False, None)
             else:
                 q0 = np.concatenate([self._arm_q(0, i, ll, "pregrasp"), self._arm_q(1, j, lr, "pregrasp")])
                 q1 = np.concatenate([self._arm_q(0, i, ll, "preplace"), self._arm_q(1, j, lr, "preplace")])
                 held = (self._sizes[i] if i < self.n else None, self._sizes[j] if j < self.n else None)
                 self._transfer_cache[key] = self._plan(q0, q1, held)
         return self._transfer_cache[key]
+
+    def cell_motions(self, loc_left: int, loc_right: int, i: int, j: int) -> tuple[object, object]:
+        """The oracle's (transit, transfer) `MotionResult`s behind cell (i, j) at these locations
+        (cell indices, n = idle; None where a hard rule made planning pointless). Lets an executor
+        reuse exactly the motions these costs came from, instead of re-planning them (OMPL is
+        randomized, so a re-plan may differ)."""
+        ll = check_location(self.n, loc_left, "left")
+        lr = check_location(self.n, loc_right, "right")
+        if not self._possible(ll, lr):
+            return None, None
+        transit = self._transit_cell(ll, lr, i, j)[2]
+        if transit is None or not transit.feasible:
+            return transit, None
+        return transit, self._transfer_cell(ll, lr, i, j)[2]
 
     def _possible(self, ll: int, lr: int) -> bool:
         """Whether both arms can be at these locations (an arm never rests at a task it cannot
@@ -333,7 +348,7 @@ class OracleCostModel:
             return dur, ok
         for i in range(size):
             for j in range(size):
-                dur[i, j], ok[i, j] = cell_fn(ll, lr, i, j)
+                dur[i, j], ok[i, j], _ = cell_fn(ll, lr, i, j)
         return dur, ok
 
     def transit(self, loc_left: int, loc_right: int) -> tuple[np.ndarray, np.ndarray]:
@@ -349,11 +364,16 @@ class OracleCostModel:
         key = (check_location(self.n, loc_left, "left"), check_location(self.n, loc_right, "right"))
         if not self._possible(*key):
             return float("nan"), False
+        res = self.home_motion(*key)
+        return (float(res.duration_s), True) if res.feasible else (float("nan"), False)
+
+    def home_motion(self, loc_left: int, loc_right: int):
+        """The oracle's cached return-home `MotionResult` from these (possible) locations."""
+        key = (int(loc_left), int(loc_right))
         if key not in self._home_cache:
             q = np.concatenate([self.oracle.location_q(0, key[0]), self.oracle.location_q(1, key[1])])
             self.planner_calls += 1
-            res = self.oracle.plan_return_home(q)
-            self._home_cache[key] = (float(res.duration_s), True) if res.feasible else (float("nan"), False)
+            self._home_cache[key] = self.oracle.plan_return_home(q)
         return self._home_cache[key]
 
     def step_costs_batch(self, loc_left, loc_right):

@@ -220,7 +220,10 @@ def _run_method(method: str, instance, model, oracle, config: EvalConfig) -> dic
     except Exception as exc:  # e.g. no trained RL allocator shipped yet: say so in the report
         rec.update(status="unavailable", reason=f"{type(exc).__name__}: {exc}")
         return rec
-    executor = OracleExecutor(instance, oracle)
+    from .costs import OracleCostModel
+
+    # planning on oracle costs: execute exactly the motions those costs came from
+    executor = OracleExecutor(instance, oracle, model if isinstance(model, OracleCostModel) else None)
     try:
         sched = run_planning(instance, model, alloc, executor,
                              PlanningConfig(max_step_backs=config.max_step_backs, time_limit_s=config.time_limit_s))

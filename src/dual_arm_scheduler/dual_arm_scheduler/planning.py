@@ -94,11 +94,17 @@ class OracleExecutor:
 
     The arms' configuration at a state is fixed by the locations (`oracle.location_q`), so results
     are cached per (locations, action): a step-back that returns to a state re-uses its plans.
+    Given `oracle_costs` (a `costs.OracleCostModel` over the same oracle, e.g. the model a method
+    plans on), an action whose two motions that model already planned is executed with exactly
+    those motions: the costs planned on and the costs measured are then the same.
     """
 
-    def __init__(self, instance: RearrangementInstance, oracle) -> None:
+    def __init__(self, instance: RearrangementInstance, oracle, oracle_costs=None) -> None:
         self.instance, self.oracle, self.calls = instance, oracle, 0
         self._cache: dict[tuple, StepOutcome] = {}
+        if oracle_costs is not None and getattr(oracle_costs, "oracle", None) is not oracle:
+            raise ValueError("OracleExecutor: oracle_costs must wrap the same MotionOracle")
+        self.oracle_costs = oracle_costs
 
     def _q(self, state: RearrangementState) -> np.ndarray:
         return np.concatenate([self.oracle.location_q(0, state.loc[0]), self.oracle.location_q(1, state.loc[1])])
@@ -106,17 +112,48 @@ class OracleExecutor:
     def execute(self, state: RearrangementState, action: tuple[int, int]) -> StepOutcome:
         n = self.instance.n
         key = (state.loc, int(action[0]), int(action[1]))
+        if key not in self._cache and self.oracle_costs is not None:
+            reused = self._from_oracle_costs(state, action)
+            if reused is not None:
+                self._cache[key] = reused
         if key not in self._cache:
             self.calls += 1
             plan = self.oracle.plan_joint_action(self._q(state), cell_to_task(action[0], n), cell_to_task(action[1], n))
             self._cache[key] = StepOutcome(bool(plan.feasible), float(plan.cost_s), plan.reason, plan)
         return self._cache[key]
 
+    def _from_oracle_costs(self, state: RearrangementState, action: tuple[int, int]) -> StepOutcome | None:
+        """The joint action as the shared oracle cost model planned it (None: it did not)."""
+        from dual_arm_sim.motion import JointActionPlan
+
+        n = self.instance.n
+        transit, transfer = self.oracle_costs.cell_motions(state.loc[0], state.loc[1], *action)
+        if transit is None or (transit.feasible and transfer is None):
+            return None
+        left, right = cell_to_task(action[0], n), cell_to_task(action[1], n)
+        q_now = self._q(state)
+        if not transit.feasible:
+            plan = JointActionPlan(left, right, transit, None, False, transit.reason, float("nan"), q_now)
+        elif not transfer.feasible:
+            plan = JointActionPlan(left, right, transit, transfer, False, transfer.reason, float("nan"), q_now)
+        else:
+            q_end = q_now.copy()
+            nj = len(q_now) // 2
+            for arm, task in ((0, left), (1, right)):
+                if task >= 0:
+                    q_end[arm * nj:(arm + 1) * nj] = self.oracle.preplace_q(arm, task)
+            plan = JointActionPlan(left, right, transit, transfer, True, "",
+                                   transit.duration_s + transfer.duration_s, q_end)
+        return StepOutcome(bool(plan.feasible), float(plan.cost_s), plan.reason, plan)
+
     def return_home(self, state: RearrangementState) -> StepOutcome:
         key = (state.loc, "home")
         if key not in self._cache:
             self.calls += 1
-            res = self.oracle.plan_return_home(self._q(state))
+            if self.oracle_costs is not None:
+                res = self.oracle_costs.home_motion(*state.loc)
+            else:
+                res = self.oracle.plan_return_home(self._q(state))
             self._cache[key] = StepOutcome(bool(res.feasible), float(res.duration_s), res.reason, res)
         return self._cache[key]
 
