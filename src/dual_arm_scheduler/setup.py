@@ -46,6 +46,9 @@ setup(
             'dual-arm-train-predictor = dual_arm_scheduler.predictor.train:main',
             'dual-arm-predictor-report = dual_arm_scheduler.predictor.report:main',
             'dual-arm-train-allocator = dual_arm_scheduler.allocator.ppo:main',
+            'dual-arm-eval = dual_arm_scheduler.evaluation:main',
+            'dual-arm-demo = dual_arm_scheduler.nodes.demo:main',
+            'dual-arm-cell-controller = dual_arm_scheduler.nodes.cell_controller:main',
         ],
     },
 )
