@@ -149,8 +149,8 @@ def gantt_chart(recording: RunRecording, steps: Sequence[tuple[int, int]], path:
     return path
 
 
-def animation_gif(recording: RunRecording, renderer, path: Path | str, fps: float = 6.0,
-                  cell_seconds_per_frame: float = 0.5, joint_order: Sequence[str] | None = None) -> Path:
+def animation_gif(recording: RunRecording, renderer, path: Path | str, fps: float = 8.0,
+                  cell_seconds_per_frame: float = 0.25, joint_order: Sequence[str] | None = None) -> Path:
     """Frames of the cell every `cell_seconds_per_frame`, boxes where the workspace state puts them."""
     import imageio.v2 as imageio
 

@@ -29,6 +29,8 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     parser.add_argument('--seed', type=int, default=7, help='scenario seed')
     parser.add_argument('--time-scale', type=float, default=2.0, help='cell seconds per wall second')
     parser.add_argument('--out', default=DEFAULT_OUT, help='output folder (replaced)')
+    parser.add_argument('--predictor-model', default='', help="cost predictor checkpoint ('' = shipped)")
+    parser.add_argument('--allocator-model', default='', help="RL allocator checkpoint ('' = shipped)")
     parser.add_argument('--no-gif', action='store_true', help='skip the animation')
     args = parser.parse_args(argv)
     if args.n_tasks < 1 or args.seed < 0 or args.time_scale <= 0:
@@ -41,7 +43,8 @@ def write_params(args: argparse.Namespace, out: Path) -> Path:
     params = yaml.safe_load((package_data_dir('config') / 'suite.yaml').read_text())
     params['/**']['ros__parameters']['time_scale'] = args.time_scale
     params['/**/simulator']['ros__parameters'].update(n_tasks=args.n_tasks, seed=args.seed)
-    params['/**/scheduler']['ros__parameters']['method'] = args.method
+    params['/**/scheduler']['ros__parameters'].update(method=args.method, allocator_model=args.allocator_model)
+    params['/**/cost_predictor']['ros__parameters']['model_path'] = args.predictor_model
     path = out / 'params.yaml'
     path.write_text(yaml.safe_dump(params, sort_keys=False))
     return path
