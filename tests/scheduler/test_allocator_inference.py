@@ -109,3 +109,41 @@ def test_planning_loop_recovers_from_injected_failures(policy, local_search):
     cost, ok = rollout_cost(inst, model, cells)
     assert ok and cost == pytest.approx(sched.cost_s, rel=1e-5)
     assert sched.tasks_done == 6
+
+
+class TrapModel:
+    """A cost model in which the left arm is stuck once it has placed task 0: from there on every
+    joint action is infeasible, so any rollout that gives task 0 to the left arm early dead-ends."""
+
+    def __init__(self, base):
+        self.base, self.n = base, base.n
+
+    def step_costs_batch(self, loc_left, loc_right):
+        t_s, t_ok, f_s, f_ok = self.base.step_costs_batch(loc_left, loc_right)
+        stuck = np.asarray(loc_left) == 0
+        t_ok = t_ok & ~stuck[:, None, None]
+        return t_s, t_ok, f_s, f_ok
+
+    def transit(self, loc_left, loc_right):
+        t_s, t_ok, _, _ = self.step_costs_batch(np.array([loc_left]), np.array([loc_right]))
+        return t_s[0], t_ok[0]
+
+    def transfer(self, loc_left, loc_right):
+        _, _, f_s, f_ok = self.step_costs_batch(np.array([loc_left]), np.array([loc_right]))
+        return f_s[0], f_ok[0]
+
+    def return_home(self, loc_left, loc_right):
+        return self.base.return_home(loc_left, loc_right)
+
+
+def test_dead_end_rollouts_are_handed_to_step_back(policy):
+    inst, base = synthetic_instance(5, seed=4)
+    model = TrapModel(base)
+    first = np.zeros((6, 6), bool)
+    first[0, 5] = True                                   # only "left takes task 0" allowed first
+    res = search(policy, inst, model, SearchConfig(samples=2, views=2), first_mask=first)
+    assert not np.isfinite(res.cost_s) and res.actions[0] == (0, 5)
+    sched = run_planning(inst, model, rl_allocator(policy, SearchConfig(samples=0, views=1)))
+    assert sched.success, sched.reason
+    cells = [(task_to_cell(a, 5), task_to_cell(b, 5)) for a, b in sched.steps]
+    assert rollout_cost(inst, model, cells)[1]

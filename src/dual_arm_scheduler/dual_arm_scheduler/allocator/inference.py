@@ -192,8 +192,9 @@ class TableCache:
 class SearchResult:
     """The best rollout (cell-index joint actions from the start state) and what the search saw."""
 
-    actions: list[tuple[int, int]] | None   # None: no rollout completed
-    cost_s: float                           # its cost under the model (inf when none)
+    actions: list[tuple[int, int]] | None   # best complete rollout; if none completed, the one that
+                                            # got furthest (cost inf); None: not even one step
+    cost_s: float                           # its cost under the model (inf when none completed)
     rollout_costs_s: np.ndarray             # [R] every rollout's cost (inf = dead end)
     rollout_views: np.ndarray               # [R] view of each rollout
     rollout_greedy: np.ndarray              # bool [R] greedy-decoded rollouts
@@ -301,10 +302,14 @@ def _search(policy, instance, model, config, start, first_mask, cache, t0) -> Se
             success[done_rows] = torch.isfinite(home)
             finished[done_rows] = True
     total = torch.where(success, cost, torch.full_like(cost, float("inf")))
-    best = int(total.argmin())
-    actions = None
-    if bool(success[best]):
-        actions = [(int(a), int(b)) for a, b in history[best].tolist() if a >= 0]
+    if bool(success.any()):
+        best = int(total.argmin())
+    else:
+        # Every rollout hit a dead end under the model: hand back the one that got furthest. The
+        # planning loop follows it and steps back out of the dead end, masking the action that led
+        # there, and the re-plan searches again (the paper's step-back).
+        best = int(done.sum(1).argmax())
+    actions = [(int(a), int(b)) for a, b in history[best].tolist() if a >= 0] or None
     return SearchResult(actions, float(total[best]), total.numpy(), views.numpy(), greedy_row.numpy(),
                         time.perf_counter() - t0, cache.model_time_s - model_time0,
                         {"rollouts": r, "pairs_tabulated": len(cache.tables)})

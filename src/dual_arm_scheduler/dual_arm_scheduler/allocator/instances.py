@@ -106,21 +106,23 @@ InstanceSource = Callable[[int, int], tuple[RearrangementInstance, CostModel]]
 def predicted_instance_source(predictor_path: str | None = None) -> InstanceSource:
     """Scenarios of the real cell with the learned cost model: ``(n, seed) -> (instance, model)``.
 
-    Imports lazily: the predictor and the motion oracle are other modules' work and heavy to load.
+    Reachability comes from the oracle's IK (computed once per task); no motion is planned. Imports
+    lazily: the predictor and the motion oracle are other modules' work and heavy to load.
     """
     from dual_arm_sim.cell import Cell
-    from dual_arm_sim.motion import MotionOracle
+    from dual_arm_sim.motion import MotionOracle, OracleConfig
     from dual_arm_sim.scenario import sample_scenario
 
-    from ..predictor.inference import PredictedCostModel
+    from ..paths import shipped_model
+    from ..predictor.inference import CostPredictor, PredictedCostModel
 
     cell = Cell()
-    kwargs = {} if predictor_path is None else {"model_path": predictor_path}
+    predictor = CostPredictor.load(predictor_path or shipped_model("cost_predictor.pt"))
 
     def make(n: int, seed: int) -> tuple[RearrangementInstance, CostModel]:
         scenario = sample_scenario(cell, n, seed)
-        oracle = MotionOracle(cell, scenario)
-        model = PredictedCostModel(scenario, cell=cell, oracle=oracle, **kwargs)
+        oracle = MotionOracle(cell, scenario, OracleConfig(build_trajectories=False))
+        model = PredictedCostModel.from_oracle(predictor, oracle)
         return RearrangementInstance.from_scenario(scenario, cell, oracle), model
 
     return make

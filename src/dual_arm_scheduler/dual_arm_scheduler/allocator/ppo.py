@@ -63,7 +63,9 @@ class Args:
     pool_size: int = 1024
     """Training instances held at once; their cost tables are built once."""
     pool_refresh: int = 128
-    """Instances of the pool replaced by fresh ones every iteration (0 = a fixed pool)."""
+    """Instances of the pool replaced by fresh ones every ``refresh_every`` iterations (0 = fixed)."""
+    refresh_every: int = 1
+    """Iterations between pool refreshes (predicted costs take ~0.5 s per instance to tabulate)."""
     num_envs: int = 128
     """Episodes per iteration (one batched environment)."""
     total_iterations: int = 100_000
@@ -445,7 +447,8 @@ def train(args: Args) -> Path:
         rollout = collect_rollout(policy, pool.next_env())
         policy.train()
         metrics = ppo_update(policy, optimizer, rollout, args)
-        pool.refresh(args.pool_refresh)
+        if (counters["iteration"] + 1) % max(args.refresh_every, 1) == 0:
+            pool.refresh(args.pool_refresh)
         counters["next_seed"] = pool.next_seed
         counters["iteration"] += 1
         counters["episodes"] += args.num_envs
