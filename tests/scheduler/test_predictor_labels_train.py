@@ -41,6 +41,7 @@ def test_manifest_records_inputs_labels_seeds_and_settings(dataset):
     assert manifest["cell_hash"] == load_cell_config().config_hash()
     assert manifest["input_names"] == MotionLayout(6).names()
     assert manifest["settings"]["seed"] == 3 and manifest["oracle_config"]["planner"]
+    assert manifest["oracle_code_hash"] == labels.oracle_code_hash()
     assert [s["scenario_seeds"] for s in manifest["shards"]] == [[30_000_000, 30_000_000], [30_001_000, 30_001_000]]
     data, _ = load_dataset([dataset])
     assert len(data) == 120
@@ -70,6 +71,13 @@ def test_resume_skips_finished_shards_and_rejects_other_settings(dataset):
     np.testing.assert_allclose(again.duration_s[straight], kept.duration_s[straight], rtol=1e-6)
     with pytest.raises(ValueError, match="other settings"):
         labels.main(["--out", str(dataset), "--p-idle", "0.3", *SMALL])
+
+
+def test_a_shard_refuses_an_oracle_changed_since_the_run_started(tmp_path):
+    settings = labels.LabelSettings(seed=3, scenarios_per_shard=1, motions_per_scenario=2)
+    with pytest.raises(RuntimeError, match="changed since the run started"):
+        labels.generate_shard(settings, 0, str(tmp_path), "0123456789abcdef")
+    assert not list(tmp_path.iterdir())
 
 
 def test_bad_label_arguments_get_their_message(tmp_path, capsys):

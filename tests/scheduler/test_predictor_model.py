@@ -120,3 +120,33 @@ def test_straight_head_predicts_the_lower_bound_exactly():
         _, d_planned = net.predict(x)
     torch.testing.assert_close(d_straight, net.lower_bound_s(x))
     assert torch.all(d_planned > d_straight)  # residual exp(1 * std + mean) > 1 with unit statistics
+
+
+def test_fk_features_match_the_cell_and_survive_the_checkpoint(tmp_path):
+    """The FK layer reproduces dual_arm_sim's fingertip FK; a kinematic checkpoint reloads exactly."""
+    from dual_arm_scheduler.predictor.kinematics import TwoArmFK, chains_from_cell_config, n_geometric_features
+    from dual_arm_sim.cell import Cell, load_cell_config
+
+    config = load_cell_config()
+    fk = TwoArmFK.from_chains(chains_from_cell_config(config))
+    cell = Cell(config)
+    try:
+        rng = np.random.default_rng(1)
+        q = rng.uniform(np.maximum(cell.lower_limits, -3), np.minimum(cell.upper_limits, 3), (8, 12))
+        tips = fk(torch.tensor(q, dtype=torch.float32))[:, :, -1].numpy()
+        for i in range(8):
+            for arm in (0, 1):
+                np.testing.assert_allclose(tips[i, arm], cell.fk(arm, q[i, 6 * arm : 6 * arm + 6])[0], atol=1e-5)
+    finally:
+        cell.close()
+    torch.manual_seed(0)
+    net = CostPredictorNet(PredictorConfig(hidden=(16,), kinematics=True), VEL, ACC, fk)
+    x = torch.from_numpy(random_rows(32))
+    assert net.features(x).shape == (32, 33 + 36 + 4 + n_geometric_features(6))
+    net.fit_normalization(x, torch.ones(32, dtype=torch.bool), net.lower_bound_s(x) * 1.1)
+    save_checkpoint(tmp_path / "k.pt", net, CheckpointInfo())
+    loaded, _ = load_checkpoint(tmp_path / "k.pt")
+    assert loaded.config.kinematics
+    torch.testing.assert_close(loaded.predict(x)[1], net.eval().predict(x)[1])
+    with pytest.raises(ValueError, match="kinematics needs an FK chain"):
+        CostPredictorNet(PredictorConfig(kinematics=True), VEL, ACC)

@@ -100,11 +100,36 @@ class LabelSettings:
         return self.seed * SEED_STRIDE + shard * SCENARIO_STRIDE + k
 
 
-def settings_hash(settings: LabelSettings, cell_hash: str, oracle_config: dict) -> str:
+def settings_hash(settings: LabelSettings, cell_hash: str, oracle_config: dict, code_hash: str) -> str:
     text = json.dumps(
-        {"settings": dataclasses.asdict(settings), "cell_hash": cell_hash, "oracle": oracle_config}, sort_keys=True
+        {"settings": dataclasses.asdict(settings), "cell_hash": cell_hash, "oracle": oracle_config, "code": code_hash},
+        sort_keys=True,
     )
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+ORACLE_SOURCES = ("cell.py", "scenario.py", "motion.py")
+
+
+def oracle_code_hash() -> str:
+    """Hash of the dual_arm_sim sources that decide a label (cell, scenario sampling, oracle).
+
+    Labels are only as good as the oracle version they came from: a shard records this hash, and
+    a run stops when a worker sees other sources than the run started with (an edit mid-run)."""
+    import dual_arm_sim
+
+    root = Path(dual_arm_sim.__file__).resolve().parent
+    digest = hashlib.sha256()
+    for name in ORACLE_SOURCES:
+        digest.update(name.encode())
+        digest.update((root / name).read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def run_digest(settings: LabelSettings) -> str:
+    """The settings hash as this process sees the cell, the oracle config and the oracle code."""
+    cell = worker_cell(settings.cell_config)
+    return settings_hash(settings, cell.config.config_hash(), oracle_config_dict(settings), oracle_code_hash())
 
 
 # --- per-process cell -----------------------------------------------------------------------------
@@ -247,6 +272,12 @@ def generate_shard(settings: LabelSettings, shard: int, out_dir: str, settings_d
 
     t0 = time.perf_counter()
     cell = worker_cell(settings.cell_config)
+    seen = run_digest(settings)
+    if seen != settings_digest:
+        raise RuntimeError(
+            f"shard {shard}: the cell, oracle config or oracle code changed since the run started "
+            f"(settings hash {seen}, run {settings_digest}); restart into a new --out directory"
+        )
     layout = MotionLayout(cell.n_joints)
     rng = np.random.default_rng([settings.seed, shard])
     motions: list[_Motion] = []
@@ -330,6 +361,8 @@ def _base_manifest(settings: LabelSettings, digest: str) -> dict:
         "settings_hash": digest,
         "cell_hash": cell.config.config_hash(),
         "oracle_config": oracle_config_dict(settings),
+        "oracle_code_hash": oracle_code_hash(),
+        "oracle_code_path": str(Path(sys.modules["dual_arm_sim"].__file__).resolve().parent),
         "n_joints": int(cell.n_joints),
         "velocity_limits": [float(v) for v in cell.velocity_limits],
         "acceleration_limits": [float(v) for v in cell.acceleration_limits],
@@ -376,8 +409,7 @@ def run(settings: LabelSettings, options: RunOptions) -> dict:
         raise ValueError(f"the number of shards must be positive, got {options.num_shards}")
     out = Path(options.out)
     out.mkdir(parents=True, exist_ok=True)
-    cell = worker_cell(settings.cell_config)
-    digest = settings_hash(settings, cell.config.config_hash(), oracle_config_dict(settings))
+    digest = run_digest(settings)
     if (out / MANIFEST_NAME).is_file():
         old = read_manifest(out)
         if old.get("settings_hash") != digest:

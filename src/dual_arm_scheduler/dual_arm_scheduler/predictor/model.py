@@ -23,6 +23,7 @@ import torch
 from torch import nn
 
 from .features import MotionLayout
+from .kinematics import TwoArmFK, geometric_features, n_geometric_features
 
 CHECKPOINT_FORMAT = "dual_arm_cost_predictor"
 CHECKPOINT_VERSION = 1
@@ -35,6 +36,7 @@ class PredictorConfig:
 
     n_joints: int = 6
     hidden: tuple[int, ...] = (512, 512, 512)
+    kinematics: bool = False  # inter-arm distances from FK (`kinematics.py`) as extra features
 
     def __post_init__(self) -> None:
         if self.n_joints <= 0:
@@ -51,8 +53,14 @@ class CostPredictorNet(nn.Module):
         config: PredictorConfig,
         velocity_limits: np.ndarray | torch.Tensor,
         acceleration_limits: np.ndarray | torch.Tensor,
+        fk: TwoArmFK | None = None,
     ) -> None:
         super().__init__()
+        if config.kinematics != (fk is not None):
+            raise ValueError("PredictorConfig.kinematics needs an FK chain (and only then)")
+        if fk is not None and fk.n_joints != config.n_joints:
+            raise ValueError(f"the FK chain has {fk.n_joints} joints per arm, the config {config.n_joints}")
+        self.fk = fk
         self.config = config
         self.layout = MotionLayout(config.n_joints)
         joints = 2 * config.n_joints
@@ -67,6 +75,8 @@ class CostPredictorNet(nn.Module):
         self.register_buffer("velocity_limits", vel)
         self.register_buffer("acceleration_limits", acc)
         n_features = self.layout.dim + 3 * joints + 4
+        if fk is not None:
+            n_features += n_geometric_features(config.n_joints)
         self.register_buffer("feature_mean", torch.zeros(n_features))
         self.register_buffer("feature_std", torch.ones(n_features))
         self.register_buffer("target_mean", torch.zeros(()))
@@ -102,7 +112,10 @@ class CostPredictorNet(nn.Module):
         per_arm = torch.stack([times[:, :j].amax(dim=1), times[:, j:].amax(dim=1)], dim=1)
         slowest = times.amax(dim=1, keepdim=True)
         log_slowest = torch.log(slowest.clamp_min(MIN_DURATION_S))
-        return torch.cat([x, delta, delta.abs(), times, per_arm, slowest, log_slowest], dim=1)
+        parts = [x, delta, delta.abs(), times, per_arm, slowest, log_slowest]
+        if self.fk is not None:
+            parts.append(geometric_features(self.fk, x[:, lay.q_start], x[:, lay.q_goal]))
+        return torch.cat(parts, dim=1)
 
     # --- forward / predict --------------------------------------------------------------------
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -170,7 +183,8 @@ def checkpoint_dict(net: CostPredictorNet, info: CheckpointInfo) -> dict:
     return {
         "format": CHECKPOINT_FORMAT,
         "version": CHECKPOINT_VERSION,
-        "config": {"n_joints": net.config.n_joints, "hidden": list(net.config.hidden)},
+        "config": {"n_joints": net.config.n_joints, "hidden": list(net.config.hidden),
+                   "kinematics": net.config.kinematics},
         "input_names": net.layout.names(),
         "cell_hash": info.cell_hash,
         "metadata": info.metadata,
@@ -193,9 +207,16 @@ def net_from_checkpoint_dict(ckpt: dict) -> tuple[CostPredictorNet, CheckpointIn
         raise ValueError(f"not a {CHECKPOINT_FORMAT} checkpoint")
     if ckpt.get("version") != CHECKPOINT_VERSION:
         raise ValueError(f"checkpoint version {ckpt.get('version')} is not {CHECKPOINT_VERSION}")
-    config = PredictorConfig(n_joints=int(ckpt["config"]["n_joints"]), hidden=tuple(ckpt["config"]["hidden"]))
+    config = PredictorConfig(
+        n_joints=int(ckpt["config"]["n_joints"]),
+        hidden=tuple(ckpt["config"]["hidden"]),
+        kinematics=bool(ckpt["config"].get("kinematics", False)),
+    )
     state = ckpt["state_dict"]
-    net = CostPredictorNet(config, state["velocity_limits"].numpy(), state["acceleration_limits"].numpy())
+    fk = None
+    if config.kinematics:
+        fk = TwoArmFK(state["fk.origins"], state["fk.axes"], state["fk.bases"], state["fk.tcp"])
+    net = CostPredictorNet(config, state["velocity_limits"].numpy(), state["acceleration_limits"].numpy(), fk)
     if list(ckpt["input_names"]) != net.layout.names():
         raise ValueError("checkpoint input layout differs from this code's MotionLayout")
     net.load_state_dict(state)

@@ -25,6 +25,7 @@ from tqdm import tqdm
 
 from .dataset import MotionDataset, load_dataset
 from .metrics import prediction_metrics
+from .kinematics import TwoArmFK, chains_from_cell_config
 from .model import CheckpointInfo, CostPredictorNet, PredictorConfig, checkpoint_dict, net_from_checkpoint_dict
 
 LOG_FIELDS = (
@@ -51,6 +52,7 @@ class TrainConfig:
     data: tuple[str, ...]
     out: str
     hidden: tuple[int, ...] = (512, 512, 512)
+    kinematics: bool = True  # FK inter-arm distance features (see kinematics.py)
     epochs: int = 40
     batch_size: int = 1024
     lr: float = 1e-3
@@ -82,8 +84,23 @@ def split_by_scenario(data: MotionDataset, val_fraction: float, seed: int) -> tu
 
 
 def build_net(config: TrainConfig, manifest: dict) -> CostPredictorNet:
-    net_config = PredictorConfig(n_joints=int(manifest["n_joints"]), hidden=tuple(config.hidden))
-    return CostPredictorNet(net_config, manifest["velocity_limits"], manifest["acceleration_limits"])
+    net_config = PredictorConfig(n_joints=int(manifest["n_joints"]), hidden=tuple(config.hidden),
+                                 kinematics=config.kinematics)
+    fk = _fk_for(manifest) if config.kinematics else None
+    return CostPredictorNet(net_config, manifest["velocity_limits"], manifest["acceleration_limits"], fk)
+
+
+def _fk_for(manifest: dict) -> TwoArmFK:
+    """The FK chain of the cell the labels were made in (its config file, checked by hash)."""
+    from dual_arm_sim.cell import load_cell_config
+
+    cell_config = load_cell_config(manifest["settings"].get("cell_config"))
+    if cell_config.config_hash() != manifest["cell_hash"]:
+        raise ValueError(
+            f"the labels were made in cell {manifest['cell_hash']}, but the cell config now hashes to "
+            f"{cell_config.config_hash()}: train with --no-kinematics or regenerate the labels"
+        )
+    return TwoArmFK.from_chains(chains_from_cell_config(cell_config))
 
 
 def loss_terms(net: CostPredictorNet, x: torch.Tensor, feasible: torch.Tensor, planner: torch.Tensor,
@@ -255,6 +272,7 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, bool, int | None]:
     parser.add_argument("--data", nargs="+", required=True, help="label dataset directories (manifest.json inside)")
     parser.add_argument("--out", required=True, help="run directory for log.csv and checkpoints")
     parser.add_argument("--hidden", default="512,512,512", help="hidden layer widths, comma-separated")
+    parser.add_argument("--no-kinematics", action="store_true", help="joint-space features only (no FK distances)")
     parser.add_argument("--epochs", type=int, default=40)
     parser.add_argument("--batch-size", type=int, default=1024)
     parser.add_argument("--lr", type=float, default=1e-3, help="peak learning rate of the one-cycle schedule")
@@ -272,7 +290,7 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, bool, int | None]:
     except ValueError:
         parser.error(f"--hidden must be comma-separated integers, got {args.hidden!r}")
     config = TrainConfig(
-        data=tuple(args.data), out=args.out, hidden=hidden, epochs=args.epochs, batch_size=args.batch_size,
+        data=tuple(args.data), out=args.out, hidden=hidden, kinematics=not args.no_kinematics, epochs=args.epochs, batch_size=args.batch_size,
         lr=args.lr, weight_decay=args.weight_decay, duration_weight=args.duration_weight,
         val_fraction=args.val_fraction, max_motions=args.max_motions, seed=args.seed, threads=args.threads,
     )
