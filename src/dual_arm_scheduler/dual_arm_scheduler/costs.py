@@ -152,9 +152,7 @@ class EuclideanCostModel:
     def from_oracle(cls, oracle, cell, config: EuclideanConfig | None = None) -> "EuclideanCostModel":
         """Build from a `MotionOracle`'s cached IK: joint-space points with the URDF limits, or
         fingertip positions (FK of the same configurations) when `config.metric == 'cartesian'`."""
-        n = len(oracle.scenario.tasks) if hasattr(oracle, "scenario") else None
-        if n is None:
-            raise ValueError("from_oracle needs a MotionOracle with a .scenario attribute")
+        n = len(oracle.scenario.tasks)
         nj = cell.n_joints
         if config is None:
             config = EuclideanConfig(

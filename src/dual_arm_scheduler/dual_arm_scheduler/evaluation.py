@@ -325,7 +325,9 @@ def load_records(path: Path) -> list[dict]:
 # Report
 # ---------------------------------------------------------------------------------------------
 @dataclass
-class Cell_:  # one (method, n) cell of Table I
+class TableCell:
+    """One (method, n) entry of Table I, accumulated over instances."""
+
     attempted: int = 0
     successes: int = 0
     costs: list[float] = field(default_factory=list)
@@ -340,9 +342,9 @@ def _mean(xs: Sequence[float]) -> float:
     return float(sum(xs) / len(xs)) if xs else float("nan")
 
 
-def summarize(records: list[dict]) -> tuple[dict[tuple[str, int], Cell_], list[str], list[int]]:
+def summarize(records: list[dict]) -> tuple[dict[tuple[str, int], TableCell], list[str], list[int]]:
     """Table I cells keyed by (method, n); ratios against the best successful method per instance."""
-    cells: dict[tuple[str, int], Cell_] = {}
+    cells: dict[tuple[str, int], TableCell] = {}
     methods: list[str] = []
     sizes = sorted({r["n"] for r in records})
     for rec in records:
@@ -352,7 +354,7 @@ def summarize(records: list[dict]) -> tuple[dict[tuple[str, int], Cell_], list[s
             m = r["method"]
             if m not in methods:
                 methods.append(m)
-            c = cells.setdefault((m, rec["n"]), Cell_())
+            c = cells.setdefault((m, rec["n"]), TableCell())
             if r.get("status") != "ok":
                 c.note = f"{r.get('status')}: {r.get('reason', '')}"
                 continue
@@ -386,7 +388,6 @@ def loss_section(records: list[dict], cost_model: str) -> str:
     if not pairs:
         return "_No instance of the loss set was evaluated on oracle costs in this run._\n"
     method = pairs[0][1]["method"].split("@")[0]
-    n = records[0]["n"] if records else "?"
     both = [(b["cost_s"], o["cost_s"]) for b, o in pairs if b["success"] and o["success"]]
     lines = [
         f"Method `{method}` on the n = {next(r['n'] for r in records if r.get('oracle_costs'))} set, "
@@ -405,7 +406,6 @@ def loss_section(records: list[dict], cost_model: str) -> str:
         lines += ["", f"On the {len(both)} instances both succeeded: {_fmt(m_pred)} s vs {_fmt(m_orc)} s, "
                   f"i.e. planning on `{cost_model}` costs loses {_fmt(100 * (m_pred / m_orc - 1), 1)} % "
                   "of cumulative cost against planning on oracle costs."]
-    del n
     return "\n".join(lines) + "\n"
 
 
