@@ -111,3 +111,22 @@ def test_checkpoint_round_trip(tmp_path):
 def test_bad_config_is_rejected():
     with pytest.raises(ValueError, match="coop_encoder"):
         PolicyConfig(f_task=3, f_depot=3, coop_encoder="transformer")
+
+
+def test_compaction_drops_done_tasks_and_maps_actions_back():
+    from dual_arm_scheduler.allocator.policy import compact_observation, expand_actions
+
+    obs = random_obs(4, 6, seed=8)
+    small, index = compact_observation(obs)
+    m = int((~obs.done).sum(1).max())
+    assert small.mask.shape == (4, m + 1, m + 1) and index.shape == (4, m + 1)
+    assert (index[:, -1] == 6).all()
+    for b in range(4):
+        real = index[b]
+        assert torch.equal(small.mask[b], obs.mask[b][real][:, real])
+        assert torch.equal(small.cell_x[b], obs.cell_x[b][real][:, real])
+        # every undone task survives, in index order
+        undone = (~obs.done[b]).nonzero().squeeze(1)
+        assert torch.equal(real[:undone.numel()], undone)
+    acts = torch.tensor([[0, m], [m, 0], [0, 0], [m, m]])
+    assert torch.equal(expand_actions(acts, index)[:, 1][acts[:, 1] == m], torch.tensor([6, 6]))

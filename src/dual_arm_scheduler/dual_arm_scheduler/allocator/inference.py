@@ -33,7 +33,8 @@ import torch
 
 from ..costs import HOME, CostModel
 from ..problem import BASE_FEATURES, RearrangementInstance, RearrangementState, node_features, wrap_angle
-from .policy import AllocatorPolicy, PolicyInput, load_policy, observation_from_tensors, select_actions
+from .policy import (AllocatorPolicy, PolicyInput, compact_observation, expand_actions, load_policy,
+                     observation_from_tensors, select_actions)
 
 IDENTITY, SWAP, MIRROR, SWAP_MIRROR = 0, 1, 2, 3
 VIEW_NAMES = ("identity", "swap", "mirror", "swap+mirror")
@@ -275,10 +276,11 @@ def _search(policy, instance, model, config, start, first_mask, cache, t0) -> Se
         rows = live_rows[keep]
         obs = obs.index(keep)
         tabs = [tabs[k] for k in keep.tolist()]
-        joint = policy_joint_logp(policy, obs, views[rows])
-        act_g, _ = select_actions(joint, obs.mask, greedy=True)
-        act_s, _ = select_actions(joint, obs.mask, greedy=False, generator=gen)
-        act = torch.where(greedy_row[rows, None], act_g, act_s)                      # [L, 2]
+        small, index = compact_observation(obs)                                      # done tasks dropped
+        joint = policy_joint_logp(policy, small, views[rows])
+        act_g, _ = select_actions(joint, small.mask, greedy=True)
+        act_s, _ = select_actions(joint, small.mask, greedy=False, generator=gen)
+        act = expand_actions(torch.where(greedy_row[rows, None], act_g, act_s), index)  # [L, 2]
         i, j = act[:, 0], act[:, 1]
         ar = torch.arange(rows.numel())
         step_cost = (obs.cell_x[ar, i, j, 0] + obs.cell_x[ar, i, j, 1]).double()     # transit + transfer

@@ -140,6 +140,33 @@ def joint_log_probs(logits_left: torch.Tensor, logits_right: torch.Tensor,
     return torch.log_softmax(scores.flatten(1), dim=-1)              # [B, N*N]
 
 
+def compact_observation(obs: PolicyInput) -> tuple[PolicyInput, torch.Tensor]:
+    """Drop the done tasks from a batch, padded to the batch's largest number of undone tasks.
+
+    Done tasks cannot be chosen and never attended to by the node encoder; removing their rows and
+    columns from the (n+1)^2 cells cuts the cost of a decision roughly by (n_undone / n)^2, a factor of
+    2.5 over an n = 10 episode. Training and inference both decide on compact inputs. Returns the
+    compact input (M = max undone, M+1 choices) and ``index`` [B, M+1]: compact choice -> real
+    choice (the last entry is idle). Rows with fewer undone tasks are padded with done ones (masked).
+    """
+    b, n = obs.done.shape
+    m = int((~obs.done).sum(1).max()) if b else 0
+    order = torch.argsort(obs.done.to(torch.int8), dim=1, stable=True)[:, :m]        # undone first
+    index = torch.cat([order, torch.full((b, 1), n, dtype=torch.long)], dim=1)       # [B, M+1]
+    if m == n:
+        return obs, index
+    rows = torch.arange(b)[:, None, None]
+    task_x = obs.task_x.gather(1, order[..., None].expand(-1, -1, obs.task_x.shape[-1]))
+    cell_x = obs.cell_x[rows, index[:, :, None], index[:, None, :]]
+    mask = obs.mask[rows, index[:, :, None], index[:, None, :]]
+    return PolicyInput(task_x, obs.depot_x, obs.done.gather(1, order), cell_x, mask), index
+
+
+def expand_actions(actions: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """Compact actions [B, 2] -> real choice indices [B, 2] (see ``compact_observation``)."""
+    return index.gather(1, actions)
+
+
 @dataclass
 class PolicyOutput:
     joint_logp: torch.Tensor   # [B, N*N], -inf on masked cells

@@ -36,7 +36,8 @@ from torch import nn
 
 from ..problem import BatchedRearrangementEnv
 from .instances import InstanceSource, instance_source
-from .policy import AllocatorPolicy, PolicyConfig, PolicyInput, observation_from_state, select_actions
+from .policy import (AllocatorPolicy, PolicyConfig, PolicyInput, compact_observation, expand_actions,
+                     observation_from_state, select_actions)
 
 
 @dataclass
@@ -79,15 +80,16 @@ class Args:
     gae_lambda: float = 0.95
     """GAE lambda."""
     num_minibatches: int = 4
-    """Minibatches per epoch over the live steps of an iteration."""
+    """Minibatch size = live steps / this; each minibatch is drawn within one decision step."""
     update_epochs: int = 3
     """Epochs over each iteration's data."""
     norm_adv: bool = True
     """Normalize advantages per minibatch."""
     clip_coef: float = 0.2
     """PPO ratio clipping."""
-    clip_vloss: bool = True
-    """Clip the value loss as in CleanRL."""
+    clip_vloss: bool = False
+    """Clip the value loss as in CleanRL (off: returns are in seconds, not normalized, and the critic
+    does not share gradients with the actor)."""
     ent_coef: float = 0.01
     """Entropy bonus of the joint-action distribution."""
     vf_coef: float = 0.5
@@ -177,6 +179,32 @@ class EnvPool:
             self.cursor = (self.cursor + 1) % len(self.envs)
 
 
+POOL_CACHE = "pool.pt"
+
+
+def _load_or_build_pools(run_dir: Path, args: Args, source: InstanceSource, first_seed: int):
+    """The training pool and the evaluation environment, cached in the run directory: tabulating
+    predicted costs takes minutes, and a resumed run should not pay it again."""
+    key = {"costs": args.costs, "predictor_path": args.predictor_path, "n": args.n_tasks,
+           "num_envs": args.num_envs, "pool_size": args.pool_size, "eval_instances": args.eval_instances,
+           "seed": args.seed}
+    path = run_dir / POOL_CACHE
+    if path.exists():
+        blob = torch.load(str(path), weights_only=False)
+        if blob["key"] == key:
+            pool = blob["pool"]
+            pool.source = source
+            print(f"loaded the instance pool from {path}")
+            return pool, blob["eval_env"]
+    pool = EnvPool(source, args.n_tasks, args.num_envs, args.pool_size, first_seed)
+    eval_env = EnvPool(source, args.n_tasks, args.eval_instances, args.eval_instances,
+                       EVAL_SEED_OFFSET + args.seed * 1000).envs[0]
+    source_fn, pool.source = pool.source, None        # closures do not pickle
+    torch.save({"key": key, "pool": pool, "eval_env": eval_env}, str(path))
+    pool.source = source_fn
+    return pool, eval_env
+
+
 # --------------------------------------------------------------------------------------------------
 # Rollout, GAE, update: the pieces of the loop, separately testable
 # --------------------------------------------------------------------------------------------------
@@ -184,8 +212,8 @@ class EnvPool:
 class Rollout:
     """Preallocated buffers of one iteration: T = n steps max, B episodes."""
 
-    obs: list[PolicyInput]        # T entries, entry t holds the rows where alive[t]
-    actions: torch.Tensor         # long [T, B], flat joint-action index
+    obs: list[PolicyInput]        # T entries, entry t holds the rows where alive[t], done tasks dropped
+    actions: torch.Tensor         # long [T, B], flat joint-action index in entry t's compact input
     logprobs: torch.Tensor        # [T, B]
     rewards: torch.Tensor         # [T, B]
     values: torch.Tensor          # [T, B]
@@ -210,9 +238,11 @@ def collect_rollout(policy: AllocatorPolicy, env: BatchedRearrangementEnv, greed
         if not bool(live.any()):
             break
         rows = live.nonzero().squeeze(1)
-        obs = observation_from_state(state).index(rows)   # finished episodes cost no compute
+        # finished episodes and done tasks cost no compute
+        obs, index = compact_observation(observation_from_state(state).index(rows))
         out = policy(obs)
-        act_live, flat = select_actions(out.joint_logp, obs.mask, greedy=greedy, generator=generator)
+        act_c, flat = select_actions(out.joint_logp, obs.mask, greedy=greedy, generator=generator)
+        act_live = expand_actions(act_c, index)
         act = torch.full((b, 2), env.n, dtype=torch.long)  # finished episodes ignore their action
         act[rows] = act_live
         obs_list.append(obs)
@@ -243,54 +273,52 @@ def compute_gae(rewards: torch.Tensor, values: torch.Tensor, alive: torch.Tensor
     return adv, adv + values
 
 
-def _stack_obs(obs: list[PolicyInput]) -> PolicyInput:
-    """The live steps of a rollout as one flat batch, in the order of ``tensor[alive]`` over [T, B]."""
-    return PolicyInput(*(torch.cat([getattr(o, f.name) for o in obs])
-                         for f in dataclasses.fields(PolicyInput)))
-
-
 def ppo_update(policy: AllocatorPolicy, optimizer: torch.optim.Optimizer, rollout: Rollout,
                args: Args, generator: torch.Generator | None = None) -> dict[str, float]:
     """Clipped PPO epochs over the live steps of ``rollout``; returns CleanRL-named metrics."""
     adv, returns = compute_gae(rollout.rewards, rollout.values, rollout.alive, args.gamma,
                                args.gae_lambda)
     live = rollout.alive
-    b_obs = _stack_obs(rollout.obs)
-    b_actions, b_logprobs = rollout.actions[live], rollout.logprobs[live]
-    b_adv, b_returns, b_values = adv[live], returns[live], rollout.values[live]
-    size = b_actions.shape[0]
+    # Minibatches are drawn within one decision step: the inputs of a step share their compact size.
+    steps = [(rollout.obs[t], rollout.actions[t][live[t]], rollout.logprobs[t][live[t]], adv[t][live[t]],
+              returns[t][live[t]], rollout.values[t][live[t]]) for t in range(live.shape[0])]
+    size = int(live.sum())
     mb_size = max(1, math.ceil(size / args.num_minibatches))
     clipfracs, approx_kl, old_approx_kl = [], torch.tensor(0.0), torch.tensor(0.0)
     pg_loss = v_loss = entropy_loss = torch.tensor(0.0)
     epochs_run = 0
     for _ in range(args.update_epochs):
         epochs_run += 1
-        order = torch.randperm(size, generator=generator)
-        for start in range(0, size, mb_size):
-            idx = order[start:start + mb_size]
-            out = policy(b_obs.index(idx))
-            new_logprob = out.joint_logp.gather(1, b_actions[idx, None]).squeeze(1)
+        chunks = []
+        for t, step in enumerate(steps):
+            order = torch.randperm(step[1].shape[0], generator=generator)
+            chunks += [(t, order[k:k + mb_size]) for k in range(0, order.numel(), mb_size)]
+        for c in torch.randperm(len(chunks), generator=generator).tolist():
+            t, idx = chunks[c]
+            s_obs, s_actions, s_logprobs, s_adv, s_returns, s_values = steps[t]
+            out = policy(s_obs.index(idx))
+            new_logprob = out.joint_logp.gather(1, s_actions[idx, None]).squeeze(1)
             p = out.joint_logp.exp()
             entropy = -(p * out.joint_logp.clamp_min(-1e9)).sum(1)
-            logratio = new_logprob - b_logprobs[idx]
+            logratio = new_logprob - s_logprobs[idx]
             ratio = logratio.exp()
             with torch.no_grad():
                 old_approx_kl = (-logratio).mean()
                 approx_kl = ((ratio - 1) - logratio).mean()
                 clipfracs.append(((ratio - 1.0).abs() > args.clip_coef).float().mean().item())
-            mb_adv = b_adv[idx]
+            mb_adv = s_adv[idx]
             if args.norm_adv and idx.numel() > 1:
                 mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
             pg_loss = torch.max(-mb_adv * ratio,
                                 -mb_adv * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)).mean()
             new_value = out.value
             if args.clip_vloss:
-                v_unclipped = (new_value - b_returns[idx]) ** 2
-                v_clipped = b_values[idx] + (new_value - b_values[idx]).clamp(-args.clip_coef,
+                v_unclipped = (new_value - s_returns[idx]) ** 2
+                v_clipped = s_values[idx] + (new_value - s_values[idx]).clamp(-args.clip_coef,
                                                                               args.clip_coef)
-                v_loss = 0.5 * torch.max(v_unclipped, (v_clipped - b_returns[idx]) ** 2).mean()
+                v_loss = 0.5 * torch.max(v_unclipped, (v_clipped - s_returns[idx]) ** 2).mean()
             else:
-                v_loss = 0.5 * ((new_value - b_returns[idx]) ** 2).mean()
+                v_loss = 0.5 * ((new_value - s_returns[idx]) ** 2).mean()
             entropy_loss = entropy.mean()
             loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
             optimizer.zero_grad()
@@ -299,6 +327,7 @@ def ppo_update(policy: AllocatorPolicy, optimizer: torch.optim.Optimizer, rollou
             optimizer.step()
         if args.target_kl is not None and approx_kl.item() > args.target_kl:
             break
+    b_returns, b_values = returns[live], rollout.values[live]
     var_y = b_returns.var()
     explained_var = float("nan") if var_y == 0 else float(1 - (b_returns - b_values).var() / var_y)
     return {"losses/value_loss": v_loss.item(), "losses/policy_loss": pg_loss.item(),
@@ -417,9 +446,7 @@ def train(args: Args) -> Path:
                 "next_seed": args.seed * 1_000_000}
     if resume is not None:
         counters.update(resume["meta"])
-    pool = EnvPool(source, args.n_tasks, args.num_envs, args.pool_size, int(counters["next_seed"]))
-    eval_env = EnvPool(source, args.n_tasks, args.eval_instances, args.eval_instances,
-                       EVAL_SEED_OFFSET + args.seed * 1000).envs[0]
+    pool, eval_env = _load_or_build_pools(run_dir, args, source, int(counters["next_seed"]))
     greedy_eval = greedy_cell_costs(eval_env)
     probe = eval_env.reset()
     policy = AllocatorPolicy(policy_config(args, probe.task_features.shape[-1] + 1,
