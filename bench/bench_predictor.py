@@ -111,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sizes", type=int, nargs="+", default=[10, 20, 40])
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch thread counts to time")
     parser.add_argument("--all-pairs-max-n", type=int, default=20, help="time step_costs_batch over all pairs up to this n")
+    parser.add_argument("--labels-manifest", nargs="*", default=[],
+                        help="label datasets whose recorded rate to print too (motions per worker-second)")
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
     import logging
@@ -128,6 +130,16 @@ def main(argv: list[str] | None = None) -> int:
         print("| --- | --- | --- | --- | --- | --- |")
         print(f"| {lab['motions']} | {lab['labels_per_s']:.1f} | {100 * lab['planner_share']:.0f}% | "
               f"{lab['straight_ms']:.1f} | {lab['planner_ms']:.0f} | {100 * lab['feasible_share']:.0f}% |")
+        print()
+    for directory in args.labels_manifest:
+        from dual_arm_scheduler.predictor.dataset import read_manifest
+
+        m = read_manifest(Path(directory))
+        rate = m["total_motions"] / max(m["label_seconds"], 1e-9)
+        out.setdefault("datasets", []).append({"dir": directory, "motions": m["total_motions"], "labels_per_worker_s": rate})
+        print(f"Recorded in {directory}: {m['total_motions']} motions in {m['label_seconds']:.0f} worker-seconds = "
+              f"{rate:.1f} labels/s per worker (on a machine shared with other jobs)")
+    if args.labels_manifest:
         print()
     predictor = CostPredictor.load(args.model)
     out["matrices"] = []
