@@ -62,7 +62,7 @@ def test_views_are_involutions_and_swap_matches_the_turned_cell():
     assert torch.allclose(swapped.depot_x, t_obs.depot_x, atol=1e-5)
 
 
-@pytest.mark.parametrize("config", [SearchConfig(samples=0, views=1), SearchConfig(samples=8, views=4)])
+@pytest.mark.parametrize("config", [SearchConfig(samples=0, views=1), SearchConfig(samples=8, views=4, time_budget_s=0)])
 def test_search_returns_a_complete_schedule_costed_like_the_problem(policy, config):
     inst, model = synthetic_instance(7, seed=5)
     res = search(policy, inst, model, config)
@@ -76,7 +76,7 @@ def test_search_returns_a_complete_schedule_costed_like_the_problem(policy, conf
 def test_more_samples_never_cost_more(policy):
     inst, model = synthetic_instance(8, seed=2)
     few = search(policy, inst, model, SearchConfig(samples=0, views=1))
-    many = search(policy, inst, model, SearchConfig(samples=16, views=4))
+    many = search(policy, inst, model, SearchConfig(samples=16, views=4, time_budget_s=0))
     assert many.cost_s <= few.cost_s + 1e-9       # the greedy identity rollout is among them
 
 

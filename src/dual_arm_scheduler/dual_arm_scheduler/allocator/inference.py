@@ -47,8 +47,12 @@ class SearchConfig:
     samples: sampled rollouts per view (0 = greedy decoding only).
     views: how many of the four views to use (1 = no augmentation, 2 = identity + arm swap, 4 = all).
     greedy: include one greedy-decoded rollout per view.
-    seed: sampling seed (the search is deterministic given it).
+    seed: sampling seed (the search is deterministic given it and enough time).
     threads: torch threads during the search.
+    samples_per_round: sampled rollouts per view in one batch (0 = all samples in one batch).
+    time_budget_s: no new round starts after this much time (0 = no limit): the greedy round
+        always runs, the sampled rounds as long as time allows. Large n gets fewer samples, since a
+        rollout there costs (n+1)^2 cost-model rows per state it visits.
     """
 
     samples: int = 16
@@ -56,6 +60,8 @@ class SearchConfig:
     greedy: bool = True
     seed: int = 0
     threads: int = 1
+    samples_per_round: int = 4
+    time_budget_s: float = 1.0
 
     def __post_init__(self) -> None:
         if not 1 <= self.views <= 4:
@@ -239,43 +245,40 @@ def search(policy: AllocatorPolicy, instance: RearrangementInstance, model: Cost
         torch.set_num_threads(prev_threads)
 
 
-def _search(policy, instance, model, config, start, first_mask, cache, t0) -> SearchResult:
-    n, n1 = instance.n, instance.n + 1
-    cache = cache or TableCache(instance, model)
-    model_time0 = cache.model_time_s
-    per_view = config.rollouts_per_view
-    r = config.views * per_view
-    views = torch.arange(config.views).repeat_interleave(per_view)                  # [R]
-    greedy_row = (torch.arange(r) % per_view == 0) & config.greedy                   # [R]
-    gen = torch.Generator().manual_seed(config.seed)
-    if start is None:
-        start = RearrangementState(np.zeros(n, bool), (HOME, HOME), 0.0)
+@dataclass
+class _Rollouts:
+    """A batch of rollouts run to their ends: costs (inf = dead end), actions, tasks done."""
+
+    cost_s: torch.Tensor      # float64 [R]
+    history: torch.Tensor     # long [R, n, 2], -1 after the last step
+    tasks_done: torch.Tensor  # long [R]
+
+
+def _run_rollouts(policy: AllocatorPolicy, cache: TableCache, start: RearrangementState,
+                  first: torch.Tensor | None, views: torch.Tensor, greedy_row: torch.Tensor,
+                  gen: torch.Generator) -> _Rollouts:
+    """R = len(views) rollouts of the policy from ``start`` in one batch (row r read through views[r],
+    greedy-decoded where greedy_row[r], else sampled)."""
+    n = cache.n
+    r = views.numel()
     done = torch.as_tensor(np.asarray(start.done, bool)).repeat(r, 1)               # [R, n]
     loc = torch.tensor([n if x == HOME else int(x) for x in start.loc]).repeat(r, 1)  # [R, 2]
     cost = torch.zeros(r, dtype=torch.float64)
     finished = torch.zeros(r, dtype=torch.bool)
     success = torch.zeros(r, dtype=torch.bool)
     history = torch.full((r, n, 2), -1, dtype=torch.long)
-    first = None if first_mask is None else torch.as_tensor(np.asarray(first_mask, bool))
-    if bool(done.all()):
-        cache.fetch([(int(loc[0, 0]), int(loc[0, 1]))])
-        home_s = cache.tables[(int(loc[0, 0]), int(loc[0, 1]))].home_s
-        return SearchResult([], home_s, np.full(r, home_s), views.numpy(), greedy_row.numpy(),
-                            time.perf_counter() - t0, cache.model_time_s - model_time0)
     for t in range(n):
         live_rows = (~finished).nonzero().squeeze(1)
         if live_rows.numel() == 0:
             break
-        obs, tabs = _observe(cache, done[live_rows], loc[live_rows], first if t == 0 else None)
+        obs, _ = _observe(cache, done[live_rows], loc[live_rows], first if t == 0 else None)
         has_action = obs.mask.flatten(1).any(1)
-        dead = live_rows[~has_action]
-        finished[dead] = True                                                        # dead end
+        finished[live_rows[~has_action]] = True                                      # dead ends
         keep = has_action.nonzero().squeeze(1)
         if keep.numel() == 0:
             break
         rows = live_rows[keep]
         obs = obs.index(keep)
-        tabs = [tabs[k] for k in keep.tolist()]
         small, index = compact_observation(obs)                                      # done tasks dropped
         joint = policy_joint_logp(policy, small, views[rows])
         act_g, _ = select_actions(joint, small.mask, greedy=True)
@@ -283,8 +286,7 @@ def _search(policy, instance, model, config, start, first_mask, cache, t0) -> Se
         act = expand_actions(torch.where(greedy_row[rows, None], act_g, act_s), index)  # [L, 2]
         i, j = act[:, 0], act[:, 1]
         ar = torch.arange(rows.numel())
-        step_cost = (obs.cell_x[ar, i, j, 0] + obs.cell_x[ar, i, j, 1]).double()     # transit + transfer
-        cost[rows] += step_cost
+        cost[rows] += (obs.cell_x[ar, i, j, 0] + obs.cell_x[ar, i, j, 1]).double()   # transit + transfer
         history[rows, t] = act
         d = done[rows]
         d[ar[i < n], i[i < n]] = True
@@ -304,17 +306,59 @@ def _search(policy, instance, model, config, start, first_mask, cache, t0) -> Se
             success[done_rows] = torch.isfinite(home)
             finished[done_rows] = True
     total = torch.where(success, cost, torch.full_like(cost, float("inf")))
-    if bool(success.any()):
+    return _Rollouts(total, history, done.sum(1))
+
+
+def _search(policy, instance, model, config, start, first_mask, cache, t0) -> SearchResult:
+    n = instance.n
+    cache = cache or TableCache(instance, model)
+    model_time0 = cache.model_time_s
+    gen = torch.Generator().manual_seed(config.seed)
+    if start is None:
+        start = RearrangementState(np.zeros(n, bool), (HOME, HOME), 0.0)
+    first = None if first_mask is None else torch.as_tensor(np.asarray(first_mask, bool))
+    if bool(np.all(start.done)):
+        pair = tuple(n if x == HOME else int(x) for x in start.loc)
+        cache.fetch([pair])
+        home_s = cache.tables[pair].home_s
+        return SearchResult([], home_s, np.array([home_s]), np.zeros(1, int), np.ones(1, bool),
+                            time.perf_counter() - t0, cache.model_time_s - model_time0)
+    # Round 0: one greedy-decoded rollout per view; then rounds of sampled rollouts (every view),
+    # while samples remain and the time budget lasts.
+    rounds: list[tuple[torch.Tensor, torch.Tensor]] = []
+    all_views = torch.arange(config.views)
+    if config.greedy:
+        rounds.append((all_views, torch.ones(config.views, dtype=torch.bool)))
+    per_round = config.samples if config.samples_per_round <= 0 else config.samples_per_round
+    left = config.samples
+    while left > 0:
+        k = min(per_round, left)
+        rounds.append((all_views.repeat_interleave(k), torch.zeros(config.views * k, dtype=torch.bool)))
+        left -= k
+    results: list[_Rollouts] = []
+    views_run, greedy_run = [], []
+    for views, greedy_row in rounds:
+        if results and config.time_budget_s > 0 and time.perf_counter() - t0 > config.time_budget_s:
+            break
+        results.append(_run_rollouts(policy, cache, start, first, views, greedy_row, gen))
+        views_run.append(views)
+        greedy_run.append(greedy_row)
+    total = torch.cat([x.cost_s for x in results])
+    history = torch.cat([x.history for x in results])
+    tasks_done = torch.cat([x.tasks_done for x in results])
+    if bool(torch.isfinite(total).any()):
         best = int(total.argmin())
     else:
         # Every rollout hit a dead end under the model: hand back the one that got furthest. The
         # planning loop follows it and steps back out of the dead end, masking the action that led
         # there, and the re-plan searches again (the paper's step-back).
-        best = int(done.sum(1).argmax())
+        best = int(tasks_done.argmax())
     actions = [(int(a), int(b)) for a, b in history[best].tolist() if a >= 0] or None
-    return SearchResult(actions, float(total[best]), total.numpy(), views.numpy(), greedy_row.numpy(),
-                        time.perf_counter() - t0, cache.model_time_s - model_time0,
-                        {"rollouts": r, "pairs_tabulated": len(cache.tables)})
+    return SearchResult(actions, float(total[best]), total.numpy(), torch.cat(views_run).numpy(),
+                        torch.cat(greedy_run).numpy(), time.perf_counter() - t0,
+                        cache.model_time_s - model_time0,
+                        {"rollouts": int(total.numel()), "rounds": len(results),
+                         "pairs_tabulated": len(cache.tables)})
 
 
 # ------------------------------------------------------------------------------------------------
