@@ -108,6 +108,11 @@ def test_timeout_when_budget_is_tiny(cell, scenario):
     assert np.isnan(result.duration_s) and result.trajectory is None and result.used_planner
 
 
+def test_unknown_planner_is_rejected(cell, scenario):
+    with pytest.raises(ValueError, match="planner 'LazyRRTX' is not an OMPL geometric planner"):
+        MotionOracle(cell, scenario, OracleConfig(planner="LazyRRTX"))
+
+
 def test_timeout_when_check_budget_runs_out(cell, scenario):
     # the deterministic budget: the same answer on a loaded or an idle machine
     starved = MotionOracle(cell, scenario, OracleConfig(max_collision_checks=10, seed=7))

@@ -38,6 +38,8 @@ REASONS = ("ik_failed", "unreachable", "safety_rule", "start_in_collision", "goa
            "no_path", "timeout", "same_task")
 _TOPPRA_LIMIT_MARGIN = 0.98       # toppra enforces limits at grid points only; keep a little slack
 _END_VELOCITY_TOL = 1e-3          # rad/s: toppra's end velocity this close to zero is set to zero
+_NOT_PLANNERS = {"PathGeometric", "PathSimplifier", "SimpleSetup", "Discretization",
+                 "DiscretizationCellData"}
 _OMPL_SEEDED: list[int] = []      # the seed OMPL's global RNG was given in this process
 
 logging.getLogger("toppra").setLevel(logging.ERROR)
@@ -182,6 +184,12 @@ class MotionOracle:
     def __init__(self, cell: Cell, scenario: Scenario, config: OracleConfig = OracleConfig()) -> None:
         if config.check_resolution_rad <= 0 or config.planning_time_s <= 0:
             raise ValueError("OracleConfig: check_resolution_rad and planning_time_s must be > 0")
+        if config.max_collision_checks < 1 or config.sample_rate_hz <= 0:
+            raise ValueError("OracleConfig: max_collision_checks and sample_rate_hz must be > 0")
+        if not isinstance(getattr(og, config.planner, None), type):
+            planners = sorted(n for n in dir(og) if n[:1].isupper() and n not in _NOT_PLANNERS)
+            raise ValueError(f"OracleConfig: planner {config.planner!r} is not an OMPL geometric "
+                             f"planner; available: {planners}")
         self.cell = cell
         self.scenario = scenario
         self.config = config
