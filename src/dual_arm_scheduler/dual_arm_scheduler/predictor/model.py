@@ -120,8 +120,11 @@ class CostPredictorNet(nn.Module):
     # --- forward / predict --------------------------------------------------------------------
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(feasibility logit [B], straight logit [B], normalized log-residual [B])."""
-        z = (self.features(x) - self.feature_mean) / self.feature_std
-        out = self.mlp(z)
+        return self.head(self.features(x))
+
+    def head(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The learned part on precomputed `features(x)` (training computes features once)."""
+        out = self.mlp((features - self.feature_mean) / self.feature_std)
         return out[:, 0], out[:, 1], out[:, 2]
 
     def duration_from_output(

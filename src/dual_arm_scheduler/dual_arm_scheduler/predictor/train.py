@@ -103,12 +103,12 @@ def _fk_for(manifest: dict) -> TwoArmFK:
     return TwoArmFK.from_chains(chains_from_cell_config(cell_config))
 
 
-def loss_terms(net: CostPredictorNet, x: torch.Tensor, feasible: torch.Tensor, planner: torch.Tensor,
+def loss_terms(net: CostPredictorNet, feats: torch.Tensor, feasible: torch.Tensor, planner: torch.Tensor,
                target: torch.Tensor):
     """(BCE of feasibility over all rows, BCE of "straight" over feasible rows, MSE of the
-    normalized log-residual over feasible rows that needed the planner)."""
-    logit, straight, residual = net(x)
-    zero = torch.zeros((), dtype=x.dtype)
+    normalized log-residual over feasible rows that needed the planner); feats = net.features(x)."""
+    logit, straight, residual = net.head(feats)
+    zero = torch.zeros((), dtype=feats.dtype)
     bce = F.binary_cross_entropy_with_logits(logit, feasible.float())
     bce_straight = F.binary_cross_entropy_with_logits(straight[feasible], (~planner[feasible]).float()) if bool(
         feasible.any()) else zero
@@ -129,7 +129,7 @@ def evaluate(net: CostPredictorNet, data: MotionDataset, duration_weight: float,
     for start in range(0, len(data), batch_size):
         sl = slice(start, start + batch_size)
         target = net.target_from_duration(x[sl], duration[sl])
-        bce, bce_straight, mse = loss_terms(net, x[sl], feasible[sl], planner[sl], target)
+        bce, bce_straight, mse = loss_terms(net, net.features(x[sl]), feasible[sl], planner[sl], target)
         losses.append(float(bce + bce_straight + duration_weight * mse) * (x[sl].shape[0]))
         p, d = net.predict(x[sl])
         probs.append(p.numpy())
@@ -211,6 +211,8 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True,
         },
     )
     target_all = net.target_from_duration(x, duration)
+    with torch.no_grad():  # the features are fixed functions of the rows: compute them once
+        feats_all = torch.cat([net.features(x[k : k + 8192]) for k in range(0, len(x), 8192)])
     if start_epoch == 0:
         _log_initial(net, train_data, val_data, config, out)
     end_epoch = config.epochs if stop_after is None else min(config.epochs, start_epoch + stop_after)
@@ -223,7 +225,7 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True,
                    unit="batch", mininterval=2.0)
         for b in bar:
             idx = order[b * config.batch_size : (b + 1) * config.batch_size]
-            bce, bce_straight, mse = loss_terms(net, x[idx], feasible[idx], planner[idx], target_all[idx])
+            bce, bce_straight, mse = loss_terms(net, feats_all[idx], feasible[idx], planner[idx], target_all[idx])
             loss = bce + bce_straight + config.duration_weight * mse
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
