@@ -11,18 +11,25 @@ Random joint actions: a scenario of --n-tasks tasks (fresh seed every --actions-
 actions), each arm at a random location (home or the pre-place of a task it can reach), and a
 random action (i, j) over tasks and idle, not both idle, not the same task twice.
 
-    PYTHONPATH=src/dual_arm_sim python bench/bench_sim.py --n-actions 1000
+    python bench/bench_sim.py --n-actions 1000      # quick look: --n-actions 100
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass
 
 import numpy as np
+
+try:
+    import dual_arm_sim  # noqa: F401  (installed, or on PYTHONPATH)
+except ImportError:      # run from a source checkout without the workspace built
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src",
+                                    "dual_arm_sim"))
 
 from dual_arm_sim.cell import LEFT, RIGHT, Cell, load_cell_config
 from dual_arm_sim.motion import IDLE, MotionOracle, OracleConfig
