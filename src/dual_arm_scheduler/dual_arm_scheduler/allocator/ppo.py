@@ -90,6 +90,10 @@ class Args:
     clip_vloss: bool = False
     """Clip the value loss as in CleanRL (off: returns are in seconds, not normalized, and the critic
     does not share gradients with the actor)."""
+    failure_penalty: float = 2.0
+    """Extra reward penalty per task left undone when an episode dead-ends, on top of the paper's
+    c_p = n_undone / n (which the environment applies). In our units (reward = -seconds / 2, about
+    -0.7 per task) c_p alone makes a dead end cheaper than finishing the work; this makes it dearer."""
     ent_coef: float = 0.01
     """Entropy bonus of the joint-action distribution."""
     vf_coef: float = 0.5
@@ -225,8 +229,10 @@ class Rollout:
 
 @torch.no_grad()
 def collect_rollout(policy: AllocatorPolicy, env: BatchedRearrangementEnv, greedy: bool = False,
-                    generator: torch.Generator | None = None) -> Rollout:
-    """Run every episode of ``env`` to its end with the current policy."""
+                    generator: torch.Generator | None = None, failure_penalty: float = 0.0) -> Rollout:
+    """Run every episode of ``env`` to its end with the current policy.
+
+    ``failure_penalty`` (per undone task) is added to the reward of a step that dead-ends."""
     t_max, b = env.n, env.batch_size
     actions = torch.zeros(t_max, b, dtype=torch.long)
     logprobs, rewards, values = (torch.zeros(t_max, b) for _ in range(3))
@@ -249,8 +255,10 @@ def collect_rollout(policy: AllocatorPolicy, env: BatchedRearrangementEnv, greed
         actions[t, rows], values[t, rows] = flat, out.value
         logprobs[t, rows] = out.joint_logp.gather(1, flat[:, None]).squeeze(1)
         alive[t] = live
-        state, reward, _ = env.step(act)
-        rewards[t] = reward * live
+        state, reward, finished = env.step(act)
+        failed = live & finished & ~state.success
+        undone = (~state.done).sum(1).float()
+        rewards[t] = (reward - failure_penalty * undone * failed) * live
     if not bool(state.finished.all()):
         raise RuntimeError(f"episodes still running after n = {t_max} steps: the env broke its contract")
     steps = len(obs_list)
@@ -289,6 +297,7 @@ def ppo_update(policy: AllocatorPolicy, optimizer: torch.optim.Optimizer, rollou
     epochs_run = 0
     for _ in range(args.update_epochs):
         epochs_run += 1
+        kls, entropies, pg_losses, v_losses = [], [], [], []
         chunks = []
         for t, step in enumerate(steps):
             order = torch.randperm(step[1].shape[0], generator=generator)
@@ -320,19 +329,24 @@ def ppo_update(policy: AllocatorPolicy, optimizer: torch.optim.Optimizer, rollou
             else:
                 v_loss = 0.5 * ((new_value - s_returns[idx]) ** 2).mean()
             entropy_loss = entropy.mean()
+            kls.append(approx_kl.item())
+            entropies.append(entropy_loss.item())
+            pg_losses.append(pg_loss.item())
+            v_losses.append(v_loss.item())
             loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
             optimizer.zero_grad()
             loss.backward()
             nn.utils.clip_grad_norm_(policy.parameters(), args.max_grad_norm)
             optimizer.step()
-        if args.target_kl is not None and approx_kl.item() > args.target_kl:
+        if args.target_kl is not None and float(np.mean(kls)) > args.target_kl:
             break
     b_returns, b_values = returns[live], rollout.values[live]
     var_y = b_returns.var()
     explained_var = float("nan") if var_y == 0 else float(1 - (b_returns - b_values).var() / var_y)
-    return {"losses/value_loss": v_loss.item(), "losses/policy_loss": pg_loss.item(),
-            "losses/entropy": entropy_loss.item(), "losses/old_approx_kl": old_approx_kl.item(),
-            "losses/approx_kl": approx_kl.item(), "losses/clipfrac": float(np.mean(clipfracs)),
+    # means over the minibatches of the last epoch (minibatches differ by decision step)
+    return {"losses/value_loss": float(np.mean(v_losses)), "losses/policy_loss": float(np.mean(pg_losses)),
+            "losses/entropy": float(np.mean(entropies)), "losses/old_approx_kl": old_approx_kl.item(),
+            "losses/approx_kl": float(np.mean(kls)), "losses/clipfrac": float(np.mean(clipfracs)),
             "losses/explained_variance": explained_var, "losses/epochs": float(epochs_run),
             "charts/transitions": float(size)}
 
@@ -471,7 +485,7 @@ def train(args: Args) -> Path:
             break
         it_start = time.time()
         policy.eval()
-        rollout = collect_rollout(policy, pool.next_env())
+        rollout = collect_rollout(policy, pool.next_env(), failure_penalty=args.failure_penalty)
         policy.train()
         metrics = ppo_update(policy, optimizer, rollout, args)
         if (counters["iteration"] + 1) % max(args.refresh_every, 1) == 0:
