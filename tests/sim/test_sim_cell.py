@@ -124,3 +124,17 @@ def test_held_box_hits_other_arm(cell):
 def test_bad_q_shape(cell):
     with pytest.raises(ValueError, match="expected q of 12"):
         cell.in_collision(np.zeros(6))
+
+
+def test_box_region_mostly_reachable_by_both_arms(cell):
+    """The tuned geometry: about half the region reachable by both arms, all of it by one."""
+    r = cell.config.box_region
+    z = cell.config.table.top_z_m + 0.5 * BOX[2]
+    both = anyone = 0
+    grid = [(x, y) for x in np.linspace(r.x_min, r.x_max, 5) for y in np.linspace(r.y_min, r.y_max, 5)]
+    for x, y in grid:
+        ok = [cell.approach_q(arm, (x, y, z), 0.3, BOX, True)[0] is not None for arm in (LEFT, RIGHT)]
+        both += all(ok)
+        anyone += any(ok)
+    assert both / len(grid) >= 0.4
+    assert anyone / len(grid) >= 0.9

@@ -27,9 +27,12 @@ table:
   size_xy: [1.4, 1.0]
   top_z_m: 0.0
   thickness_m: 0.05
-# Geometry tuned for interference (see bench/bench_sim.py): bases 0.95 m apart; about half of the
-# box region is reachable by both arms and all of it by at least one. 4 cm cubes so that n = 40
-# tasks (80 disjoint footprints) fit the region.
+# Geometry tuned with bench/bench_sim.py (1,000 random joint actions, n = 10): bases 0.95 m apart;
+# 50% of the box region is reachable by both arms, 100% by at least one. 17% of random joint
+# actions (51% of those where both arms take tasks they reach) have a straight joint-space motion
+# that collides arm-with-arm. Staggering the bases sideways (0.15-0.2 m) or moving them to 0.9 or
+# 1.0 m apart changed that 51% by less than the noise and cost reach (see the issue notes).
+# 4 cm cubes so that n = 40 tasks (80 disjoint footprints) fit the region.
 box_region: {x_min: -0.3, x_max: 0.3, y_min: -0.4, y_max: 0.4}
 box_size_m: [0.04, 0.04, 0.04]
 approach_height_m: 0.05
