@@ -385,7 +385,7 @@ class Cell:
 
     def _set_arm(self, arm: int, q_arm) -> bool:
         """Put one arm at q_arm; returns False (and does nothing) when it is already there."""
-        values = [float(v) for v in q_arm]
+        values = q_arm.tolist() if isinstance(q_arm, np.ndarray) else [float(v) for v in q_arm]
         if values == self._arm_q[arm]:
             return False
         m = self._arms[arm]
@@ -617,7 +617,8 @@ class Cell:
         q must be a float ndarray [2*n_joints]; held a pair of size tuples or None.
         """
         self._set_q(q)
-        self._place_held(held)
+        if held[0] is not None or held[1] is not None or self._active_box != [None, None]:
+            self._place_held(held)
         c = self._client
         pybullet.performCollisionDetection(physicsClientId=c)
         limit = self.config.collision_margin_m
