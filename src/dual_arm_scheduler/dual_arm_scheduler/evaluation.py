@@ -441,8 +441,8 @@ def write_report(records: list[dict], out_dir: Path, meta: dict) -> Path:
     reduced = any(c < SET_COUNT for c in counts.values())
     lines = ["# Table I on our cell: scheduling methods on the benchmark sets", ""]
     if reduced:
-        lines += [f"**Reduced run: {', '.join(f'{counts[n]} of {SET_COUNT}' for n in sizes)} instances per set "
-                  f"(n = {', '.join(map(str, sizes))}). Not the full benchmark.**", ""]
+        lines += ["**Reduced run, not the full benchmark: "
+                  + "; ".join(f"n = {n}: {counts[n]} of {SET_COUNT} instances" for n in sizes) + ".**", ""]
     lines += [
         f"Generated {meta['date']} by `{meta['command']}` on {meta['machine']}.",
         f"Cost model the methods plan on: `{meta['cost_model']}`; every joint action is planned by the "
@@ -450,7 +450,10 @@ def write_report(records: list[dict], out_dir: Path, meta: dict) -> Path:
         f"Cell config hash `{meta.get('cell_hash', '?')}`; sets from recorded seeds in `benchmarks/`.", "",
         "Success: the whole rearrangement completed in one planning run. Cost: mean oracle-measured cumulative "
         "duration (eq. 1, s) over successful runs. Ratio: mean of cost / best successful method's cost on the "
-        "same instance. Planning time: the method's own compute (s), oracle time excluded (last column).", "",
+        "same instance. Planning time: the method's own compute including cost-model queries (s); the "
+        "oracle's time is in the second table. Costs and ratios average over a method's successful runs "
+        "only, so a method that fails on the hard instances looks cheaper than it is: read them with "
+        "the success rate.", "",
     ]
     header = "| method | " + " | ".join(f"n={n} success | cost (s) | ratio | plan time (s)" for n in sizes) + " |"
     lines += [header, "|---|" + "---|---|---|---|" * len(sizes)]
