@@ -1,7 +1,9 @@
 """Reduced Table I benchmark (what `make bench` runs), plus the exact search's scaling in n.
 
-    python bench/bench_table1.py [--instances 3] [--n 6 10 20 30 40] [--cost-model auto]
+    python bench/bench_table1.py [--quick] [--instances 3] [--n 6 10 20 30 40] [--cost-model auto]
                                  [--out out/bench_table1] [--dp-n 8 9 10 11 12 13] [--skip-dp]
+
+Full version: `dual-arm-eval run` (all 100 instances per set; see src/dual_arm_scheduler/benchmarks).
 
 1. Exact-search scaling: the DP (baselines/exact.py) on random instances with Euclidean costs for
    growing n, until one build takes longer than a minute; prints the time per n and the largest n
@@ -59,7 +61,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=str(REPO / "out" / "bench_table1"))
     p.add_argument("--dp-n", type=int, nargs="+", default=[8, 9, 10, 11, 12, 13])
     p.add_argument("--skip-dp", action="store_true")
+    p.add_argument("--quick", action="store_true",
+                   help="what `make bench` runs: 2 instances per set, DP scaling up to n = 12")
     args = p.parse_args(argv)
+    if args.quick:
+        args.instances, args.dp_n = min(args.instances, 2), [n for n in args.dp_n if n <= 12]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if not args.skip_dp:
