@@ -172,7 +172,7 @@ def test_durations_without_trajectories_match(cell, scenario, oracle):
 
 
 _DETERMINISM_SCRIPT = """
-import json, numpy as np
+import json, sys, numpy as np
 from dual_arm_sim.cell import Cell, LEFT, RIGHT
 from dual_arm_sim.motion import MotionOracle, OracleConfig
 from dual_arm_sim.scenario import sample_scenario
@@ -181,17 +181,37 @@ o = MotionOracle(cell, sample_scenario(cell, 2, seed=3), OracleConfig(seed=5))
 qa = cell.ik_top_down(LEFT, [-0.1, 0.3, 0.09], 0.0)
 qb = cell.ik_top_down(LEFT, [-0.1, -0.3, 0.09], 0.0)
 qr = cell.ik_top_down(RIGHT, [-0.05, 0.0, 0.09], 0.0)
+if sys.argv[1] == "warm":      # plan something else first: the answer must not change
+    o.plan_motion(np.concatenate([qa, qr]), np.concatenate([qb, cell.home(RIGHT)]))
 r = o.plan_motion(np.concatenate([qa, qr]), np.concatenate([qb, qr]))
 print(json.dumps([r.feasible, r.duration_s, r.trajectory.positions[len(r.trajectory.times_s) // 2].tolist()]))
 """
 
 
+def test_planner_deterministic_whatever_was_planned_before(cell, scenario):
+    q_start, q_goal = blocking_problem(cell)
+    oracle = MotionOracle(cell, scenario, OracleConfig(seed=5))
+    first = oracle.plan_motion(q_start, q_goal)
+    # something else in between: a different query consumes random numbers
+    other_goal = np.concatenate([q_goal[:6], cell.home(RIGHT)])
+    assert oracle.plan_motion(q_start, other_goal).feasible
+    again = MotionOracle(cell, scenario, OracleConfig(seed=5)).plan_motion(q_start, q_goal)
+    assert first.used_planner and again.used_planner
+    np.testing.assert_array_equal(first.trajectory.positions, again.trajectory.positions)
+    other_seed = MotionOracle(cell, scenario, OracleConfig(seed=6)).plan_motion(q_start, q_goal)
+    assert other_seed.feasible
+    assert not np.array_equal(other_seed.trajectory.positions, first.trajectory.positions)
+
+
 @pytest.mark.slow
 def test_planner_deterministic_by_seed_across_processes():
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
-    outputs = [subprocess.run([sys.executable, "-c", _DETERMINISM_SCRIPT], capture_output=True,
-                              text=True, env=env, timeout=120, check=True).stdout.strip().splitlines()[-1]
-               for _ in range(2)]
+    outputs = []
+    for history in ("cold", "warm"):
+        run = subprocess.run([sys.executable, "-c", _DETERMINISM_SCRIPT, history],
+                             capture_output=True, text=True, env=env, timeout=120, check=True)
+        outputs.append(run.stdout.strip().splitlines()[-1])
+        assert "nanobind: leaked" not in run.stderr and "Error" not in run.stderr
     first = json.loads(outputs[0])
     assert first[0] is True
     assert outputs[0] == outputs[1]

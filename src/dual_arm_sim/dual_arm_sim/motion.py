@@ -9,13 +9,15 @@ ruckig (phase-synchronized, so the motion stays on the checked segment); multi-w
 toppra (time-optimal along a spline through the waypoints, the sampled result re-checked), with
 rest-to-rest ruckig segments as the fallback that follows the checked polyline exactly.
 
-Determinism: OMPL's global seed is set once per process from the first oracle's `seed`, so a
-fresh process that makes the same calls gets the same results. A plan that times out depends
-on the machine's speed by nature.
+Determinism: every OMPL call reseeds OMPL's random generator from (seed, start, goal, held
+boxes), and every OMPL object of the call is made after that, so the same query gives the same
+answer in any process, whatever was planned before. Only a plan cut off by the wall-clock cap
+(not by the collision-check budget) depends on the machine's speed.
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
 import time
@@ -40,9 +42,9 @@ _TOPPRA_LIMIT_MARGIN = 0.98       # toppra enforces limits at grid points only; 
 _END_VELOCITY_TOL = 1e-3          # rad/s: toppra's end velocity this close to zero is set to zero
 _NOT_PLANNERS = {"PathGeometric", "PathSimplifier", "SimpleSetup", "Discretization",
                  "DiscretizationCellData"}
-_OMPL_SEEDED: list[int] = []      # the seed OMPL's global RNG was given in this process
 
 logging.getLogger("toppra").setLevel(logging.ERROR)
+ou.setLogLevel(ou.LOG_WARN)       # OMPL's INFO lines ("RRTConnect: created 40 states") are noise
 
 
 @dataclass
@@ -103,7 +105,7 @@ class OracleConfig:
     sample_rate_hz: rate at which trajectories are sampled.
     build_trajectories: False skips sampling; feasible results then carry trajectory=None
         (label generation needs only durations).
-    seed: OMPL's global RNG seed (set once per process).
+    seed: mixed with each query into the seed of its OMPL call.
     """
 
     check_resolution_rad: float = 0.02
@@ -120,15 +122,24 @@ class OracleConfig:
     seed: int = 0
 
 
-def _seed_ompl(seed: int) -> None:
-    """OMPL allows one global seed per process, before its first random number."""
-    if not _OMPL_SEEDED:
-        ou.setLogLevel(ou.LOG_WARN)
-        ou.RNG.setSeed(int(seed) if seed > 0 else 1)   # OMPL rejects 0 as a seed
-        _OMPL_SEEDED.append(int(seed))
-    elif _OMPL_SEEDED[0] != int(seed):
-        logging.getLogger(__name__).warning(
-            "OMPL was seeded with %d in this process; seed %d is ignored", _OMPL_SEEDED[0], seed)
+def _seed_ompl(seed: int, qa: np.ndarray, qb: np.ndarray, held) -> None:
+    """Seed OMPL's generator for one query: a digest of (seed, start, goal, held), never 0.
+
+    OMPL logs an error when reseeded after its first random number, yet reseeds; the objects a
+    call makes afterwards draw their seeds from the new sequence. The log is silenced for it.
+    """
+    digest = hashlib.blake2b(digest_size=4)
+    digest.update(int(seed).to_bytes(8, "little", signed=True))
+    digest.update(np.ascontiguousarray(qa, dtype=float).tobytes())
+    digest.update(np.ascontiguousarray(qb, dtype=float).tobytes())
+    digest.update(repr(held).encode())
+    value = int.from_bytes(digest.digest(), "little") or 1
+    level = ou.getLogLevel()
+    ou.setLogLevel(ou.LOG_NONE)
+    try:
+        ou.RNG.setSeed(value)
+    finally:
+        ou.setLogLevel(level)
 
 
 def _bisection_order(n: int) -> list[int]:
@@ -205,7 +216,6 @@ class MotionOracle:
         self._ruckig = ruckig.Ruckig(self.n_dof)
         self._ruckig_traj = ruckig.Trajectory(self.n_dof)
         self._ruckig_input = self._make_ruckig_input()
-        _seed_ompl(config.seed)
 
     # ------------------------------------------------------------------ set-up
     def _make_ruckig_input(self) -> ruckig.InputParameter:
@@ -360,6 +370,7 @@ class MotionOracle:
         (deterministic) and `planning_time_s` (wall clock), whichever ends first.
         """
         cfg = self.config
+        _seed_ompl(cfg.seed, qa, qb, held)
         space = self._make_space()
         ss = og.SimpleSetup(space)
         counter = _CheckCounter(self.cell.check_collision, held, self.n_dof)
