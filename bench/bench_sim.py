@@ -11,7 +11,7 @@ Random joint actions: a scenario of --n-tasks tasks (fresh seed every --actions-
 actions), each arm at a random location (home or the pre-place of a task it can reach), and a
 random action (i, j) over tasks and idle, not both idle, not the same task twice.
 
-    python bench/bench_sim.py --n-actions 1000      # quick look: --n-actions 100
+    python bench/bench_sim.py --n-actions 1000      # `make bench` runs it with --quick
 """
 
 from __future__ import annotations
@@ -79,7 +79,11 @@ def parse_args(argv: list[str] | None = None) -> BenchArgs:
     p.add_argument("--cell-config", default=None, help="cell YAML (default: the package's)")
     p.add_argument("--reach-grid", type=int, default=11,
                    help="grid points per side of the box region for the reachability shares")
+    p.add_argument("--quick", action="store_true",
+                   help="a short run for `make bench`: 100 actions, 2,000 queries, a 7x7 grid")
     a = p.parse_args(argv)
+    if a.quick:
+        a.n_actions, a.collision_queries, a.reach_grid = 100, 2000, 7
     return BenchArgs(a.n_actions, a.n_tasks, a.actions_per_scenario, a.collision_queries,
                      a.planning_time_s, a.max_collision_checks, a.seed, a.cell_config,
                      a.reach_grid)
@@ -264,7 +268,10 @@ def print_table(rows: list[tuple[str, str]]) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    print_table(run(parse_args(argv)))
+    args = parse_args(argv)
+    print(f"bench_sim: collision queries, oracle throughput and interference on {args.n_actions} "
+          f"random joint actions (full version: python bench/bench_sim.py --n-actions 1000)")
+    print_table(run(args))
 
 
 if __name__ == "__main__":

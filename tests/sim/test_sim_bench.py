@@ -9,12 +9,22 @@ import pytest
 BENCH = os.path.join(os.path.dirname(__file__), "..", "..", "bench", "bench_sim.py")
 
 
-@pytest.mark.slow
-def test_bench_prints_table(capsys):
+def _load_bench():
     spec = importlib.util.spec_from_file_location("bench_sim", BENCH)
     bench = importlib.util.module_from_spec(spec)
     sys.modules["bench_sim"] = bench          # dataclasses look their module up there
     spec.loader.exec_module(bench)
+    return bench
+
+
+def test_quick_is_short():
+    args = _load_bench().parse_args(["--quick"])
+    assert (args.n_actions, args.collision_queries, args.reach_grid) == (100, 2000, 7)
+
+
+@pytest.mark.slow
+def test_bench_prints_table(capsys):
+    bench = _load_bench()
     bench.main(["--n-actions", "6", "--n-tasks", "4", "--actions-per-scenario", "3",
                 "--collision-queries", "50", "--planning-time-s", "0.5"])
     out = capsys.readouterr().out
