@@ -25,7 +25,7 @@ re-planned from the current state (the planning loop's step-back handles dead en
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -365,20 +365,28 @@ def _search(policy, instance, model, config, start, first_mask, cache, t0) -> Se
 # The planning-loop adapter
 # ------------------------------------------------------------------------------------------------
 class RLSolver:
-    """``baselines.common.Solver``: the search above from any state (used by ``PlanFollower``)."""
+    """``baselines.common.Solver``: the search above from any state (used by ``PlanFollower``).
+
+    The first solve of a run uses ``config``; re-plans (after an executor failure or a step-back)
+    use ``replan_time_budget_s``, since they repeat on every failure the oracle reports.
+    """
 
     def __init__(self, policy: AllocatorPolicy, config: SearchConfig = SearchConfig(),
-                 name: str = "rl") -> None:
+                 name: str = "rl", replan_time_budget_s: float = 0.2) -> None:
         self.policy, self.config, self.name = policy, config, name
+        self.replan_config = replace(config, time_budget_s=min(config.time_budget_s, replan_time_budget_s)
+                                     if config.time_budget_s > 0 else replan_time_budget_s)
         self.last: SearchResult | None = None
 
     def prepare(self, instance: RearrangementInstance, model: CostModel) -> None:
         self.instance, self.model = instance, model
         self.cache = TableCache(instance, model)   # shared by every re-plan of this run
+        self.solves = 0
 
     def solve(self, start: RearrangementState, first_mask: np.ndarray) -> list[tuple[int, int]] | None:
-        self.last = search(self.policy, self.instance, self.model, self.config, start, first_mask,
-                           self.cache)
+        config = self.config if self.solves == 0 else self.replan_config
+        self.solves += 1
+        self.last = search(self.policy, self.instance, self.model, config, start, first_mask, self.cache)
         return self.last.actions
 
 
