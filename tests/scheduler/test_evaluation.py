@@ -56,6 +56,10 @@ def test_small_report(small_set, tmp_path):
     assert sizes == [3]
     ratios = [x for m in methods for x in cells[(m, 3)].ratios]
     assert ratios and min(ratios) == pytest.approx(1.0)
+    # the report regenerates from the records alone
+    (out / "report.md").unlink()
+    assert main(["report", "--out", str(out)]) == 0
+    assert "regenerated from the records" in (out / "report.md").read_text()
     # resumable: a second run re-uses the finished instances
     mtime = (out / "results.jsonl").stat().st_mtime_ns
     assert main(argv) == 0

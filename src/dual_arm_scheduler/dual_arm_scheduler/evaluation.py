@@ -150,6 +150,7 @@ class EvalConfig:
     allocator_path: str = ""          # '' = the shipped RL allocator
     loss_n: int = 10                  # set on which planning on oracle costs is compared
     loss_method: str = "greedy"
+    loss_instances: int = 100         # only the first K instances of that set (it is expensive)
     exact_max_n: int = 16             # exact search only up to this n (exponential; < 1 min at 16)
     time_limit_s: float = 120.0       # per planning run
     max_step_backs: int = 200
@@ -257,7 +258,7 @@ def evaluate_instance(job: InstanceJob) -> dict:
     model = make_cost_model(job.config.cost_model, oracle, cell, job.config.predictor_path)
     results = [_run_method(m, instance, model, oracle, job.config) for m in job.config.methods]
     record: dict[str, Any] = {"n": job.n, "index": job.index, "seed": scenario.seed, "results": results}
-    if job.n == job.config.loss_n and job.config.cost_model != "oracle":
+    if job.n == job.config.loss_n and job.index < job.config.loss_instances and job.config.cost_model != "oracle":
         oracle_model = make_cost_model("oracle", oracle, cell)
         loss = _run_method(job.config.loss_method, instance, oracle_model, oracle, job.config)
         loss["method"] = f"{job.config.loss_method}@oracle-costs"
@@ -503,6 +504,7 @@ def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     config = EvalConfig(
         methods=tuple(args.methods), cost_model=args.cost_model, predictor_path=args.predictor,
         allocator_path=args.allocator, loss_n=args.loss_n, loss_method=args.loss_method,
+        loss_instances=args.loss_instances,
         exact_max_n=args.exact_max_n, time_limit_s=args.time_limit_s,
         oracle_planning_time_s=args.oracle_planning_time_s,
     )
@@ -514,18 +516,31 @@ def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps({"config": asdict(config), "argv": list(argv)}, indent=2))
-    run_jobs(jobs, out / "results.jsonl", args.workers, args.ray_address, progress=not args.quiet)
-    wanted = {(j.n, j.index) for j in jobs}
-    records = [r for r in load_records(out / "results.jsonl") if (r["n"], r["index"]) in wanted]
-    records.sort(key=lambda r: (r["n"], r["index"]))
     meta = {
-        "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
         "command": "dual-arm-eval " + " ".join(argv),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {args.workers if not args.ray_address else 'Ray'} workers",
         "cost_model": args.cost_model, "cell_hash": cell_hash,
     }
+    (out / "meta.json").write_text(json.dumps(meta, indent=2))
+    run_jobs(jobs, out / "results.jsonl", args.workers, args.ray_address, progress=not args.quiet)
+    wanted = {(j.n, j.index) for j in jobs}
+    records = [r for r in load_records(out / "results.jsonl") if (r["n"], r["index"]) in wanted]
+    records.sort(key=lambda r: (r["n"], r["index"]))
+    meta["date"] = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     path = write_report(records, out, meta)
     print(f"report: {path}")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    """Regenerate the report from the records a (possibly unfinished) run left in --out."""
+    out = Path(args.out)
+    if not (out / "results.jsonl").is_file() or not (out / "meta.json").is_file():
+        raise BenchmarkError(f"{out} holds no run (results.jsonl and meta.json are written by `dual-arm-eval run`)")
+    meta = json.loads((out / "meta.json").read_text())
+    meta["date"] = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC") + " (report regenerated from the records)"
+    records = sorted(load_records(out / "results.jsonl"), key=lambda r: (r["n"], r["index"]))
+    print(f"report: {write_report(records, out, meta)}")
     return 0
 
 
@@ -541,6 +556,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--allocator", default="", help="RL allocator checkpoint ('' = shipped)")
     r.add_argument("--loss-n", type=int, default=10, help="set on which planning on oracle costs is compared")
     r.add_argument("--loss-method", default="greedy")
+    r.add_argument("--loss-instances", type=int, default=100, help="first K instances of the loss set")
     r.add_argument("--exact-max-n", type=int, default=16)
     r.add_argument("--time-limit-s", type=float, default=120.0, help="per planning run")
     r.add_argument("--oracle-planning-time-s", type=float, default=1.0, help="OMPL budget per motion")
@@ -550,6 +566,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="out/table1")
     r.add_argument("--skip-cell-check", action="store_true", help="accept sets made for another cell hash")
     r.add_argument("--quiet", action="store_true")
+    g = sub.add_parser("report", help="regenerate report.md and table1.png from a run's records")
+    g.add_argument("--out", default="out/table1")
     m = sub.add_parser("make-sets", help="(re)build the benchmark sets from their recorded seeds")
     m.add_argument("--n", type=int, nargs="+", default=list(SET_SIZES))
     m.add_argument("--count", type=int, default=SET_COUNT)
@@ -565,6 +583,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "make-sets":
             return cmd_make_sets(args)
+        if args.command == "report":
+            return cmd_report(args)
         return cmd_run(args, argv)
     except BenchmarkError as exc:
         print(f"dual-arm-eval: {exc}", file=sys.stderr)
