@@ -196,16 +196,18 @@ def _load_or_build_pools(run_dir: Path, args: Args, source: InstanceSource, firs
     if path.exists():
         blob = torch.load(str(path), weights_only=False)
         if blob["key"] == key:
-            pool = blob["pool"]
-            pool.source = source
+            old = blob.get("pool")                     # the first format pickled the EnvPool itself
+            pool = EnvPool(source, args.n_tasks, args.num_envs, 0,
+                           blob["next_seed"] if old is None else old.next_seed)
+            pool.envs = blob["envs"] if old is None else old.envs
             print(f"loaded the instance pool from {path}")
             return pool, blob["eval_env"]
     pool = EnvPool(source, args.n_tasks, args.num_envs, args.pool_size, first_seed)
     eval_env = EnvPool(source, args.n_tasks, args.eval_instances, args.eval_instances,
                        EVAL_SEED_OFFSET + args.seed * 1000).envs[0]
-    source_fn, pool.source = pool.source, None        # closures do not pickle
-    torch.save({"key": key, "pool": pool, "eval_env": eval_env}, str(path))
-    pool.source = source_fn
+    # plain environments only (EnvPool holds a closure, and may live in __main__ under python -m)
+    torch.save({"key": key, "envs": pool.envs, "next_seed": pool.next_seed, "eval_env": eval_env},
+               str(path))
     return pool, eval_env
 
 
