@@ -3,6 +3,7 @@
 Run (in the background, resumable; a second call with the same ``--run-dir`` continues the run)::
 
     nice -n 10 python -m dual_arm_scheduler.allocator.ppo --run-dir runs/allocator --n-tasks 10
+    python -m dual_arm_scheduler.allocator.ppo export --run-dir runs/allocator --out models/allocator.pt
 
 Per-step PPO, not whole-episode: each joint action is one PPO action, advantages come from GAE with a
 learned value of the state. Why: an episode at n = 10 has 5-10 decisions whose costs arrive step by
@@ -26,6 +27,7 @@ import json
 import math
 import os
 import random
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,7 +39,7 @@ from torch import nn
 from ..problem import BatchedRearrangementEnv
 from .instances import InstanceSource, instance_source
 from .policy import (AllocatorPolicy, PolicyConfig, PolicyInput, compact_observation, expand_actions,
-                     observation_from_state, select_actions)
+                     observation_from_state, save_policy, select_actions)
 
 
 @dataclass
@@ -526,7 +528,31 @@ def train(args: Args) -> Path:
     return ckpt_path
 
 
+def export_policy(run_dir: str | Path, out_path: str | Path) -> dict:
+    """Write the run's current policy as a shippable checkpoint (weights + training record, no
+    optimizer state); returns the record stored as its metadata."""
+    blob = torch.load(str(Path(run_dir) / CHECKPOINT), weights_only=False)
+    policy = AllocatorPolicy(PolicyConfig(**blob["config"]))
+    policy.load_state_dict(blob["state_dict"])
+    args = blob["args"]
+    meta = {"run_dir": str(run_dir), "costs": args["costs"], "predictor_path": args["predictor_path"],
+            "init_from": args["init_from"], "n_tasks": args["n_tasks"], "seed": args["seed"],
+            "iterations": blob["meta"]["iteration"], "episodes": blob["meta"]["episodes"],
+            "transitions": blob["meta"]["global_step"], "train_wall_s": round(blob["meta"]["wall_s"], 1),
+            "args": args}
+    save_policy(policy, out_path, meta)
+    return meta
+
+
 def main(argv: list[str] | None = None) -> None:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["export"]:
+        parser = argparse.ArgumentParser(prog="ppo export", description=export_policy.__doc__)
+        parser.add_argument("--run-dir", required=True)
+        parser.add_argument("--out", required=True)
+        ns = parser.parse_args(argv[1:])
+        print(json.dumps(export_policy(ns.run_dir, ns.out), indent=1, default=str))
+        return
     train(parse_args(argv))
 
 
