@@ -513,6 +513,9 @@ def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
         scenarios = load_set(set_path(Path(args.sets_dir), n), cell_hash)
         k = len(scenarios) if args.instances is None else min(args.instances, len(scenarios))
         jobs += [InstanceJob(n, i, scenarios[i], config) for i in range(k)]
+    # interleave the sets (instance 0 of every n, then instance 1, ...): a run stopped early still
+    # covers every set evenly, and `dual-arm-eval report` turns it into an honest reduced table
+    jobs.sort(key=lambda j: (j.index, j.n))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps({"config": asdict(config), "argv": list(argv)}, indent=2))
