@@ -15,7 +15,7 @@ from typing import Protocol
 
 import numpy as np
 
-from ..costs import HOME, CostModel
+from ..costs import CostModel
 from ..planning import Allocator, PlanAbandoned, PlanningConfig, run_planning
 from ..problem import CostMatrix, RearrangementInstance, RearrangementState, task_to_cell
 
@@ -41,22 +41,6 @@ class LocationCosts:
             legal = self.instance.static_mask & np.asarray(t_ok, bool) & np.asarray(f_ok, bool)
             self._cache[key] = (np.where(legal, t_s + f_s, np.inf), legal)
         return self._cache[key]
-
-    def prefetch_all(self) -> None:
-        """Fill the cache for every location pair with one `step_costs_batch` call."""
-        n, L = self.n, self.n + 1
-        locs = np.array([HOME] + list(range(n)))
-        ll, rr = np.meshgrid(locs, locs, indexing="ij")
-        t_s, t_ok, f_s, f_ok = self.model.step_costs_batch(ll.ravel(), rr.ravel())
-        legal = self.instance.static_mask[None] & np.asarray(t_ok, bool) & np.asarray(f_ok, bool)
-        cost = np.where(legal, t_s + f_s, np.inf)
-        for k, (a, b) in enumerate(zip(ll.ravel().tolist(), rr.ravel().tolist())):
-            self._cache[(a, b)] = (cost[k], legal[k])
-        assert len(self._cache) >= L * L
-
-    def transit(self, loc_left: int, loc_right: int) -> tuple[np.ndarray, np.ndarray]:
-        """The model's transit matrix (no caching needed by the callers that use it)."""
-        return self.model.transit(loc_left, loc_right)
 
     def return_home_s(self, loc_left: int, loc_right: int) -> float:
         key = (int(loc_left), int(loc_right))
