@@ -156,9 +156,11 @@ def load_dataset(directories: list[str | Path], max_motions: int | None = None) 
         if manifests:
             _check_compatible(manifests[0], manifest, directory)
         manifests.append(manifest)
+        manifest["loaded_shards"] = 0  # how many of its shards this load used (the rest came later)
         for entry in sorted(manifest["shards"], key=lambda e: e["index"]):
             data, _ = read_shard(directory / entry["file"])
             parts.append(data)
+            manifest["loaded_shards"] += 1
             total += len(data)
             if max_motions is not None and total >= max_motions:
                 break

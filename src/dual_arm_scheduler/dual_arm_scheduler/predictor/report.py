@@ -77,6 +77,8 @@ def checkpoint_predictions(path: str, data: MotionDataset) -> tuple[np.ndarray, 
         "parameters": predictor.net.parameter_count(),
         "size_bytes": Path(path).stat().st_size,
         "train_motions": meta.get("train_motions"),
+        "val_motions": meta.get("val_motions"),
+        "shards_used": [d["shards_used"] for d in meta.get("datasets", []) if d.get("shards_used") is not None] or None,
         "training_time_s": meta.get("training_time_s"),
         "best_epoch": (meta.get("best_val") or {}).get("epoch"),
         "epochs": (meta.get("train_config") or {}).get("epochs"),
@@ -138,7 +140,8 @@ def render_markdown(result: dict, test: MotionDataset, test_manifests: list[dict
     """The report's tables (deterministic given the inputs)."""
     lines = []
     if train_manifests:
-        lines.append(_dataset_line("Training label set", train_manifests))
+        lines.append(_dataset_line("Training label directory at report time (baseline fit; each model's own "
+                                   "training count is below)", train_manifests))
     lines.append(_dataset_line("Held-out label set", test_manifests))
     lines.append("")
     reasons = {REASONS[k]: int((test.reason == k).sum()) for k in np.unique(test.reason)}
@@ -169,7 +172,9 @@ def render_markdown(result: dict, test: MotionDataset, test_manifests: list[dict
         if "parameters" in info:
             lines.append(
                 f"- {name}: hidden {info['hidden']}, {info['parameters']} parameters, {info['size_bytes'] / 1e6:.2f} MB, "
-                f"trained on {info['train_motions']} motions in {_fmt(info['training_time_s'], digits=0)} s "
+                f"trained on {info['train_motions']} motions (+ {info['val_motions']} for validation"
+                f"{', shards ' + str(info['shards_used']) if info['shards_used'] else ''}) in "
+                f"{_fmt(info['training_time_s'], digits=0)} s "
                 f"(best validation loss at epoch {info['best_epoch']} of {info['epochs']}), "
                 f"{info['rows_per_s']:.0f} motions/s batched inference here"
             )

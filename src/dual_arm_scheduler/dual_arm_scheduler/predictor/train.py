@@ -207,7 +207,12 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True,
             "train_config": asdict(config),
             "train_motions": int(len(train_data)),
             "val_motions": int(len(val_data)),
-            "datasets": [{"settings": m.get("settings"), "total_motions": m.get("total_motions")} for m in manifests],
+            "loaded_motions": int(len(data)),
+            "datasets": [
+                {"settings": m.get("settings"), "shards_used": m.get("loaded_shards"), "cell_hash": m.get("cell_hash"),
+                 "oracle_code_hash": m.get("oracle_code_hash")}
+                for m in manifests
+            ],
         },
     )
     target_all = net.target_from_duration(x, duration)
