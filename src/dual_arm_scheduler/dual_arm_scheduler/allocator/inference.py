@@ -50,8 +50,8 @@ class SearchConfig:
     seed: sampling seed (the search is deterministic given it and enough time).
     threads: torch threads during the search.
     samples_per_round: sampled rollouts per view in one batch (0 = all samples in one batch).
-    time_budget_s: no new round starts after this much time (0 = no limit): the greedy round
-        always runs, the sampled rounds as long as time allows. Large n gets fewer samples, since a
+    time_budget_s: no new round starts after this much time (0 = no limit): the identity view's
+        greedy rollout always runs, the other views' and the sampled rounds as long as time allows. Large n gets fewer samples, since a
         rollout there costs (n+1)^2 cost-model rows per state it visits.
     """
 
@@ -323,12 +323,14 @@ def _search(policy, instance, model, config, start, first_mask, cache, t0) -> Se
         home_s = cache.tables[pair].home_s
         return SearchResult([], home_s, np.array([home_s]), np.zeros(1, int), np.ones(1, bool),
                             time.perf_counter() - t0, cache.model_time_s - model_time0)
-    # Round 0: one greedy-decoded rollout per view; then rounds of sampled rollouts (every view),
-    # while samples remain and the time budget lasts.
+    # Round 0: the greedy-decoded rollout of the identity view; round 1: those of the other views;
+    # then rounds of sampled rollouts (every view), while samples remain and the time budget lasts.
     rounds: list[tuple[torch.Tensor, torch.Tensor]] = []
     all_views = torch.arange(config.views)
     if config.greedy:
-        rounds.append((all_views, torch.ones(config.views, dtype=torch.bool)))
+        rounds.append((all_views[:1], torch.ones(1, dtype=torch.bool)))
+        if config.views > 1:
+            rounds.append((all_views[1:], torch.ones(config.views - 1, dtype=torch.bool)))
     per_round = config.samples if config.samples_per_round <= 0 else config.samples_per_round
     left = config.samples
     while left > 0:
