@@ -39,7 +39,7 @@ def bench_labels(motions: int, seed: int = 150) -> dict:
     labels.worker_cell(None)  # the cell is built once per worker: not part of the rate
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        entry = labels.generate_shard(settings, 0, tmp, "bench")
+        entry = labels.generate_shard(settings, 0, tmp, labels.run_digest(settings))
         elapsed = time.perf_counter() - t0
         data, _ = read_shard(Path(tmp) / entry["file"])
     planner = data.used_planner

@@ -150,3 +150,13 @@ def test_fk_features_match_the_cell_and_survive_the_checkpoint(tmp_path):
     torch.testing.assert_close(loaded.predict(x)[1], net.eval().predict(x)[1])
     with pytest.raises(ValueError, match="kinematics needs an FK chain"):
         CostPredictorNet(PredictorConfig(kinematics=True), VEL, ACC)
+
+
+def test_unique_rows_reconstructs_every_row():
+    from dual_arm_scheduler.predictor.kinematics import _unique_rows
+
+    base = torch.randn(7, 24)
+    rows = base[torch.tensor([0, 3, 3, 6, 0, 1, 1, 1, 5])]
+    unique, inverse = _unique_rows(rows)
+    assert unique.shape[0] == 5
+    assert torch.equal(unique[inverse], rows)

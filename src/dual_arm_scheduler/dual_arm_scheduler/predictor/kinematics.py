@@ -118,40 +118,75 @@ class TwoArmFK(nn.Module):
     def forward(self, q: torch.Tensor) -> torch.Tensor:
         b, j = q.shape[0], self.n_joints
         q = q.reshape(b, 2, j)
-        t = self.bases.unsqueeze(0).expand(b, 2, 4, 4)
+        return torch.stack([self.arm_points(arm, q[:, arm]) for arm in (0, 1)], dim=1)
+
+    def arm_points(self, arm: int, q: torch.Tensor) -> torch.Tensor:
+        """One arm's points [M, J, 3] for its configurations q [M, J]."""
+        m, j = q.shape[0], self.n_joints
+        rot = self.bases[arm, :3, :3].expand(m, 3, 3)
+        pos = self.bases[arm, :3, 3].expand(m, 3)
         points = []
         for k in range(j):
-            rot = _axis_angle(self.axes[:, k], q[:, :, k])  # [B, 2, 3, 3]
-            joint = torch.zeros(b, 2, 4, 4, dtype=q.dtype)
-            joint[..., :3, :3] = rot
-            joint[..., 3, 3] = 1.0
-            t = t @ self.origins[:, k] @ joint
+            fixed = self.origins[arm, k]
+            pos = pos + rot @ fixed[:3, 3]
+            rot = rot @ fixed[:3, :3] @ _axis_angle(self.axes[arm, k], q[:, k])
             if k > 0:
-                points.append(t[..., :3, 3])
-        tip = t[..., :3, :3] @ self.tcp.unsqueeze(-1) + t[..., :3, 3:4]
-        points.append(tip.squeeze(-1))
-        return torch.stack(points, dim=2)
+                points.append(pos)
+        points.append(pos + rot @ self.tcp[arm])
+        return torch.stack(points, dim=1)
 
 
 def _axis_angle(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
-    """Rotation matrices [B, 2, 3, 3] about per-arm unit axes [2, 3] by angles [B, 2] (Rodrigues)."""
-    x, y, z = axis[:, 0], axis[:, 1], axis[:, 2]
-    zero = torch.zeros_like(x)
-    k = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1).reshape(2, 3, 3)
-    s = torch.sin(angle)[..., None, None]
-    c = torch.cos(angle)[..., None, None]
-    eye = torch.eye(3, dtype=angle.dtype)
-    return eye + s * k + (1.0 - c) * (k @ k)
+    """Rotation matrices [M, 3, 3] about a unit axis [3] by angles [M] (Rodrigues)."""
+    x, y, z = axis[0], axis[1], axis[2]
+    zero = torch.zeros((), dtype=axis.dtype)
+    k = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero]).reshape(3, 3)
+    s = torch.sin(angle)[:, None, None]
+    c = torch.cos(angle)[:, None, None]
+    return torch.eye(3, dtype=angle.dtype) + s * k + (1.0 - c) * (k @ k)
+
+
+def _unique_rows(rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(unique rows, inverse) like torch.unique(dim=0), faster: rows are keyed by a random
+    projection in float64, and the result is checked exactly (falling back to torch.unique)."""
+    weights = torch.linspace(1.0, 2.0, rows.shape[1], dtype=torch.float64) ** 3  # fixed, distinct per column
+    keys = rows.double() @ weights
+    _, first, inverse = _unique_1d(keys)
+    unique = rows[first]
+    if not torch.equal(unique[inverse], rows):  # two different rows shared a key
+        return torch.unique(rows, dim=0, return_inverse=True)
+    return unique, inverse
+
+
+def _unique_1d(keys: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(unique keys, index of a row holding each, inverse) of a 1-D tensor."""
+    unique, inverse = torch.unique(keys, return_inverse=True)
+    first = torch.empty(unique.shape[0], dtype=torch.long)
+    first.scatter_(0, inverse, torch.arange(keys.shape[0]))
+    return unique, first, inverse
+
+
+def _arm_path_points(fk: TwoArmFK, arm: int, q_start: torch.Tensor, q_goal: torch.Tensor) -> torch.Tensor:
+    """Points [B, S, P, 3] of one arm along its straight segment, FK run once per distinct motion:
+    a cost matrix's (n+1)^2 cells hold only n+1 distinct motions per arm."""
+    motions = torch.cat([q_start, q_goal], dim=1)  # [B, 2J]
+    unique, inverse = _unique_rows(motions)
+    j = q_start.shape[1]
+    s = torch.tensor(PATH_SAMPLES, dtype=q_start.dtype)
+    qa, qb = unique[:, :j], unique[:, j:]
+    q = qa[:, None, :] + s[None, :, None] * (qb - qa)[:, None, :]  # [U, S, J]
+    pts = fk.arm_points(arm, q.reshape(-1, j)).reshape(unique.shape[0], len(PATH_SAMPLES), -1, 3)
+    return pts[inverse]
 
 
 def geometric_features(fk: TwoArmFK, q_start: torch.Tensor, q_goal: torch.Tensor) -> torch.Tensor:
     """[B, F] distances that decide collisions: every left-right point pair at the start and the goal,
     its minimum over the straight segment (PATH_SAMPLES), and the lowest height of each arm's points
     (the table) along the segment."""
-    b = q_start.shape[0]
-    s = torch.tensor(PATH_SAMPLES, dtype=q_start.dtype)
-    q = q_start[:, None, :] + s[None, :, None] * (q_goal - q_start)[:, None, :]  # [B, S, 2J]
-    pts = fk(q.reshape(b * len(PATH_SAMPLES), -1)).reshape(b, len(PATH_SAMPLES), 2, -1, 3)  # [B, S, 2, P, 3]
+    j = fk.n_joints
+    left = _arm_path_points(fk, 0, q_start[:, :j], q_goal[:, :j])  # [B, S, P, 3]
+    right = _arm_path_points(fk, 1, q_start[:, j:], q_goal[:, j:])
+    pts = torch.stack([left, right], dim=2)  # [B, S, 2, P, 3]
     dist = torch.cdist(pts[:, :, 0], pts[:, :, 1])  # [B, S, P, P]
     flat = dist.flatten(2)  # [B, S, P*P]
     lowest = pts[..., 2].amin(dim=1).flatten(1)  # [B, 2*P]
