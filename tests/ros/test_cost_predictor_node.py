@@ -58,8 +58,12 @@ def test_matrix_from_the_shipped_model(predictor_client):
     done[2] = True
     expected = model.matrices(np.concatenate([cell.home(0), cell.home(1)]), done)
     cell.close()
-    np.testing.assert_allclose(transit, expected.transit_s, rtol=1e-5, atol=1e-5)
+    # IK accepts any solution within 1 mm, so the service's (from a pose round trip through
+    # quaternions) may differ from ours in the last digits: compare where it matters, to 0.2 %.
     np.testing.assert_array_equal(feasible, expected.feasible)
+    np.testing.assert_allclose(transit[feasible], expected.transit_s[feasible], rtol=2e-3)
+    transfer = np.asarray(matrix.transfer).reshape(n1, n1)
+    np.testing.assert_allclose(transfer[feasible], expected.transfer_s[feasible], rtol=2e-3)
 
 
 @pytest.mark.parametrize('corrupt, message', [
