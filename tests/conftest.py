@@ -8,12 +8,9 @@ from __future__ import annotations
 
 import contextlib
 import os
-import signal
 import subprocess
 import sys
 import threading
-import time
-from pathlib import Path
 from typing import Callable, Iterator
 
 import pytest

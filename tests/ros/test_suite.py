@@ -7,11 +7,9 @@ One suite serves the whole module (starting it costs seconds); the tests run in 
 from __future__ import annotations
 
 import os
-import signal
 import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -12,11 +12,10 @@ import sys
 import time
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
+from dual_arm_sim.ros_main import STARTUP_ERRORS, run_node
 from dual_arm_msgs.msg import CostMatrix, ObjectTask, WorkspaceState
 from dual_arm_msgs.srv import PredictCosts
 from dual_arm_scheduler.nodes.conversions import snapshot_from_workspace_state
@@ -145,21 +144,8 @@ class CostPredictorNode(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args if args is not None else sys.argv)
-    try:
-        node = CostPredictorNode()
-    except (FileNotFoundError, ValueError, RuntimeError) as error:
-        print(f'cost_predictor: {error}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(CostPredictorNode, 'cost_predictor', args,
+                    startup_errors=STARTUP_ERRORS + (RuntimeError,))  # RuntimeError: a bad checkpoint
 
 
 if __name__ == '__main__':

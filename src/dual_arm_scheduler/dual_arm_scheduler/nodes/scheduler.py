@@ -14,16 +14,15 @@ import threading
 import time
 
 import numpy as np
-import rclpy
 from action_msgs.msg import GoalStatus
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
+from dual_arm_sim.ros_main import run_node
 from dual_arm_msgs.action import ExecuteJointAction, Rearrange
 from dual_arm_msgs.msg import JointAction, ObjectTask, Schedule, WorkspaceState
 from dual_arm_msgs.srv import PlanSchedule, PredictCosts
@@ -381,24 +380,7 @@ class SchedulerNode(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args if args is not None else sys.argv)
-    try:
-        node = SchedulerNode()
-    except (FileNotFoundError, ValueError) as error:
-        print(f'scheduler: {error}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    executor = MultiThreadedExecutor(num_threads=4)
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(SchedulerNode, 'scheduler', args, threads=4)
 
 
 if __name__ == '__main__':
