@@ -51,8 +51,10 @@ class Setting:
     views: int
     local_search: bool = False
 
+    time_budget_s: float = SearchConfig().time_budget_s
+
     def allocator(self, policy, ls_budget_s: float):
-        cfg = SearchConfig(samples=self.samples, views=self.views)
+        cfg = SearchConfig(samples=self.samples, views=self.views, time_budget_s=self.time_budget_s)
         return rl_allocator(policy, cfg, local_search=self.local_search, local_search_budget_s=ls_budget_s)
 
 
@@ -110,6 +112,8 @@ def main(argv=None) -> int:
     p.add_argument("--ablation", nargs="*", default=[], help="NAME=CHECKPOINT, evaluated at n = 10")
     p.add_argument("--oracle-instances", type=int, default=0)
     p.add_argument("--oracle-sizes", type=int, nargs="+", default=[6, 10, 20, 30, 40])
+    p.add_argument("--curves", nargs="*", default=[],
+                   help="NAME=RUN_DIR: plot the held-out greedy-decoding ratio of PPO runs (the ablation)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", default="out/allocator_bench")
     args = p.parse_args(argv)
@@ -146,7 +150,8 @@ def main(argv=None) -> int:
         sweep = {}
         for views in (1, 4):
             for k in args.ks:
-                sweep[f"K={k} views={views}"] = run(lambda k=k, v=views: Setting("", k, v).allocator(
+                # no time budget here: every one of the K samples runs
+                sweep[f"K={k} views={views}"] = run(lambda k=k, v=views: Setting("", k, v, False, 0.0).allocator(
                     policy, args.ls_budget_s), probs)
         sweep["greedy"] = results["generalization"].get(n, {}).get("greedy") or run(
             lambda: make_method("greedy"), probs)
@@ -163,6 +168,8 @@ def main(argv=None) -> int:
             for s in settings[:2]:
                 row[f"{pol_name}: {s.name}"] = run(lambda s=s, pol=pol: s.allocator(pol, args.ls_budget_s), probs)
         results["ablation"][name] = {"path": path, "meta": abl_meta, "rows": row}
+    if args.curves:
+        results["curves"] = training_curves(args.curves, out)
     if args.oracle_instances:
         results["oracle_report"] = str(oracle_benchmark(args, out))
     results["wall_s"] = time.time() - t0
@@ -170,6 +177,34 @@ def main(argv=None) -> int:
     write_report(results, out)
     print(f"report: {out / 'report.md'}")
     return 0
+
+
+def training_curves(specs: list[str], out: Path) -> dict:
+    """Held-out greedy-decoding cost / greedy rule per PPO iteration of each run (its progress.csv)."""
+    import csv
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    curves = {}
+    fig, ax = plt.subplots(figsize=(6, 3.8))
+    for spec in specs:
+        name, _, run_dir = spec.partition("=")
+        rows = list(csv.DictReader((Path(run_dir) / "progress.csv").open()))
+        pts = {int(r["iteration"]): float(r["eval/ratio_to_greedy"]) for r in rows
+               if r.get("eval/ratio_to_greedy")}
+        its = sorted(pts)
+        curves[name] = {"run_dir": run_dir, "iterations": its, "ratio": [pts[i] for i in its]}
+        ax.plot(its, [pts[i] for i in its], marker=".", label=name)
+    ax.axhline(1.0, color="grey", ls="--", lw=0.8)
+    ax.set_xlabel("PPO iteration (128 episodes each)")
+    ax.set_ylabel("held-out cost / greedy rule (n = 10)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "training_curves.png", dpi=110)
+    plt.close(fig)
+    return curves
 
 
 def oracle_benchmark(args, out: Path) -> Path:
@@ -234,7 +269,8 @@ def write_report(results: dict, out: Path) -> None:
         plt.close(fig)
         lines += ["![generalization](generalization.png)", ""]
     for n, sweep in results["k_sweep"].items():
-        lines += [f"## Cost against K (n = {n})", "", "| setting | ratio to greedy | success | time (s) |",
+        lines += [f"## Cost against K (n = {n})", "", "Every sampled rollout runs (no time budget).", "",
+                  "| setting | ratio to greedy | success | time (s) |",
                   "|---|---|---|---|"]
         for k, v in sweep.items():
             lines.append(f"| {k} | {ratio(v, sweep['greedy']):.3f} | {v['success']:.0%} | {v['time_s']:.2f} |")
@@ -260,6 +296,14 @@ def write_report(results: dict, out: Path) -> None:
                   "|---|---|"]
         lines += [f"| {k} | {ratio(v, rows['greedy']):.3f} |" for k, v in rows.items() if k != "greedy"]
         lines.append("")
+    if results.get("curves"):
+        lines += ["## Training curves", "", "Held-out greedy decoding (no search) against the greedy rule "
+                  "without step-back, same 128 instances, every 5 iterations:", "",
+                  "| run | iterations | last ratio | best ratio |", "|---|---|---|---|"]
+        for name, c in results["curves"].items():
+            if c["ratio"]:
+                lines.append(f"| {name} | {c['iterations'][-1]} | {c['ratio'][-1]:.3f} | {min(c['ratio']):.3f} |")
+        lines += ["", "![training curves](training_curves.png)", ""]
     if "oracle_report" in results:
         lines += ["## Oracle-measured (the core benchmark)", "", f"See `{results['oracle_report']}`.", ""]
     (out / "report.md").write_text("\n".join(lines))
