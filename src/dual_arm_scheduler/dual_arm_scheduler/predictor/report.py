@@ -112,8 +112,10 @@ def _breakdown(data: MotionDataset, p: np.ndarray, d: np.ndarray) -> dict:
     groups = {SAMPLE_TYPES[k]: data.sample_type == k for k in range(len(SAMPLE_TYPES))}
     groups["straight (no planner)"] = ~data.used_planner
     groups["planner (OMPL)"] = data.used_planner
+    for code in np.unique(data.reason):
+        groups[f"oracle: {REASONS[code] or 'feasible'}"] = data.reason == code
     for name, mask in groups.items():
-        if mask.sum() >= 2:
+        if mask.sum() >= 1:
             out[name] = prediction_metrics(data.feasible[mask], p[mask], data.duration_s[mask], d[mask])
     return out
 
