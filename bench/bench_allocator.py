@@ -106,7 +106,7 @@ def main(argv=None) -> int:
     p.add_argument("--instances", type=int, default=20, help="instances per size")
     p.add_argument("--sizes", type=int, nargs="+", default=[6, 10, 20, 30, 40, 60])
     p.add_argument("--ks", type=int, nargs="+", default=[0, 4, 16, 64])
-    p.add_argument("--k-sizes", type=int, nargs="+", default=[10, 20])
+    p.add_argument("--k-sizes", type=int, nargs="*", default=[10, 20])
     p.add_argument("--exact-max-n", type=int, default=10)
     p.add_argument("--ls-budget-s", type=float, default=1.0)
     p.add_argument("--ablation", nargs="*", default=[], help="NAME=CHECKPOINT, evaluated at n = 10")
@@ -120,6 +120,7 @@ def main(argv=None) -> int:
 
     import torch
     from dual_arm_sim.cell import Cell
+    from dual_arm_sim.scenario import ScenarioError
 
     torch.set_num_threads(args.threads)
     out = Path(args.out)
@@ -135,7 +136,12 @@ def main(argv=None) -> int:
     problems: dict[int, list] = {}
     t0 = time.time()
     for n in args.sizes:
-        problems[n] = build_problems(n, args.instances, cell, args.predictor)
+        try:
+            problems[n] = build_problems(n, args.instances, cell, args.predictor)
+        except ScenarioError as exc:   # e.g. n = 60: 120 footprints do not fit the box region
+            results.setdefault("skipped", {})[n] = str(exc)
+            print(f"n={n}: skipped: {exc}", flush=True)
+            continue
         row = {"greedy": run(lambda: make_method("greedy"), problems[n])}
         if n <= args.exact_max_n:
             row["exact"] = run(lambda: make_method("exact"), problems[n])
@@ -211,7 +217,8 @@ def oracle_benchmark(args, out: Path) -> Path:
     """The core benchmark on the first N instances of each set, plans executed by the oracle."""
     cfg = evaluation.EvalConfig(methods=("exact", "matching", "greedy", "greedy+ls", "rl", "rl+ls"),
                                 predictor_path=args.predictor, allocator_path=args.allocator,
-                                exact_max_n=args.exact_max_n)
+                                exact_max_n=args.exact_max_n,
+                                loss_n=-1)   # the predicted-vs-oracle-cost section is the core report's
     jobs = []
     for n in args.oracle_sizes:
         scen = evaluation.load_set(evaluation.set_path(evaluation.default_sets_dir(), n))
@@ -268,6 +275,8 @@ def write_report(results: dict, out: Path) -> None:
         fig.savefig(out / "generalization.png", dpi=110)
         plt.close(fig)
         lines += ["![generalization](generalization.png)", ""]
+    for n, why in results.get("skipped", {}).items():
+        lines += [f"n = {n} not evaluated: {why}", ""]
     for n, sweep in results["k_sweep"].items():
         lines += [f"## Cost against K (n = {n})", "", "Every sampled rollout runs (no time budget).", "",
                   "| setting | ratio to greedy | success | time (s) |",
@@ -277,7 +286,9 @@ def write_report(results: dict, out: Path) -> None:
         lines.append("")
     if results["k_sweep"]:
         fig, ax = plt.subplots(figsize=(6, 3.8))
-        for n, sweep in results["k_sweep"].items():
+        for n, why in results.get("skipped", {}).items():
+        lines += [f"n = {n} not evaluated: {why}", ""]
+    for n, sweep in results["k_sweep"].items():
             for views in (1, 4):
                 ks = [int(k.split()[0][2:]) for k in sweep if k.endswith(f"views={views}")]
                 rs = [ratio(sweep[f"K={k} views={views}"], sweep["greedy"]) for k in ks]
