@@ -411,26 +411,31 @@ def loss_section(records: list[dict], cost_model: str) -> str:
 
 
 def write_plot(cells: dict, methods: list[str], sizes: list[int], path: Path) -> None:
+    """2 x 2 panels against n: mean oracle cost, mean cost ratio to the best, success rate,
+    planning time (log scale)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax_c, ax_t) = plt.subplots(1, 2, figsize=(10, 4))
-    for m in methods:
-        xs = [n for n in sizes if (m, n) in cells and cells[(m, n)].costs]
-        if xs:
-            ax_c.plot(xs, [_mean(cells[(m, n)].costs) for n in xs], marker="o", label=m)
-        xt = [n for n in sizes if (m, n) in cells and cells[(m, n)].times]
-        if xt:
-            ax_t.plot(xt, [_mean(cells[(m, n)].times) for n in xt], marker="o", label=m)
-    ax_c.set(xlabel="number of tasks n", ylabel="mean oracle cost (s, successful runs)", title="Cumulative cost")
-    ax_t.set(xlabel="number of tasks n", ylabel="mean planning time (s)", title="Planning time", yscale="log")
-    for ax in (ax_c, ax_t):
+    panels = [
+        ("mean oracle cost (s, successful runs)", "Cumulative cost", lambda c: _mean(c.costs), "linear"),
+        ("mean cost / best on the instance", "Cost ratio to the best method", lambda c: _mean(c.ratios), "linear"),
+        ("success rate (%)", "Single-shot success", lambda c: 100.0 * c.successes / c.attempted, "linear"),
+        ("mean planning time (s)", "Planning time", lambda c: _mean(c.times), "log"),
+    ]
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+    for ax, (ylabel, title, value, scale) in zip(axes.ravel(), panels):
+        for m in methods:
+            pts = [(n, value(cells[(m, n)])) for n in sizes if (m, n) in cells and cells[(m, n)].attempted]
+            pts = [(n, v) for n, v in pts if not math.isnan(v)]
+            if pts:
+                ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", label=m)
+        ax.set(xlabel="number of tasks n", ylabel=ylabel, title=title, yscale=scale)
         ax.grid(True, alpha=0.3)
-    ax_t.legend(fontsize=8)
+    axes[0, 1].legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
