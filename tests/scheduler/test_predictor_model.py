@@ -150,6 +150,11 @@ def test_fk_features_match_the_cell_and_survive_the_checkpoint(tmp_path):
     torch.testing.assert_close(loaded.predict(x)[1], net.eval().predict(x)[1])
     with pytest.raises(ValueError, match="kinematics needs an FK chain"):
         CostPredictorNet(PredictorConfig(kinematics=True), VEL, ACC)
+    dense = CostPredictorNet(PredictorConfig(hidden=(16,), kinematics=True, fk_points="dense"), VEL, ACC, fk)
+    assert dense.features(x).shape == (32, 33 + 36 + 4 + n_geometric_features(6, "dense"))
+    assert n_geometric_features(6, "dense") == 3 * 12 * 12 + 2 * 12
+    with pytest.raises(ValueError, match="fk_points must be one of"):
+        PredictorConfig(fk_points="all")
 
 
 def test_unique_rows_reconstructs_every_row():

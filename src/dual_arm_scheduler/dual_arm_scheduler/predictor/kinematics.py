@@ -179,13 +179,30 @@ def _arm_path_points(fk: TwoArmFK, arm: int, q_start: torch.Tensor, q_goal: torc
     return pts[inverse]
 
 
-def geometric_features(fk: TwoArmFK, q_start: torch.Tensor, q_goal: torch.Tensor) -> torch.Tensor:
+FK_POINT_SETS = ("joints", "dense")
+HANGING_POINT_M = 0.05  # "dense": a point this far below the fingertip, where a held box hangs
+
+
+def _dense_points(pts: torch.Tensor) -> torch.Tensor:
+    """[..., P, 3] joint points -> [..., 2P, 3]: plus the midpoint of each link and a point under the
+    fingertip, so that point distances see links (and a held box), not only their ends."""
+    mid = 0.5 * (pts[..., 1:, :] + pts[..., :-1, :])
+    below = pts[..., -1:, :].clone()
+    below[..., 2] -= HANGING_POINT_M
+    return torch.cat([pts, mid, below], dim=-2)
+
+
+def geometric_features(fk: TwoArmFK, q_start: torch.Tensor, q_goal: torch.Tensor, points: str = "joints") -> torch.Tensor:
     """[B, F] distances that decide collisions: every left-right point pair at the start and the goal,
     its minimum over the straight segment (PATH_SAMPLES), and the lowest height of each arm's points
-    (the table) along the segment."""
+    (the table) along the segment. `points`: 'joints' (joint frames and fingertip) or 'dense'."""
+    if points not in FK_POINT_SETS:
+        raise ValueError(f"points must be one of {FK_POINT_SETS}, got {points!r}")
     j = fk.n_joints
     left = _arm_path_points(fk, 0, q_start[:, :j], q_goal[:, :j])  # [B, S, P, 3]
     right = _arm_path_points(fk, 1, q_start[:, j:], q_goal[:, j:])
+    if points == "dense":
+        left, right = _dense_points(left), _dense_points(right)
     pts = torch.stack([left, right], dim=2)  # [B, S, 2, P, 3]
     dist = torch.cdist(pts[:, :, 0], pts[:, :, 1])  # [B, S, P, P]
     flat = dist.flatten(2)  # [B, S, P*P]
@@ -193,6 +210,6 @@ def geometric_features(fk: TwoArmFK, q_start: torch.Tensor, q_goal: torch.Tensor
     return torch.cat([flat[:, 0], flat[:, -1], flat.amin(dim=1), lowest], dim=1)
 
 
-def n_geometric_features(n_joints: int) -> int:
-    p = n_joints + 0  # J-1 joint frames + the fingertip
+def n_geometric_features(n_joints: int, points: str = "joints") -> int:
+    p = n_joints if points == "joints" else 2 * n_joints  # J-1 joint frames + the fingertip (+ J-1 mids + 1)
     return 3 * p * p + 2 * p

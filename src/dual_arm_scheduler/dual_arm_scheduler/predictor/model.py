@@ -23,7 +23,7 @@ import torch
 from torch import nn
 
 from .features import MotionLayout
-from .kinematics import TwoArmFK, geometric_features, n_geometric_features
+from .kinematics import FK_POINT_SETS, TwoArmFK, geometric_features, n_geometric_features
 
 CHECKPOINT_FORMAT = "dual_arm_cost_predictor"
 CHECKPOINT_VERSION = 1
@@ -37,12 +37,15 @@ class PredictorConfig:
     n_joints: int = 6
     hidden: tuple[int, ...] = (512, 512, 512)
     kinematics: bool = False  # inter-arm distances from FK (`kinematics.py`) as extra features
+    fk_points: str = "joints"  # which arm points those distances use (kinematics.FK_POINT_SETS)
 
     def __post_init__(self) -> None:
         if self.n_joints <= 0:
             raise ValueError(f"n_joints must be positive, got {self.n_joints}")
         if not self.hidden or any(int(h) <= 0 for h in self.hidden):
             raise ValueError(f"hidden must be a non-empty list of positive widths, got {self.hidden}")
+        if self.fk_points not in FK_POINT_SETS:
+            raise ValueError(f"fk_points must be one of {FK_POINT_SETS}, got {self.fk_points!r}")
 
 
 class CostPredictorNet(nn.Module):
@@ -76,7 +79,7 @@ class CostPredictorNet(nn.Module):
         self.register_buffer("acceleration_limits", acc)
         n_features = self.layout.dim + 3 * joints + 4
         if fk is not None:
-            n_features += n_geometric_features(config.n_joints)
+            n_features += n_geometric_features(config.n_joints, config.fk_points)
         self.register_buffer("feature_mean", torch.zeros(n_features))
         self.register_buffer("feature_std", torch.ones(n_features))
         self.register_buffer("target_mean", torch.zeros(()))
@@ -114,7 +117,7 @@ class CostPredictorNet(nn.Module):
         log_slowest = torch.log(slowest.clamp_min(MIN_DURATION_S))
         parts = [x, delta, delta.abs(), times, per_arm, slowest, log_slowest]
         if self.fk is not None:
-            parts.append(geometric_features(self.fk, x[:, lay.q_start], x[:, lay.q_goal]))
+            parts.append(geometric_features(self.fk, x[:, lay.q_start], x[:, lay.q_goal], self.config.fk_points))
         return torch.cat(parts, dim=1)
 
     # --- forward / predict --------------------------------------------------------------------
@@ -187,7 +190,7 @@ def checkpoint_dict(net: CostPredictorNet, info: CheckpointInfo) -> dict:
         "format": CHECKPOINT_FORMAT,
         "version": CHECKPOINT_VERSION,
         "config": {"n_joints": net.config.n_joints, "hidden": list(net.config.hidden),
-                   "kinematics": net.config.kinematics},
+                   "kinematics": net.config.kinematics, "fk_points": net.config.fk_points},
         "input_names": net.layout.names(),
         "cell_hash": info.cell_hash,
         "metadata": info.metadata,
@@ -214,6 +217,7 @@ def net_from_checkpoint_dict(ckpt: dict) -> tuple[CostPredictorNet, CheckpointIn
         n_joints=int(ckpt["config"]["n_joints"]),
         hidden=tuple(ckpt["config"]["hidden"]),
         kinematics=bool(ckpt["config"].get("kinematics", False)),
+        fk_points=str(ckpt["config"].get("fk_points", "joints")),
     )
     state = ckpt["state_dict"]
     fk = None

@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from .dataset import MotionDataset, load_dataset
 from .metrics import prediction_metrics
-from .kinematics import TwoArmFK, chains_from_cell_config
+from .kinematics import FK_POINT_SETS, TwoArmFK, chains_from_cell_config
 from .model import CheckpointInfo, CostPredictorNet, PredictorConfig, checkpoint_dict, net_from_checkpoint_dict
 
 LOG_FIELDS = (
@@ -53,6 +53,7 @@ class TrainConfig:
     out: str
     hidden: tuple[int, ...] = (512, 512, 512)
     kinematics: bool = True  # FK inter-arm distance features (see kinematics.py)
+    fk_points: str = "dense"  # kinematics.FK_POINT_SETS
     epochs: int = 40
     batch_size: int = 1024
     lr: float = 1e-3
@@ -85,7 +86,7 @@ def split_by_scenario(data: MotionDataset, val_fraction: float, seed: int) -> tu
 
 def build_net(config: TrainConfig, manifest: dict) -> CostPredictorNet:
     net_config = PredictorConfig(n_joints=int(manifest["n_joints"]), hidden=tuple(config.hidden),
-                                 kinematics=config.kinematics)
+                                 kinematics=config.kinematics, fk_points=config.fk_points)
     fk = _fk_for(manifest) if config.kinematics else None
     return CostPredictorNet(net_config, manifest["velocity_limits"], manifest["acceleration_limits"], fk)
 
@@ -280,6 +281,8 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, bool, int | None]:
     parser.add_argument("--out", required=True, help="run directory for log.csv and checkpoints")
     parser.add_argument("--hidden", default="512,512,512", help="hidden layer widths, comma-separated")
     parser.add_argument("--no-kinematics", action="store_true", help="joint-space features only (no FK distances)")
+    parser.add_argument("--fk-points", default="dense", choices=FK_POINT_SETS,
+                        help="arm points of the FK distances: joint frames only, or with link midpoints")
     parser.add_argument("--epochs", type=int, default=40)
     parser.add_argument("--batch-size", type=int, default=1024)
     parser.add_argument("--lr", type=float, default=1e-3, help="peak learning rate of the one-cycle schedule")
@@ -297,7 +300,8 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, bool, int | None]:
     except ValueError:
         parser.error(f"--hidden must be comma-separated integers, got {args.hidden!r}")
     config = TrainConfig(
-        data=tuple(args.data), out=args.out, hidden=hidden, kinematics=not args.no_kinematics, epochs=args.epochs, batch_size=args.batch_size,
+        data=tuple(args.data), out=args.out, hidden=hidden, kinematics=not args.no_kinematics, fk_points=args.fk_points,
+        epochs=args.epochs, batch_size=args.batch_size,
         lr=args.lr, weight_decay=args.weight_decay, duration_weight=args.duration_weight,
         val_fraction=args.val_fraction, max_motions=args.max_motions, seed=args.seed, threads=args.threads,
     )
