@@ -146,8 +146,10 @@ def test_bag_of_a_short_run_has_every_message(ros_context, spin_node, ros_proces
     result_future = goal_future.result().get_result_async()
     assert wait_for(result_future.done, 10.0) and result_future.result().result.success
     assert wait_for(lambda: len(feedback) == 10, 5.0)
-    assert wait_for(lambda: len(status_seen) >= 2, 5.0)
-    time.sleep(0.3)                    # the witness has seen every status message
+    # accepted, executing, succeeded: three status messages; under load the last one can take a
+    # while to reach the witness, so wait for all three and then for stragglers
+    assert wait_for(lambda: len(status_seen) >= 3, 10.0)
+    time.sleep(1.0)
     # the last burst goes out right before Ctrl-C: the recorder drains it before closing
     for k in range(150, 200):
         pubs['/joint_states'].publish(JointState(name=names, position=np.full(12, float(k)),
