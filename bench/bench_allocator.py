@@ -104,7 +104,7 @@ def main(argv=None) -> int:
     p.add_argument("--allocator", default=str(DEFAULT_ALLOCATOR))
     p.add_argument("--predictor", default="", help="cost predictor checkpoint ('' = shipped)")
     p.add_argument("--instances", type=int, default=20, help="instances per size")
-    p.add_argument("--sizes", type=int, nargs="+", default=[6, 10, 20, 30, 40, 60])
+    p.add_argument("--sizes", type=int, nargs="*", default=[6, 10, 20, 30, 40, 50, 60])
     p.add_argument("--ks", type=int, nargs="+", default=[0, 4, 16, 64])
     p.add_argument("--k-sizes", type=int, nargs="*", default=[10, 20])
     p.add_argument("--exact-max-n", type=int, default=10)
@@ -286,9 +286,7 @@ def write_report(results: dict, out: Path) -> None:
         lines.append("")
     if results["k_sweep"]:
         fig, ax = plt.subplots(figsize=(6, 3.8))
-        for n, why in results.get("skipped", {}).items():
-        lines += [f"n = {n} not evaluated: {why}", ""]
-    for n, sweep in results["k_sweep"].items():
+        for n, sweep in results["k_sweep"].items():
             for views in (1, 4):
                 ks = [int(k.split()[0][2:]) for k in sweep if k.endswith(f"views={views}")]
                 rs = [ratio(sweep[f"K={k} views={views}"], sweep["greedy"]) for k in ks]
