@@ -1,16 +1,19 @@
 """Test harness shared by every test: DDS isolation per session, rclpy fixtures, child processes.
 
 Each pytest session reserves its own ROS_DOMAIN_ID (domain_coordinator holds a socket for it, so
-parallel sessions on one machine never pick the same one) and restricts discovery to localhost.
+parallel sessions on one machine never pick the same one) and restricts discovery to localhost;
+each test module then runs on a domain of its own, reserved the same way.
 Child processes inherit the environment and are always stopped, even when a test fails.
 """
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
 import subprocess
 import sys
 import threading
+import time
 from typing import Callable, Iterator
 
 import pytest
@@ -45,6 +48,30 @@ def pytest_unconfigure(config: pytest.Config) -> None:
 
 def pytest_report_header(config: pytest.Config) -> str:
     return f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID')} discovery=LOCALHOST"
+
+
+_domain_counter = itertools.count(int(time.time()) % 100)
+
+
+def _next_domain() -> int:
+    """Domain ids 1..100 in turn, never the same one twice in a row within a session."""
+    return next(_domain_counter) % 100 + 1
+
+
+@pytest.fixture(scope='module', autouse=True)
+def ros_domain_per_module() -> Iterator[int]:
+    """Each test module on its own ROS_DOMAIN_ID too: a node or goal an earlier module left behind
+    in DDS (a canceled goal announcing its end late, a server still being torn down) can never
+    reach a later module's nodes or child processes."""
+    from domain_coordinator import domain_id
+
+    previous = os.environ['ROS_DOMAIN_ID']
+    with domain_id(_next_domain) as module_domain:
+        os.environ['ROS_DOMAIN_ID'] = str(module_domain)
+        try:
+            yield module_domain
+        finally:
+            os.environ['ROS_DOMAIN_ID'] = previous
 
 
 @pytest.fixture

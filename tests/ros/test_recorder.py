@@ -157,11 +157,20 @@ def test_bag_of_a_short_run_has_every_message(ros_context, spin_node, ros_proces
     log = _stop(child)
     assert 'recorder: wrote' in log
 
+    # Status arrays are counted for this test's goal only: a goal canceled by an earlier test of
+    # the session (same ROS domain) can still announce its end on the same topic.
+    goal_id = bytes(goal_future.result().goal_id.uuid)
+
+    def ours(messages):
+        return [m for m in messages if any(bytes(s.goal_info.goal_id.uuid) == goal_id
+                                           for s in m.status_list)]
+
     expected = {'/joint_states': 200, '/workspace/state': 3, '/workspace/markers': 1,
                 '/arm_controller/joint_trajectory': 3, '/arm_controller/status': 4,
-                '/scheduler/schedule': 1, '/scheduler/status': 2, FEEDBACK: 10, STATUS: len(status_seen)}
+                '/scheduler/schedule': 1, '/scheduler/status': 2, FEEDBACK: 10, STATUS: len(ours(status_seen))}
     for reader in (_read_rosbags, _read_mcap):
         got = reader(bag_path)
+        got[STATUS] = ours(got.get(STATUS, []))
         counts = {topic: len(got.get(topic, [])) for topic in expected}
         assert counts == expected, f'{reader.__name__}: {counts}'
         assert [m.position[0] for m in got['/joint_states']] == [float(k) for k in range(200)]
