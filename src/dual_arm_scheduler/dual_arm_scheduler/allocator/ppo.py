@@ -199,8 +199,9 @@ def _load_or_build_pools(run_dir: Path, args: Args, source: InstanceSource, firs
         blob = torch.load(str(path), weights_only=False)
         if blob["key"] == key:
             old = blob.get("pool")                     # the first format pickled the EnvPool itself
-            pool = EnvPool(source, args.n_tasks, args.num_envs, 0,
-                           blob["next_seed"] if old is None else old.next_seed)
+            cached_next = blob["next_seed"] if old is None else old.next_seed
+            # a resumed run has drawn further seeds since the cache was written: never reuse them
+            pool = EnvPool(source, args.n_tasks, args.num_envs, 0, max(cached_next, first_seed))
             pool.envs = blob["envs"] if old is None else old.envs
             print(f"loaded the instance pool from {path}")
             return pool, blob["eval_env"]
