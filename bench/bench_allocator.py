@@ -116,7 +116,11 @@ def main(argv=None) -> int:
                    help="NAME=RUN_DIR: plot the held-out greedy-decoding ratio of PPO runs (the ablation)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", default="out/allocator_bench")
+    p.add_argument("--quick", action="store_true",
+                   help="what `make bench` runs: 3 instances at n = 6, 10, 20, K in 0 and 16 at n = 10")
     args = p.parse_args(argv)
+    if args.quick:
+        args.instances, args.sizes, args.ks, args.k_sizes = 3, [6, 10, 20], [0, 16], [10]
 
     import torch
     from dual_arm_sim.cell import Cell
