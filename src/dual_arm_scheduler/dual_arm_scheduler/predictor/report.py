@@ -222,8 +222,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def _model_name(path: str) -> str:
     predictor = CostPredictor.load(path)
-    hidden = predictor.net.config.hidden
-    return f"learned MLP {len(hidden)}x{hidden[0]} ({Path(path).name})"
+    config = predictor.net.config
+    features = f"FK '{config.fk_points}'" if config.kinematics else "no FK"
+    return f"learned MLP {len(config.hidden)}x{config.hidden[0]}, {features} ({Path(path).parent.name}/{Path(path).name})"
 
 
 def main(argv: list[str] | None = None) -> int:
