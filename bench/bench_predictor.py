@@ -114,7 +114,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--labels-manifest", nargs="*", default=[],
                         help="label datasets whose recorded rate to print too (motions per worker-second)")
     parser.add_argument("--json", default=None)
+    parser.add_argument("--quick", action="store_true",
+                        help="what `make bench` runs: 20 labelled motions, 20 calls per size, 1 thread")
     args = parser.parse_args(argv)
+    if args.quick:
+        args.label_motions, args.reps, args.threads, args.all_pairs_max_n = 20, 20, [1], 10
     import logging
 
     import torch
