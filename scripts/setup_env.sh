@@ -91,7 +91,7 @@ else
         export CMAKE_PREFIX_PATH="$VENV${CMAKE_PREFIX_PATH:+:$CMAKE_PREFIX_PATH}"
         export AMENT_PREFIX_PATH="$VENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
     fi
-    (cd "$ROOT" && run_logged colcon --log-base log build --symlink-install \
+    (cd "$ROOT" && run_logged colcon --log-base log build --symlink-install --base-paths src \
         --metas colcon.meta --event-handlers console_direct- \
         --cmake-args -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF) \
         || fail "colcon build"
