@@ -23,13 +23,17 @@
 /**/executor:
   ros__parameters:
     goal_tolerance_rad: 0.01
+    # Path tolerance: generous for the simulated cell, whose follower can lag on a loaded machine
+    # (at time_scale 2 a 0.1 s stall is 0.6 rad); tighten it on a real cell (<= 0 = unchecked,
+    # joint_trajectory_controller's default).
+    path_tolerance_rad: 1.0
     time_limit_scaling: 1.5
     time_limit_margin_s: 2.0
     # fail_actions: ["3,-1"]  # fault injection: these joint actions (task ids) fail once
 
 /**/scheduler:
   ros__parameters:
-    method: greedy             # rl, greedy, matching, exact, mtsp, each optionally +ls
+    method: rl+ls              # rl, greedy, matching, exact, mtsp, each optionally +ls
     allocator_model: ''        # '' = the shipped models/allocator.pt
     server_wait_s: 5.0
     predictor_timeout_s: 10.0
