@@ -12,8 +12,9 @@ takes a min over (n+1)^2 actions: O(2^n n^4) work, done layer by layer (descendi
 tasks) with numpy over whole chunks of done sets at once. Only valid states are computed (an arm
 rests at home or at a done task) and only useful actions (free tasks or idle), which divides the
 work by about ten. The paper's exhaustive search needed more than 1000 s at n = 10; this takes
-0.06 s there and 17 s at n = 16 on this machine under load (bench/bench_table1.py measures the
-largest n within a minute).
+0.03 s there (Euclidean costs, one core of this 2-core machine): n = 14 1.4 s, n = 16 5.8 s,
+n = 17 14 s, n = 18 36 s, so n = 18 (the `max_n` cap, ~1 GB of tables) is the largest within a
+minute (bench/bench_table1.py measures it).
 
 The whole cost-to-go table is kept, so re-planning from any state after a step-back is immediate.
 """
