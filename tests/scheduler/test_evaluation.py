@@ -71,3 +71,27 @@ def test_bad_arguments_are_reported(small_set, capsys):
     d, _ = small_set
     assert main(["run", "--n", "3", "--sets-dir", str(d), "--cost-model", "magic", "--quiet"]) == 2
     assert "--cost-model" in capsys.readouterr().err
+
+
+def test_ray_runs_the_same_benchmark(small_set, tmp_path):
+    """--ray-address on a local Ray instance gives the records the process pool gives."""
+    pytest.importorskip("ray")
+    import os
+
+    import ray
+
+    d, _ = small_set
+    os.environ.setdefault("RAY_DISABLE_USAGE_STATS", "1")
+    common = ["run", "--n", "3", "--sets-dir", str(d), "--cost-model", "euclidean", "--methods",
+              "greedy", "matching", "--loss-instances", "0", "--quiet"]
+    assert main([*common, "--workers", "1", "--out", str(tmp_path / "pool")]) == 0
+    try:
+        assert main([*common, "--ray-address", "local", "--out", str(tmp_path / "ray")]) == 0
+    finally:
+        ray.shutdown()
+
+    def steps(run):
+        records = [json.loads(line) for line in (tmp_path / run / "results.jsonl").read_text().splitlines()]
+        return sorted((rec["seed"], r["method"], r["success"], [tuple(s) for s in r["steps"]])
+                      for rec in records for r in rec["results"])
+    assert steps("ray") == steps("pool") and len(steps("ray")) == 6
