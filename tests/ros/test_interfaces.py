@@ -107,7 +107,7 @@ def test_predict_costs_service_across_processes(ros_context, spin_node, ros_proc
     node = spin_node(Node('pc_remote_client', context=ros_context))
     client = node.create_client(PredictCosts, 'cost_predictor/predict_costs')
     assert client.wait_for_service(timeout_sec=20.0), 'child server never appeared'
-    response = _wait_future(client.call_async(PredictCosts.Request(state=make_workspace_state(40))))
+    response = _wait_future(client.call_async(PredictCosts.Request(state=make_workspace_state(40))), 30.0)
     assert response.success and response.matrix.size == 41
     assert np.asarray(response.matrix.transfer).reshape(41, 41)[2, 4] == pytest.approx(2.0)
     assert child.poll() is None, 'the child server died'

@@ -129,7 +129,11 @@ def test_follows_a_trajectory_until_joint_states_reach_its_end(simulator):
     q0 = client.q()
     count = len(client.joint_states)
     time.sleep(1.0)
-    assert len(client.joint_states) - count >= 50, 'joint_states below 50 Hz'
+    # the publishing rate from the simulator's own stamps (best-effort delivery may drop a few under
+    # load): the median spacing of consecutive stamps must be at most 20 ms
+    stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in client.joint_states[count:]])
+    spacing = np.diff(stamps)
+    assert stamps.size > 10 and float(np.median(spacing[spacing > 0])) <= 0.02, 'joint_states below 50 Hz'
 
     q1 = q0.copy()
     q1[[0, 1, 7]] += [0.4, 0.2, -0.3]

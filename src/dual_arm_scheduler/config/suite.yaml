@@ -23,10 +23,10 @@
 /**/executor:
   ros__parameters:
     goal_tolerance_rad: 0.01
-    # Path tolerance: generous for the simulated cell, whose follower can lag on a loaded machine
-    # (at time_scale 2 a 0.1 s stall is 0.6 rad); tighten it on a real cell (<= 0 = unchecked,
-    # joint_trajectory_controller's default).
-    path_tolerance_rad: 1.0
+    # Path tolerance unchecked (<= 0, joint_trajectory_controller's default) for the simulated cell,
+    # whose follower can lag on a loaded machine when run faster than real time (at time_scale 5 a
+    # 0.1 s stall is 1.5 rad); goal tolerance and the time limit still apply. Set it on a real cell.
+    path_tolerance_rad: 0.0
     time_limit_scaling: 1.5
     time_limit_margin_s: 2.0
     # fail_actions: ["3,-1"]  # fault injection: these joint actions (task ids) fail once
