@@ -19,7 +19,7 @@ from harness import start_child, stop_child, wait_for
 
 pytestmark = pytest.mark.ros
 
-N_TASKS, SEED, TIME_SCALE = 6, 4, 5.0
+N_TASKS, SEED, TIME_SCALE = 6, 4, 3.0
 METHOD = 'greedy'
 SUITE_TIMEOUT_S = 120.0
 STOP_WITHIN_S = 3.0         # wall seconds from a cancel to arms at rest (braking / time_scale + margins)
