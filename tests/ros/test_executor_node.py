@@ -122,6 +122,10 @@ def _start(ros_process, time_scale: float, fail_actions: list[str] | None = None
                  '-p', f'seed:={SEED}', '-p', f'time_scale:={sim_scale}'], name='simulator')
     args = [python, '-m', 'dual_arm_scheduler.nodes.executor', '--ros-args',
             '-p', f'time_scale:={time_scale}']
+    if not any(p.startswith('path_tolerance_rad:=') for p in executor_params):
+        # unchecked unless a test is about it: the simulator's lag under the tests' own load would
+        # trip a tight tolerance at faster than real time (joint_trajectory_controller's default)
+        executor_params = (*executor_params, 'path_tolerance_rad:=0.0')
     for param in executor_params:
         args += ['-p', param]
     if fail_actions:
