@@ -17,7 +17,7 @@ pytestmark = pytest.mark.ros
 
 N_TASKS, SEED = 6, 2
 START_TIMEOUT_S = 40.0
-FAST, SLOW = 2.0, 0.5          # time_scale of the quick tests, and of the cancel test (slower)
+FAST, SLOW = 2.0, 0.25         # time_scale of the quick tests, and of the cancel test (slower)
 STOP_MARGIN_S = 0.5            # wall seconds allowed beyond the braking time after a cancel
 
 
