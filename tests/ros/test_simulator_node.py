@@ -140,9 +140,9 @@ def test_follows_a_trajectory_until_joint_states_reach_its_end(simulator):
     times = [0.0, 0.8, 2.0]
     mid = 0.5 * (q0 + q1)
     velocities = [np.zeros(12), (q1 - q0) / 1.5, np.zeros(12)]
+    started = time.monotonic()   # before sending: the status reply can arrive late under load
     status = client.send(_trajectory_msg(msg.name, times, [q0, mid, q1], velocities))
     assert status.level == status.OK and status.message == 'accepted' and status.name == 'arm_controller'
-    started = time.monotonic()
     assert wait_for(lambda: np.max(np.abs(client.joint_states[-1].velocity)) > 0.05, 5.0), 'never moved'
     assert _wait_at(client, q1, 10.0), f'joint_states never reached the end: {client.q() - q1}'
     elapsed_s = time.monotonic() - started
