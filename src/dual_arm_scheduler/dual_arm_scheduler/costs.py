@@ -99,7 +99,22 @@ class EuclideanConfig:
             raise ValueError(f"EuclideanConfig.speed_scale must be in (0, 1], got {self.speed_scale}")
 
 
-class EuclideanCostModel:
+class BatchedCostViews:
+    """`transit` / `transfer` of one state as views of `step_costs_batch` (for models whose batched
+    call is the primary one: one code path, so single-state and batched answers cannot differ)."""
+
+    def transit(self, loc_left: int, loc_right: int) -> tuple[np.ndarray, np.ndarray]:
+        """See `CostModel.transit`."""
+        t_s, t_ok, _, _ = self.step_costs_batch(np.array([loc_left]), np.array([loc_right]))
+        return t_s[0], t_ok[0]
+
+    def transfer(self, loc_left: int, loc_right: int) -> tuple[np.ndarray, np.ndarray]:
+        """See `CostModel.transfer`."""
+        _, _, f_s, f_ok = self.step_costs_batch(np.array([loc_left]), np.array([loc_right]))
+        return f_s[0], f_ok[0]
+
+
+class EuclideanCostModel(BatchedCostViews):
     """Durations from the distance each arm travels at nominal speeds; no arm-arm interaction.
 
     Each arm a has a home point, a pre-grasp point and a pre-place point per task (joint
@@ -223,16 +238,6 @@ class EuclideanCostModel:
         ok_r = np.append(self.reachable[1], True)
         ok = np.broadcast_to(ok_l[:, None] & ok_r[None, :], transit_s.shape).copy()
         return transit_s, ok, transfer_s, ok.copy()
-
-    def transit(self, loc_left: int, loc_right: int) -> tuple[np.ndarray, np.ndarray]:
-        """See `CostModel.transit`."""
-        t_s, t_ok, _, _ = self.step_costs_batch(np.array([loc_left]), np.array([loc_right]))
-        return t_s[0], t_ok[0]
-
-    def transfer(self, loc_left: int, loc_right: int) -> tuple[np.ndarray, np.ndarray]:
-        """See `CostModel.transfer`."""
-        _, _, f_s, f_ok = self.step_costs_batch(np.array([loc_left]), np.array([loc_right]))
-        return f_s[0], f_ok[0]
 
     def return_home(self, loc_left: int, loc_right: int) -> tuple[float, bool]:
         """See `CostModel.return_home`."""

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..costs import BatchedCostViews
 from .features import TRANSFER, TRANSIT, MotionLayout, encode_motions
 from .model import CheckpointInfo, CostPredictorNet, load_checkpoint
 
@@ -201,7 +202,7 @@ def _check_done(done, n: int) -> np.ndarray:
     return arr
 
 
-class PredictedCostModel:
+class PredictedCostModel(BatchedCostViews):
     """Learned cooperative costs of one scenario (the `costs.CostModel` protocol, and more)."""
 
     def __init__(
@@ -458,16 +459,6 @@ class PredictedCostModel:
             transit_s[k], transit_ok[k] = self._transit_cache[(a, c)]
             transfer_s[k], transfer_ok[k] = self._transfer_at(a, c)
         return transit_s, transit_ok, transfer_s, transfer_ok
-
-    def transit(self, loc_left: int, loc_right: int) -> tuple[np.ndarray, np.ndarray]:
-        """See `costs.CostModel.transit`."""
-        t_s, t_ok, _, _ = self.step_costs_batch(np.array([loc_left]), np.array([loc_right]))
-        return t_s[0], t_ok[0]
-
-    def transfer(self, loc_left: int, loc_right: int) -> tuple[np.ndarray, np.ndarray]:
-        """See `costs.CostModel.transfer`."""
-        _, _, f_s, f_ok = self.step_costs_batch(np.array([loc_left]), np.array([loc_right]))
-        return f_s[0], f_ok[0]
 
     def _home_table(self) -> tuple[np.ndarray, np.ndarray]:
         """(duration_s, p_feasible) [n+1, n+1] of returning home from every location pair, one pass."""
