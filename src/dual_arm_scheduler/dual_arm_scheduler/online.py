@@ -111,13 +111,9 @@ def run_online(
             continue
         action = _cells(plan.steps[0], instance.n)
         matrix = cost_matrix(instance, model, state)
-        try:
-            outcome = executor.execute(state, action)
-        except StopRequested:
-            result.reason = 'canceled'
-            return result
-        except ExecutionAborted as error:
-            result.reason = f'aborted at {_describe(action, instance)}: {error}'
+        outcome = _attempt(lambda: executor.execute(state, action), result,
+                           f'aborted at {_describe(action, instance)}')
+        if outcome is None:
             return result
         if not outcome.feasible:
             banned.setdefault(state.key(), set()).add(action)
@@ -139,6 +135,17 @@ def run_online(
 def _plan_remainder(instance, model, allocator, state, banned, config, reset) -> Schedule:
     return run_planning(instance, model, allocator, config=config.lookahead, start=state,
                         banned=banned, reset_allocator=reset)
+
+
+def _attempt(call, result: OnlineResult, aborted: str) -> StepOutcome | None:
+    """Run an executor call; None (with result.reason set) when it was canceled or aborted."""
+    try:
+        return call()
+    except StopRequested:
+        result.reason = 'canceled'
+    except ExecutionAborted as error:
+        result.reason = f'{aborted}: {error}'
+    return None
 
 
 def _retreat_home(executor: Executor, state: RearrangementState, result: OnlineResult,
@@ -164,13 +171,8 @@ def _retreat_home(executor: Executor, state: RearrangementState, result: OnlineR
 
 
 def _return_home(executor: Executor, state: RearrangementState, result: OnlineResult) -> OnlineResult:
-    try:
-        home: StepOutcome = executor.return_home(state)
-    except StopRequested:
-        result.reason = 'canceled'
-        return result
-    except ExecutionAborted as error:
-        result.reason = f'aborted on the way home: {error}'
+    home = _attempt(lambda: executor.return_home(state), result, 'aborted on the way home')
+    if home is None:
         return result
     if not home.feasible:
         result.reason = f'return home failed ({home.reason})'
