@@ -30,7 +30,7 @@ def make_predictor(seed: int = 0, hidden=(32, 32)) -> CostPredictor:
     net = CostPredictorNet(PredictorConfig(n_joints=J, hidden=hidden), np.full(2 * J, 3.14), np.full(2 * J, 6.0))
     with torch.no_grad():  # spread the outputs so that both feasible and infeasible cells occur
         net.mlp[-1].weight.mul_(20.0)
-    return CostPredictor(net)
+    return CostPredictor(net, precision="float32")  # assembly is tested, not numerics
 
 
 def make_geometry(n: int = 5, seed: int = 0, reachable=None) -> TaskGeometry:
@@ -239,3 +239,25 @@ def test_geometry_from_the_oracle_and_the_per_scenario_cache():
         assert cache.model_for(scenario) is not model, "max_scenarios=1 keeps only the latest"
     finally:
         cell.close()
+
+
+def test_bfloat16_inference_stays_close_to_float32_and_bad_precision_is_named():
+    """bfloat16 changes only the MLP's matrix products: the same rows give durations within bfloat16
+    rounding of float32 and the same outputs dtype; an unknown precision is refused by name."""
+    fp32 = make_predictor(2)
+    bf16 = CostPredictor(fp32.net, precision="bfloat16")
+    assert bf16.precision == "bfloat16" and next(bf16._mlp.parameters()).dtype == torch.bfloat16
+    assert next(fp32.net.mlp.parameters()).dtype == torch.float32  # the checkpoint's net is untouched
+    rng = np.random.default_rng(5)
+    m = 256
+    rows = encode_motions(fp32.layout, rng.uniform(-1, 1, (m, 2 * J)), rng.uniform(-1, 1, (m, 2 * J)),
+                          rng.random((m, 2)) < 0.5, np.full((m, 2, 3), 0.05), rng.integers(0, 2, m))
+    p32, d32 = fp32.predict_rows(rows)
+    p16, d16 = bf16.predict_rows(rows)
+    assert d16.dtype == np.float32 and p16.dtype == np.float32
+    assert np.median(np.abs(d16 - d32) / d32) < 0.02
+    assert np.mean((p16 >= 0.5) == (p32 >= 0.5)) > 0.95
+    assert not np.array_equal(d16, d32)  # it did run in another dtype
+    with pytest.raises(InferenceInputError, match="precision must be one of"):
+        CostPredictor(fp32.net, precision="fp8")
+    assert CostPredictor(fp32.net, precision="auto").precision in ("float32", "bfloat16")

@@ -255,8 +255,13 @@ def evaluate_instance(job: InstanceJob) -> dict:
     oracle = MotionOracle(cell, scenario, OracleConfig(build_trajectories=False,
                                                        planning_time_s=job.config.oracle_planning_time_s))
     instance = RearrangementInstance.from_scenario(scenario, cell, oracle)
-    model = make_cost_model(job.config.cost_model, oracle, cell, job.config.predictor_path)
-    results = [_run_method(m, instance, model, oracle, job.config) for m in job.config.methods]
+    # A fresh cost model per method: a model caches the matrices it has predicted, and a method
+    # must not be timed on matrices an earlier method paid for (IK stays cached in the oracle).
+    results = [
+        _run_method(m, instance, make_cost_model(job.config.cost_model, oracle, cell, job.config.predictor_path),
+                    oracle, job.config)
+        for m in job.config.methods
+    ]
     record: dict[str, Any] = {"n": job.n, "index": job.index, "seed": scenario.seed, "results": results}
     if job.n == job.config.loss_n and job.index < job.config.loss_instances and job.config.cost_model != "oracle":
         oracle_model = make_cost_model("oracle", oracle, cell)

@@ -43,6 +43,9 @@ class CostPredictorNode(Node):
             description='largest number of tasks a request may hold (1..200)'))
         self.declare_parameter('torch_threads', 1, ParameterDescriptor(
             description='torch intra-op threads for inference', read_only=True))
+        self.declare_parameter('precision', 'auto', ParameterDescriptor(
+            description="MLP matrix-product dtype: 'auto' (bfloat16 where the CPU has it natively), "
+                        "'float32' or 'bfloat16'", read_only=True))
         self.declare_parameter('feasibility_threshold', 0.5, ParameterDescriptor(
             description='predicted feasibility probability above which a motion counts as feasible',
             read_only=True))
@@ -51,11 +54,12 @@ class CostPredictorNode(Node):
         self.predictor = CostPredictor.load(
             self.get_parameter('model_path').value or shipped_model('cost_predictor.pt'),
             threads=int(self.get_parameter('torch_threads').value),
-            threshold=float(self.get_parameter('feasibility_threshold').value))
+            threshold=float(self.get_parameter('feasibility_threshold').value),
+            precision=str(self.get_parameter('precision').value))
         self.cell = Cell(load_cell_config(self.get_parameter('cell_config').value or None))
         self._models: dict[tuple, PredictedCostModel] = {}
         self.service = self.create_service(PredictCosts, 'cost_predictor/predict_costs', self.on_predict)
-        self.get_logger().info('ready')
+        self.get_logger().info(f'ready (inference in {self.predictor.precision})')
 
     def on_set_parameters(self, params) -> SetParametersResult:
         for param in params:

@@ -18,6 +18,7 @@ only, since `problem.global_mask` applies the other hard rules on top.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,26 +38,56 @@ class InferenceInputError(ValueError):
     """A bad argument to the inference API; the message names what is wrong."""
 
 
-class CostPredictor:
-    """A predictor checkpoint ready for batched CPU inference."""
+PRECISIONS = ("auto", "float32", "bfloat16")
 
-    def __init__(self, net: CostPredictorNet, info: CheckpointInfo | None = None, threshold: float = 0.5) -> None:
+
+def native_bfloat16() -> bool:
+    """Whether this CPU multiplies bfloat16 matrices natively (AVX512-BF16 / AMX through oneDNN);
+    elsewhere bfloat16 is emulated and slower than float32."""
+    return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
+def resolve_precision(precision: str) -> str:
+    """'auto' -> 'bfloat16' where the CPU has native bfloat16, else 'float32'."""
+    if precision not in PRECISIONS:
+        raise InferenceInputError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    if precision == "auto":
+        return "bfloat16" if native_bfloat16() else "float32"
+    return precision
+
+
+class CostPredictor:
+    """A predictor checkpoint ready for batched CPU inference.
+
+    `precision`: the dtype of the MLP's matrix products. Features, normalization and the
+    duration formula stay float32; in bfloat16 the held-out metrics of the shipped model are
+    unchanged to four digits while the MLP runs ~4x faster on a CPU with AMX (models/cost_predictor.md).
+    """
+
+    def __init__(
+        self, net: CostPredictorNet, info: CheckpointInfo | None = None, threshold: float = 0.5,
+        precision: str = "auto",
+    ) -> None:
         if not 0.0 < threshold < 1.0:
             raise InferenceInputError(f"feasibility threshold must be in (0, 1), got {threshold}")
         self.net = net.eval()
         self.info = info or CheckpointInfo()
         self.layout: MotionLayout = net.layout
         self.threshold = threshold
+        self.precision = resolve_precision(precision)
+        self._mlp = copy.deepcopy(net.mlp).to(torch.bfloat16) if self.precision == "bfloat16" else None
 
     @classmethod
-    def load(cls, path: str | Path, threads: int | None = None, threshold: float = 0.5) -> "CostPredictor":
+    def load(
+        cls, path: str | Path, threads: int | None = None, threshold: float = 0.5, precision: str = "auto"
+    ) -> "CostPredictor":
         """Load a checkpoint; `threads` sets torch's intra-op threads (None: leave as is)."""
         if threads is not None:
             if int(threads) <= 0:
                 raise InferenceInputError(f"threads must be positive, got {threads}")
             torch.set_num_threads(int(threads))
         net, info = load_checkpoint(path)
-        return cls(net, info, threshold)
+        return cls(net, info, threshold, precision)
 
     @property
     def n_joints(self) -> int:
@@ -73,7 +104,7 @@ class CostPredictor:
         durations = np.empty(rows.shape[0], np.float32)
         for start in range(0, rows.shape[0], chunk_rows):
             sl = slice(start, start + chunk_rows)
-            p, d = self.net.predict(torch.from_numpy(rows[sl]))
+            p, d = self.net.predict(torch.from_numpy(rows[sl]), self._mlp)
             probs[sl], durations[sl] = p.numpy(), d.numpy()
         return probs, durations
 

@@ -125,9 +125,17 @@ class CostPredictorNet(nn.Module):
         """(feasibility logit [B], straight logit [B], normalized log-residual [B])."""
         return self.head(self.features(x))
 
-    def head(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The learned part on precomputed `features(x)` (training computes features once)."""
-        out = self.mlp((features - self.feature_mean) / self.feature_std)
+    def head(
+        self, features: torch.Tensor, mlp: nn.Module | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The learned part on precomputed `features(x)` (training computes features once).
+
+        `mlp`: a copy of `self.mlp` in another dtype (inference in bfloat16); features are
+        computed and normalized in float32 either way, and the outputs come back as float32.
+        """
+        mlp = self.mlp if mlp is None else mlp
+        dtype = next(mlp.parameters()).dtype
+        out = mlp(((features - self.feature_mean) / self.feature_std).to(dtype)).float()
         return out[:, 0], out[:, 1], out[:, 2]
 
     def duration_from_output(
@@ -146,9 +154,9 @@ class CostPredictorNet(nn.Module):
         return (log_residual - self.target_mean) / self.target_std
 
     @torch.inference_mode()
-    def predict(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(feasibility probability [B], duration_s [B]) for raw rows [B, D]."""
-        logit, straight, residual = self.forward(x)
+    def predict(self, x: torch.Tensor, mlp: nn.Module | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(feasibility probability [B], duration_s [B]) for raw rows [B, D] (`mlp`: see `head`)."""
+        logit, straight, residual = self.head(self.features(x), mlp)
         return torch.sigmoid(logit), self.duration_from_output(x, residual, straight)
 
     # --- normalization ------------------------------------------------------------------------

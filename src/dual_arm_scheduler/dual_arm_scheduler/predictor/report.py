@@ -65,9 +65,11 @@ def fitted_scale(true_s: np.ndarray, pred_s: np.ndarray) -> float:
     return float(np.median(true_s[ok] / pred_s[ok]))
 
 
-def checkpoint_predictions(path: str, data: MotionDataset) -> tuple[np.ndarray, np.ndarray, dict]:
+def checkpoint_predictions(
+    path: str, data: MotionDataset, precision: str = "float32"
+) -> tuple[np.ndarray, np.ndarray, dict]:
     """(p_feasible, duration_s, info) of a checkpoint on `data`, plus its inference throughput."""
-    predictor = CostPredictor.load(path)
+    predictor = CostPredictor.load(path, precision=precision)
     t0 = time.perf_counter()
     p, d = predictor.predict_rows(data.x)
     elapsed = time.perf_counter() - t0
@@ -87,15 +89,21 @@ def checkpoint_predictions(path: str, data: MotionDataset) -> tuple[np.ndarray, 
     return p, d, info
 
 
-def evaluate_all(model_paths: dict[str, str], test: MotionDataset, train: MotionDataset | None, manifest: dict) -> dict:
-    """Metrics of every model and baseline on `test` (baselines' scales fitted on `train`)."""
+def evaluate_all(
+    model_paths: dict[str, str], test: MotionDataset, train: MotionDataset | None, manifest: dict,
+    precisions: tuple[str, ...] = ("float32",),
+) -> dict:
+    """Metrics of every model and baseline on `test` (baselines' scales fitted on `train`); each
+    model once per inference precision (rows after the first precision are named by it)."""
     rows: dict[str, dict] = {}
     details: dict[str, dict] = {}
     for name, path in model_paths.items():
-        p, d, info = checkpoint_predictions(path, test)
-        rows[name] = prediction_metrics(test.feasible, p, test.duration_s, d)
-        details[name] = info
-        rows[name]["by_type"] = _breakdown(test, p, d)
+        for k, precision in enumerate(precisions):
+            row_name = name if k == 0 else f"{name}, {precision} inference"
+            p, d, info = checkpoint_predictions(path, test, precision)
+            rows[row_name] = prediction_metrics(test.feasible, p, test.duration_s, d)
+            details[row_name] = info
+            rows[row_name]["by_type"] = _breakdown(test, p, d)
     fit_on = train if train is not None else test
     for name, fn in (("Euclidean distance (Cartesian, fitted speed)", euclidean_cartesian_s),
                      ("Joint-space distance (URDF limits)", lambda data: joint_space_s(data, manifest))):
@@ -217,11 +225,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--json", default=None, help="write the metrics as JSON here")
     parser.add_argument("--card", default=None, help="model card whose generated block to replace")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--precisions", nargs="+", default=["float32"], choices=["float32", "bfloat16"],
+                        help="inference precisions to evaluate each model in (the first names the row)")
     return parser.parse_args(argv)
 
 
 def _model_name(path: str) -> str:
-    predictor = CostPredictor.load(path)
+    predictor = CostPredictor.load(path, precision="float32")
     config = predictor.net.config
     features = f"FK '{config.fk_points}'" if config.kinematics else "no FK"
     return f"learned MLP {len(config.hidden)}x{config.hidden[0]}, {features} ({Path(path).parent.name}/{Path(path).name})"
@@ -235,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.train:
         train, train_manifests = load_dataset(args.train, max_motions=args.max_train)
     models = {_model_name(p): p for p in [args.model, *args.ablation]}
-    result = evaluate_all(models, test, train, test_manifests[0])
+    result = evaluate_all(models, test, train, test_manifests[0], tuple(args.precisions))
     text = render_markdown(result, test, test_manifests, None if train is None else len(train), train_manifests)
     print(text)
     if args.out:
