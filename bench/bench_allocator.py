@@ -142,7 +142,7 @@ def main(argv=None) -> int:
     for n in args.sizes:
         try:
             problems[n] = build_problems(n, args.instances, cell, args.predictor)
-        except ScenarioError as exc:   # e.g. n = 60: 120 footprints do not fit the box region
+        except ScenarioError as exc:   # e.g. more tasks than the box region has room for
             results.setdefault("skipped", {})[n] = str(exc)
             print(f"n={n}: skipped: {exc}", flush=True)
             continue

@@ -28,7 +28,7 @@ for sub in ("src/dual_arm_sim", "src/dual_arm_scheduler"):
 
 from dual_arm_scheduler.predictor import labels  # noqa: E402
 from dual_arm_scheduler.predictor.dataset import read_shard  # noqa: E402
-from dual_arm_scheduler.predictor.inference import CostPredictor, PredictedCostModel  # noqa: E402
+from dual_arm_scheduler.predictor.inference import CostPredictor, PredictedCostModel, resolve_precision  # noqa: E402
 
 DEFAULT_MODEL = REPO / "src/dual_arm_scheduler/models/cost_predictor.pt"
 
@@ -145,19 +145,26 @@ def main(argv: list[str] | None = None) -> int:
               f"{rate:.1f} labels/s per worker (on a machine shared with other jobs)")
     if args.labels_manifest:
         print()
-    predictor = CostPredictor.load(args.model)
+    precisions = ["float32"] + (["bfloat16"] if resolve_precision("auto") == "bfloat16" else [])
     out["matrices"] = []
-    print(f"Cost-matrix latency in-process ({args.model}, {args.reps} states per size)")
-    print("| n | torch threads | model rows/state | first call ms | p50 ms | p99 ms | all (n+1)^2 location pairs s | IK (geometry) s |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print(f"Cost-matrix latency in-process ({args.model}, {args.reps} states per size; "
+          f"'auto' precision = {resolve_precision('auto')} on this CPU)")
+    print("| n | precision | torch threads | model rows/state | first call ms | p50 ms | p99 ms | p50 vs float32 | "
+          "all (n+1)^2 location pairs s | IK (geometry) s |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for threads in args.threads:
         torch.set_num_threads(threads)
         for n in args.sizes:
-            r = bench_matrices(predictor, n, args.reps, args.all_pairs_max_n)
-            r["threads"] = threads
-            out["matrices"].append(r)
-            print(f"| {n} | {threads} | {r['rows']} | {r['first_ms']:.1f} | {r['p50_ms']:.2f} | {r['p99_ms']:.2f} | "
-                  f"{'skipped' if np.isnan(r['all_pairs_s']) else format(r['all_pairs_s'], '.2f')} | {r['geometry_s']:.2f} |")
+            base_p50 = None
+            for precision in precisions:
+                r = bench_matrices(CostPredictor.load(args.model, precision=precision), n, args.reps, args.all_pairs_max_n)
+                r.update(threads=threads, precision=precision)
+                base_p50 = base_p50 or r["p50_ms"]
+                out["matrices"].append(r)
+                print(f"| {n} | {precision} | {threads} | {r['rows']} | {r['first_ms']:.1f} | {r['p50_ms']:.2f} | "
+                      f"{r['p99_ms']:.2f} | {r['p50_ms'] / base_p50:.2f} | "
+                      f"{'skipped' if np.isnan(r['all_pairs_s']) else format(r['all_pairs_s'], '.2f')} | "
+                      f"{r['geometry_s']:.2f} |")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
     return 0

@@ -2,6 +2,8 @@
 
     python bench/bench_ros_services.py [--quick] [--n 40] [--calls 300] [--model PATH]
 
+Both inference precisions are timed (float32, and bfloat16 where the CPU has it natively: the
+node's default 'auto'), each in-process and over DDS, so their ratio comes from the same run.
 Starts the cost_predictor node as a child process (its own ROS_DOMAIN_ID, localhost discovery),
 sends the same n-task WorkspaceState `--calls` times, and prints p50 / p99 of the round trip next to
 the in-process matrix computation, so the DDS + message-conversion overhead shows as a ratio on
@@ -27,7 +29,7 @@ def percentile_ms(samples_s: list[float], q: float) -> float:
     return 1e3 * float(np.percentile(samples_s, q))
 
 
-def in_process_latency(state, model_path: str, calls: int) -> list[float]:
+def in_process_latency(state, model_path: str, calls: int, precision: str) -> list[float]:
     from dual_arm_scheduler.nodes.conversions import snapshot_from_workspace_state
     from dual_arm_scheduler.predictor.inference import CostPredictor, PredictedCostModel
     from dual_arm_sim.cell import Cell
@@ -36,7 +38,7 @@ def in_process_latency(state, model_path: str, calls: int) -> list[float]:
     cell = Cell()
     snapshot = snapshot_from_workspace_state(state)
     scenario = snapshot.scenario(cell.config.config_hash())
-    model = PredictedCostModel.from_oracle(CostPredictor.load(model_path, threads=1),
+    model = PredictedCostModel.from_oracle(CostPredictor.load(model_path, threads=1, precision=precision),
                                            MotionOracle(cell, scenario), scenario)
     q = snapshot.configuration(cell.all_joint_names)
     done = np.zeros(snapshot.n, bool)
@@ -49,7 +51,7 @@ def in_process_latency(state, model_path: str, calls: int) -> list[float]:
     return samples
 
 
-def dds_latency(state, model_path: str, calls: int) -> list[float]:
+def dds_latency(state, model_path: str, calls: int, precision: str) -> list[float]:
     import rclpy
     from rclpy.node import Node
 
@@ -57,7 +59,7 @@ def dds_latency(state, model_path: str, calls: int) -> list[float]:
 
     child = subprocess.Popen(
         [sys.executable, '-m', 'dual_arm_scheduler.nodes.cost_predictor', '--ros-args',
-         '-p', f'model_path:={model_path}', '-p', 'max_tasks:=60'],
+         '-p', f'model_path:={model_path}', '-p', 'max_tasks:=60', '-p', f'precision:={precision}'],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     rclpy.init()
     node = Node('bench_predict_costs')
@@ -99,17 +101,32 @@ def main() -> int:
     calls = 100 if args.quick else args.calls
     model_path = args.model or str(shipped_model('cost_predictor.pt'))
     state, _ = scenario_state(args.n, seed=11)
+    from dual_arm_scheduler.predictor.inference import resolve_precision
+
+    precisions = ['float32'] + (['bfloat16'] if resolve_precision('auto') == 'bfloat16' else [])
+    rows = {}
     with domain_id() as domain:
         os.environ['ROS_DOMAIN_ID'] = str(domain)
-        local = in_process_latency(state, model_path, calls)
-        remote = dds_latency(state, model_path, calls)
-    print(f'cost matrix latency, n = {args.n} ({calls} calls, 1 torch thread)')
-    print(f"{'':28s}{'p50 [ms]':>10s}{'p99 [ms]':>10s}")
-    print(f"{'in-process matrices()':28s}{percentile_ms(local, 50):10.2f}{percentile_ms(local, 99):10.2f}")
-    print(f"{'service round trip (DDS)':28s}{percentile_ms(remote, 50):10.2f}{percentile_ms(remote, 99):10.2f}")
-    print(f"{'ratio DDS / in-process':28s}{np.median(remote) / np.median(local):10.2f}"
-          f"{np.percentile(remote, 99) / np.percentile(local, 99):10.2f}")
-    print(f"target p99 <= 20 ms: {'met' if percentile_ms(remote, 99) <= 20.0 else 'NOT met'}")
+        for precision in precisions:
+            rows[precision] = (in_process_latency(state, model_path, calls, precision),
+                               dds_latency(state, model_path, calls, precision))
+    print(f'cost matrix latency, n = {args.n} ({calls} calls, 1 torch thread); the node default '
+          f"'auto' = {resolve_precision('auto')} on this CPU")
+    print(f"{'':40s}{'p50 [ms]':>10s}{'p99 [ms]':>10s}")
+    for precision, (local, remote) in rows.items():
+        print(f"{'in-process matrices(), ' + precision:40s}{percentile_ms(local, 50):10.2f}{percentile_ms(local, 99):10.2f}")
+        print(f"{'service round trip (DDS), ' + precision:40s}{percentile_ms(remote, 50):10.2f}"
+              f"{percentile_ms(remote, 99):10.2f}")
+        print(f"{'ratio DDS / in-process, ' + precision:40s}{np.median(remote) / np.median(local):10.2f}"
+              f"{np.percentile(remote, 99) / np.percentile(local, 99):10.2f}")
+    if 'bfloat16' in rows:
+        ref, fast = rows['float32'][1], rows['bfloat16'][1]
+        print(f"{'round trip bfloat16 / float32':40s}{np.median(fast) / np.median(ref):10.2f}"
+              f"{np.percentile(fast, 99) / np.percentile(ref, 99):10.2f}")
+    best = min(percentile_ms(remote, 99) for _, remote in rows.values())
+    default = percentile_ms(rows[resolve_precision('auto')][1], 99)
+    print(f"target p99 <= 20 ms with the default precision: {'met' if default <= 20.0 else 'NOT met'} "
+          f"({default:.1f} ms; best {best:.1f} ms)")
     return 0
 
 

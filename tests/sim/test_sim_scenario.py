@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from dual_arm_sim.scenario import SCHEMA_VERSION, BoxPose, Scenario, ScenarioError, Task, \
+from dual_arm_sim.scenario import FOOTPRINT_CLEARANCE_M, SCHEMA_VERSION, BoxPose, Scenario, ScenarioError, Task, \
     arms_reaching, footprints_overlap, load_scenario, sample_scenario, save_scenario, \
     scenario_from_dict, scenario_to_dict, validate_scenario
 
@@ -31,6 +31,21 @@ def test_sampled_footprints_disjoint_and_tasks_reachable(cell, scenario):
         assert arms_reaching(cell, task), f"task {task.id} reachable by some arm"
         assert task.pick.z == pytest.approx(cell.config.table.top_z_m + 0.5 * SIZE[2])
     validate_scenario(scenario, cell)
+
+
+def test_crowded_region_falls_back_to_the_dense_layout(cell):
+    """n = 60 (120 footprints) jams uniform sampling on the default region; the jittered grid
+    still gives disjoint footprints with the clearance, reachable tasks, deterministically."""
+    crowded = sample_scenario(cell, 60, seed=5)
+    assert crowded.n == 60 and crowded == sample_scenario(cell, 60, seed=5)
+    poses = [p for t in crowded.tasks for p in (t.pick, t.place)]
+    for a in range(len(poses)):
+        for b in range(a + 1, len(poses)):
+            assert not footprints_overlap(poses[a], SIZE, poses[b], SIZE, FOOTPRINT_CLEARANCE_M)
+    assert all(-math.pi <= p.yaw_rad <= math.pi for p in poses)
+    validate_scenario(crowded, cell)
+    with pytest.raises(ScenarioError, match="too many boxes for the region"):
+        sample_scenario(cell, 80, seed=5)  # 160 footprints: more than the grid's cells
 
 
 def test_json_round_trip(tmp_path, scenario):

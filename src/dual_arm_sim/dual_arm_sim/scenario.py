@@ -112,16 +112,76 @@ def _sample_pose(cell: Cell, rng: np.random.Generator, size_m, placed: list[BoxP
                        z, float(rng.uniform(-math.pi, math.pi)))
         if not any(footprints_overlap(pose, size_m, p, size_m, FOOTPRINT_CLEARANCE_M) for p in placed):
             return pose
-    raise ScenarioError(f"could not place box {len(placed)} without overlap in the box region after "
+    raise _RegionFull(f"could not place box {len(placed)} without overlap in the box region after "
                         f"{_MAX_TRIES_PER_POSE} tries: too many boxes for the region")
 
 
+GRID_YAW_JITTER_RAD = math.radians(7.0)   # dense layout: yaw within this of a multiple of 90 deg
+GRID_POSITION_JITTER_M = 0.0025           # dense layout: centre within this of its grid cell's centre
+
+
+def _grid_poses(cell: Cell, rng: np.random.Generator, size_m) -> list[BoxPose]:
+    """Every cell of a jittered grid over the box region, in random order: the dense layout.
+
+    Random sequential sampling jams near half coverage, so a crowded table (n = 60 on the default
+    region: 120 footprints) needs a lattice. The pitch leaves the clearance between neighbours for
+    any yaw within GRID_YAW_JITTER_RAD of the axes and any centre within GRID_POSITION_JITTER_M of
+    its cell's centre."""
+    r = cell.config.box_region
+    sx, sy = float(size_m[0]), float(size_m[1])
+    c, s = math.cos(GRID_YAW_JITTER_RAD), math.sin(GRID_YAW_JITTER_RAD)
+    extent = max(sx * c + sy * s, sx * s + sy * c)  # widest axis-aligned extent over the yaw range
+    pitch = extent + FOOTPRINT_CLEARANCE_M + 2.0 * GRID_POSITION_JITTER_M
+    nx, ny = int((r.x_max - r.x_min) // pitch), int((r.y_max - r.y_min) // pitch)
+    x0 = r.x_min + 0.5 * (r.x_max - r.x_min - nx * pitch) + 0.5 * pitch
+    y0 = r.y_min + 0.5 * (r.y_max - r.y_min - ny * pitch) + 0.5 * pitch
+    z = cell.config.table.top_z_m + 0.5 * float(size_m[2])
+    poses = []
+    for k in rng.permutation(nx * ny):
+        jx, jy = rng.uniform(-GRID_POSITION_JITTER_M, GRID_POSITION_JITTER_M, 2)
+        yaw = int(rng.integers(4)) * 0.5 * math.pi + float(rng.uniform(-GRID_YAW_JITTER_RAD, GRID_YAW_JITTER_RAD))
+        yaw = math.remainder(yaw, 2.0 * math.pi)
+        poses.append(BoxPose(float(x0 + (k // ny) * pitch + jx), float(y0 + (k % ny) * pitch + jy), z, yaw))
+    return poses
+
+
+def _dense_tasks(cell: Cell, n: int, seed: int, size) -> list[Task]:
+    """n tasks on the dense layout (pick and place in consecutive grid cells), deterministic by seed."""
+    poses = _grid_poses(cell, np.random.default_rng([seed, 1]), size)
+    tasks: list[Task] = []
+    for k in range(0, len(poses) - 1, 2):
+        task = Task(id=len(tasks), pick=poses[k], place=poses[k + 1], size_m=size)
+        if arms_reaching(cell, task):
+            tasks.append(task)
+            if len(tasks) == n:
+                return tasks
+    raise ScenarioError(f"could not place {n} tasks in the box region: {len(poses)} grid cells give "
+                        f"{len(tasks)} reachable tasks (too many boxes for the region)")
+
+
 def sample_scenario(cell: Cell, n: int, seed: int) -> Scenario:
-    """Sample n tasks, deterministic by seed; see the module docstring for the guarantees."""
+    """Sample n tasks, deterministic by seed; see the module docstring for the guarantees.
+
+    Footprints are sampled uniformly one after another; where the region is too crowded for that
+    (it fails to place a box), the tasks come from the dense jittered-grid layout instead."""
     if not isinstance(n, (int, np.integer)) or n < 1:
         raise ScenarioError(f"a scenario needs n >= 1 tasks, got n = {n!r}")
-    rng = np.random.default_rng(seed)
     size = tuple(float(s) for s in cell.config.box_size_m)
+    try:
+        tasks = _random_tasks(cell, n, seed, size)
+    except _RegionFull:
+        tasks = _dense_tasks(cell, n, seed, size)
+    scenario = Scenario(tasks=tuple(tasks), seed=int(seed), cell_hash=cell.config.config_hash())
+    _check_overlaps(scenario.tasks)
+    return scenario
+
+
+class _RegionFull(ScenarioError):
+    """Uniform sampling found no free spot for a footprint."""
+
+
+def _random_tasks(cell: Cell, n: int, seed: int, size) -> list[Task]:
+    rng = np.random.default_rng(seed)
     placed: list[BoxPose] = []
     tasks: list[Task] = []
     max_task_tries = 50 * n + 200
@@ -137,7 +197,7 @@ def sample_scenario(cell: Cell, n: int, seed: int) -> Scenario:
         if arms_reaching(cell, task):
             tasks.append(task)
             placed += [pick, place]
-    return Scenario(tasks=tuple(tasks), seed=int(seed), cell_hash=cell.config.config_hash())
+    return tasks
 
 
 # ---------------------------------------------------------------------- validation
