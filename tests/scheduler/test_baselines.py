@@ -159,3 +159,16 @@ def test_routing_helpers():
 def test_unknown_method_is_rejected():
     with pytest.raises(ValueError, match="unknown method"):
         make_method("simulated_annealing")
+
+
+def test_a_wrapped_method_that_finds_no_plan_says_why():
+    """`+ls` runs its base method on the predicted costs first; when that finds no plan from the
+    start state, the run ends with the base's reason, not a bare 'no feasible joint action'."""
+    from dual_arm_scheduler.baselines.common import AllocatorSolver, PlanFollower
+    from dual_arm_scheduler.planning import PlanningConfig, run_planning
+
+    inst, model = make(4, 3)
+    inner = AllocatorSolver(make_method("greedy"), PlanningConfig(time_limit_s=1e-9))
+    sched = run_planning(inst, model, PlanFollower(inner, name="greedy+ls"))
+    assert not sched.success
+    assert sched.reason == "plan abandoned: greedy+ls found no plan (time limit (0 s) reached)"

@@ -148,8 +148,9 @@ class PlanFollower:
             self.replans += 1
         plan = self.solver.solve(state, matrix.mask)
         if not plan:
-            if self.repair == "none":
-                raise PlanAbandoned(f"{self.name} found no plan")
+            if self.repair == "none" or not started:  # nothing to step back to from the start
+                why = getattr(self.solver, "last_reason", "")
+                raise PlanAbandoned(f"{self.name} found no plan" + (f" ({why})" if why else ""))
             return None
         first, rest = plan[0], list(plan[1:])
         if matrix.mask[first]:
@@ -172,6 +173,7 @@ class AllocatorSolver:
     def __init__(self, allocator: Allocator, config: PlanningConfig = PlanningConfig()) -> None:
         self.allocator, self.config = allocator, config
         self.name = allocator.name
+        self.last_reason = ""  # why the last solve found no plan
 
     def prepare(self, instance: RearrangementInstance, model: CostModel) -> None:
         self.instance, self.model = instance, model
@@ -182,6 +184,7 @@ class AllocatorSolver:
         sched = run_planning(self.instance, self.model, self.allocator, config=self.config,
                              start=start, banned=banned, reset_allocator=False)
         if not sched.success:
+            self.last_reason = sched.reason
             return None
         n = self.instance.n
         return [(task_to_cell(a, n), task_to_cell(b, n)) for a, b in sched.steps]
