@@ -458,7 +458,8 @@ def write_report(records: list[dict], out_dir: Path, meta: dict) -> Path:
         f"Generated {meta['date']} by `{meta['command']}` on {meta['machine']}.",
         f"Cost model the methods plan on: `{meta['cost_model']}`; every joint action is planned by the "
         "motion-planning oracle (OMPL + time parameterization), with step-back where the method repairs.",
-        f"Cell config hash `{meta.get('cell_hash', '?')}`; sets from recorded seeds in `benchmarks/`.", "",
+        f"Cell config hash `{meta.get('cell_hash', '?')}`; sets from recorded seeds in `benchmarks/`.",
+        *([f"Models: {meta['models']}."] if meta.get("models") else []), "",
         "Success: the whole rearrangement completed in one planning run. Cost: mean oracle-measured cumulative "
         "duration (eq. 1, s) over successful runs. Ratio: mean of cost / best successful method's cost on the "
         "same instance. Planning time: the method's own compute including cost-model queries (s); the "
@@ -505,6 +506,24 @@ def write_report(records: list[dict], out_dir: Path, meta: dict) -> Path:
 # ---------------------------------------------------------------------------------------------
 # Command line
 # ---------------------------------------------------------------------------------------------
+def models_line(config: EvalConfig) -> str:
+    """Which checkpoints a run used (path and sha256 prefix) and the predictor's inference precision:
+    a committed report stays readable after a model is replaced."""
+    import hashlib
+
+    from .paths import shipped_model
+    from .predictor.inference import resolve_precision
+
+    parts = []
+    for role, path, default in (("cost predictor", config.predictor_path, "cost_predictor.pt"),
+                                ("RL allocator", config.allocator_path, "allocator.pt")):
+        file = Path(path) if path else shipped_model(default)
+        digest = hashlib.sha256(file.read_bytes()).hexdigest()[:12] if file.is_file() else "missing"
+        parts.append(f"{role} `{file.name if not path else path}` (sha256 {digest})")
+    parts.append(f"predictor inference in {resolve_precision('auto')}")
+    return ", ".join(parts)
+
+
 def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     from dual_arm_sim.cell import Cell
 
@@ -534,6 +553,7 @@ def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {args.workers if not args.ray_address else 'Ray'} workers",
         "cost_model": args.cost_model, "cell_hash": cell_hash,
     }
+    meta["models"] = models_line(config)
     (out / "meta.json").write_text(json.dumps(meta, indent=2))
     run_jobs(jobs, out / "results.jsonl", args.workers, args.ray_address, progress=not args.quiet)
     wanted = {(j.n, j.index) for j in jobs}
