@@ -93,7 +93,8 @@ def bench_matrices(predictor: CostPredictor, n: int, reps: int, all_pairs_max_n:
     times_ms = 1e3 * np.array(times)
     return {
         "n": n,
-        "rows": (n + 1) ** 2 + 2 * n,  # transit cells + idle-arm transfers (task x task block cached)
+        # transit cells + idle-arm transfers whose tasks the arms reach (task x task block cached)
+        "rows": int(model._reach_mask().sum() + model.geometry.reachable.sum()),
         "geometry_s": ik_s,
         "first_ms": 1e3 * first_s,
         "p50_ms": float(np.percentile(times_ms, 50)),
@@ -149,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     out["matrices"] = []
     print(f"Cost-matrix latency in-process ({args.model}, {args.reps} states per size; "
           f"'auto' precision = {resolve_precision('auto')} on this CPU)")
-    print("| n | precision | torch threads | model rows/state | first call ms | p50 ms | p99 ms | p50 vs float32 | "
+    print("| n | precision | torch threads | model rows/state (reachable cells) | first call ms | p50 ms | p99 ms | p50 vs float32 | "
           "all (n+1)^2 location pairs s | IK (geometry) s |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for threads in args.threads:

@@ -12,6 +12,7 @@ the same machine in the same run. Target (issue 4): p99 <= 20 ms at n = 40 on a 
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import signal
 import subprocess
@@ -68,6 +69,7 @@ def dds_latency(state, model_path: str, calls: int, precision: str) -> list[floa
         if not client.wait_for_service(timeout_sec=60.0):
             raise RuntimeError('cost_predictor did not come up within 60 s')
         request = PredictCosts.Request(state=state)
+        gc.freeze()  # this process's startup objects (torch, the in-process model) out of the GC's way
         samples = []
         for k in range(calls + 5):
             t0 = time.perf_counter()
@@ -79,6 +81,7 @@ def dds_latency(state, model_path: str, calls: int, precision: str) -> list[floa
                 samples.append(time.perf_counter() - t0)
         return samples
     finally:
+        gc.unfreeze()  # frozen objects are not freed at exit (nanobind then reports them as leaks)
         node.destroy_node()
         rclpy.try_shutdown()
         os.killpg(child.pid, signal.SIGINT)

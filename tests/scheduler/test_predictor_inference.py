@@ -157,6 +157,33 @@ def test_unreachable_location_gives_an_empty_mask():
         model.location_q(1, -1)
 
 
+def test_cells_with_unreachable_tasks_are_not_predicted_and_the_rest_is_unchanged():
+    """Rows of cells the reach mask discards are left out of the forward pass: every reachable cell
+    still equals the per-cell model output, unreachable ones are 0 / False, and the network saw
+    exactly the reachable transit rows and idle transfers."""
+    reachable = np.ones((2, 5), bool)
+    reachable[0, [1, 3]] = False
+    reachable[1, 2] = False
+    predictor, geometry = make_predictor(4), make_geometry(n=5, reachable=reachable)
+    seen = []
+    predict_rows = predictor.predict_rows
+    predictor.predict_rows = lambda rows, **kw: (seen.append(len(rows)), predict_rows(rows, **kw))[1]
+    model = PredictedCostModel(predictor, geometry)
+    model._transfer_tasks()
+    seen.clear()
+    q = np.random.default_rng(8).uniform(-1, 1, 2 * J)
+    m = model.matrices(q, np.zeros(5, bool))
+    reach = np.append(reachable[0], True)[:, None] & np.append(reachable[1], True)[None, :]
+    assert seen == [int(reach.sum()) + int(reachable[1].sum()) + int(reachable[0].sum())]
+    for i in range(6):
+        for j in range(6):
+            if reach[i, j]:
+                _, d = cell_prediction(predictor, geometry, q, i, j, TRANSIT)
+                assert m.transit_s[i, j] == pytest.approx(d, rel=1e-5, abs=1e-6)
+            else:
+                assert m.transit_s[i, j] == 0.0 and not m.transit_ok[i, j] and not m.transfer_ok[i, j]
+
+
 @pytest.mark.parametrize(
     "call, message",
     [

@@ -7,6 +7,7 @@ answered with `success = false` and a message; the node keeps serving.
 """
 from __future__ import annotations
 
+import gc
 import math
 import sys
 import time
@@ -59,7 +60,14 @@ class CostPredictorNode(Node):
         self.cell = Cell(load_cell_config(self.get_parameter('cell_config').value or None))
         self._models: dict[tuple, PredictedCostModel] = {}
         self.service = self.create_service(PredictCosts, 'cost_predictor/predict_costs', self.on_predict)
+        # Startup objects (torch, the model, the cell) are frozen out of the cyclic GC: a full
+        # collection would traverse them all and add tens of ms to an unlucky request.
+        gc.freeze()
         self.get_logger().info(f'ready (inference in {self.predictor.precision})')
+
+    def destroy_node(self) -> None:
+        gc.unfreeze()  # let the startup objects be freed at exit again
+        super().destroy_node()
 
     def on_set_parameters(self, params) -> SetParametersResult:
         for param in params:

@@ -324,13 +324,27 @@ class PredictedCostModel(BatchedCostViews):
             np.full(m, TRANSFER),
         )
 
+    def _predict(self, rows: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(p_feasible, duration_s) of the rows where `keep`, zeros elsewhere.
+
+        `keep` is False for cells with a task the arm cannot reach: `_finish` discards those
+        cells anyway, and on a typical table they are about half of a matrix (each arm reaches
+        60-75% of the tasks), so leaving them out roughly halves the network's work."""
+        keep = np.asarray(keep, bool).ravel()
+        prob = np.zeros(rows.shape[0], np.float32)
+        dur = np.zeros(rows.shape[0], np.float32)
+        if keep.any():
+            prob[keep], dur[keep] = self.predictor.predict_rows(rows[keep])
+        return prob, dur
+
     # --- cached pieces ------------------------------------------------------------------------------
     def _transfer_tasks(self) -> tuple[np.ndarray, np.ndarray]:
         """(duration_s [n, n], p_feasible [n, n]) of task x task transfers, predicted once."""
         if self._transfer_block is None:
             ii, jj = np.meshgrid(np.arange(self.n), np.arange(self.n), indexing="ij")
             rows = self._transfer_rows(ii.ravel(), jj.ravel(), None, None)
-            p, d = self.predictor.predict_rows(rows)
+            reach = self.geometry.reachable[0][:, None] & self.geometry.reachable[1][None, :]
+            p, d = self._predict(rows, reach)
             self._transfer_block = (d.reshape(self.n, self.n), p.reshape(self.n, self.n))
         return self._transfer_block
 
@@ -345,7 +359,7 @@ class PredictedCostModel(BatchedCostViews):
         """(duration_s [n], p [n]) of the other arm's transfers while `idle_arm` rests at q_idle."""
         key = (idle_arm, np.ascontiguousarray(q_idle, np.float64).tobytes())
         if key not in self._idle_transfer_cache:
-            p, d = self.predictor.predict_rows(self._idle_transfer_rows(idle_arm, q_idle))
+            p, d = self._predict(self._idle_transfer_rows(idle_arm, q_idle), self.geometry.reachable[1 - idle_arm])
             self._idle_transfer_cache[key] = (d, p)
         return self._idle_transfer_cache[key]
 
@@ -394,7 +408,8 @@ class PredictedCostModel(BatchedCostViews):
                 self._idle_transfer_rows(1, q[j:]),
             ]
         )
-        p, d = self.predictor.predict_rows(rows)
+        keep = np.concatenate([self._reach_mask().ravel(), self.geometry.reachable[1], self.geometry.reachable[0]])
+        p, d = self._predict(rows, keep)
         t, n = n1 * n1, self.n
         transit_s, transit_ok = self._finish(d[:t].reshape(n1, n1), p[:t].reshape(n1, n1))
         idle_pred = ((d[t : t + n], p[t : t + n]), (d[t + n :], p[t + n :]))
@@ -458,7 +473,8 @@ class PredictedCostModel(BatchedCostViews):
         a = np.array([p[0] for p in pairs])
         b = np.array([p[1] for p in pairs])
         rows = self._transit_rows(self._loc_q[0, a], self._loc_q[1, b])
-        prob, dur = self.predictor.predict_rows(rows)
+        possible = np.array([self._possible(x, y) for x, y in pairs])  # the others are never read
+        prob, dur = self._predict(rows, possible[:, None] & self._reach_mask().ravel()[None, :])
         shape = (len(pairs), self.n + 1, self.n + 1)
         dur, prob = dur.reshape(shape), prob.reshape(shape)
         for k, pair in enumerate(pairs):
