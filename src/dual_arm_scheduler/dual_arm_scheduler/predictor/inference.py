@@ -6,7 +6,7 @@ Three layers, from the lowest:
   box sizes, pick/place positions), so a cost query never runs IK.
 - `PredictedCostModel`: the `costs.CostModel` protocol over one scenario, and `matrices(q, done)`,
   the state -> (transit, transfer, feasibility) call the cost_predictor node uses. Every cell of a
-  matrix is one row of one batched forward pass; the task x task block of the transfer matrix does
+  matrix whose tasks both arms can reach is one row of one batched forward pass; the task x task block of the transfer matrix does
   not depend on the state (an arm carrying a box goes pre-grasp -> pre-place whatever came before),
   so it is predicted once per scenario and cached.
 
@@ -60,8 +60,9 @@ class CostPredictor:
     """A predictor checkpoint ready for batched CPU inference.
 
     `precision`: the dtype of the MLP's matrix products. Features, normalization and the
-    duration formula stay float32; in bfloat16 the held-out metrics of the shipped model are
-    unchanged to four digits while the MLP runs ~4x faster on a CPU with AMX (models/cost_predictor.md).
+    duration formula stay float32; in bfloat16 the shipped model's held-out feasibility metrics are
+    unchanged (durations within 0.01 points) while the MLP runs ~4x faster on a CPU with AMX
+    (models/cost_predictor.md).
     """
 
     def __init__(
