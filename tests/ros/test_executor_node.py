@@ -279,7 +279,10 @@ def test_arms_slower_than_commanded_abort_and_hold(ros_process, client, actions,
     status, result = client.execute(*actions['feasible'])
     assert status == GoalStatus.STATUS_ABORTED and not result.success
     assert result.error_code == getattr(ExecuteJointAction.Result, code), result.message
-    assert result.message.startswith('transit:') and 'arms held' in result.message, result.message
+    # The executor waits for the stop as long as braking takes at the time scale it believes in; a
+    # simulator 8x slower may still be braking then, and the message says which of the two happened.
+    assert result.message.startswith('transit:'), result.message
+    assert 'arms held' in result.message or 'hold sent' in result.message, result.message
     assert wait_for(lambda: _still(client), actions['braking_s'] * 8 / FAST + STOP_MARGIN_S)
     assert len(client.trajectories) == 2 and len(client.trajectories[1].points) == 1   # transit, hold
 
