@@ -126,6 +126,10 @@ def _start(ros_process, time_scale: float, fail_actions: list[str] | None = None
         # unchecked unless a test is about it: the simulator's lag under the tests' own load would
         # trip a tight tolerance at faster than real time (joint_trajectory_controller's default)
         executor_params = (*executor_params, 'path_tolerance_rad:=0.0')
+    if not any(p.startswith('time_limit_margin_s:=') for p in executor_params):
+        # suite.yaml's margin: a simulator lagging under the tests' load must not time a goal out
+        # (a simulator 8x slower than believed still does: 3.6 s needed against a 2.5 s limit)
+        executor_params = (*executor_params, 'time_limit_margin_s:=2.0')
     for param in executor_params:
         args += ['-p', param]
     if fail_actions:

@@ -143,7 +143,8 @@ def test_follows_a_trajectory_until_joint_states_reach_its_end(simulator):
     started = time.monotonic()   # before sending: the status reply can arrive late under load
     status = client.send(_trajectory_msg(msg.name, times, [q0, mid, q1], velocities))
     assert status.level == status.OK and status.message == 'accepted' and status.name == 'arm_controller'
-    assert wait_for(lambda: np.max(np.abs(client.joint_states[-1].velocity)) > 0.05, 5.0), 'never moved'
+    # moved: by position, not velocity (a late status reply may come after the motion is over)
+    assert wait_for(lambda: np.max(np.abs(client.q() - q0)) > 0.05, 5.0), 'never moved'
     assert _wait_at(client, q1, 10.0), f'joint_states never reached the end: {client.q() - q1}'
     elapsed_s = time.monotonic() - started
     assert 0.5 < elapsed_s < 2.5, f'2 s at time_scale 2 took {elapsed_s:.2f} s of real time'
