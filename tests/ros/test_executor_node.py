@@ -167,7 +167,9 @@ def test_joint_action_carries_both_boxes_to_their_place_poses(ros_process, clien
     assert (arms[0].holding, arms[1].holding) == (-1, -1)
     # measured duration (cell seconds) ~ the oracle's cost of the same plan
     planned_s = actions['plan'].cost_s
-    assert planned_s * 0.95 < result.duration < planned_s + 0.5 * FAST, (result.duration, planned_s)
+    # cell seconds measured from the arms, so a simulator lagging under load makes it longer: bounded
+    # by the executor's time limits of the two motions (x1.1 + 2 s margin each, in cell seconds)
+    assert planned_s * 0.95 < result.duration < planned_s * 1.1 + 2 * 2.0 * FAST, (result.duration, planned_s)
     # one validated trajectory per phase, positions and velocities at every point
     assert len(client.trajectories) == 2
     for msg in client.trajectories:

@@ -31,4 +31,4 @@ def test_a_tool_runs_and_bad_arguments_get_one_line_and_exit_code_2():
 
 def test_sourcing_twice_adds_the_tools_directory_once():
     done = _in_sourced_shell('source scripts/env.sh >/dev/null && echo "$PATH"')
-    assert done.stdout.count('install/dual_arm_bin') == 1
+    assert done.stdout.strip().split(':').count(str(ROOT / 'install' / 'dual_arm_bin')) == 1
