@@ -28,7 +28,9 @@ for sub in ("src/dual_arm_sim", "src/dual_arm_scheduler"):
 
 from dual_arm_scheduler.predictor import labels  # noqa: E402
 from dual_arm_scheduler.predictor.dataset import read_shard  # noqa: E402
-from dual_arm_scheduler.predictor.inference import CostPredictor, PredictedCostModel, resolve_precision  # noqa: E402
+from dual_arm_scheduler.predictor.inference import (  # noqa: E402
+    CostPredictor, PredictedCostModel, available_precisions, resolve_precision,
+)
 
 DEFAULT_MODEL = REPO / "src/dual_arm_scheduler/models/cost_predictor.pt"
 
@@ -146,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{rate:.1f} labels/s per worker (on a machine shared with other jobs)")
     if args.labels_manifest:
         print()
-    precisions = ["float32"] + (["bfloat16"] if resolve_precision("auto") == "bfloat16" else [])
+    predictors = {precision: CostPredictor.load(args.model, precision=precision) for precision in available_precisions()}
     out["matrices"] = []
     print(f"Cost-matrix latency in-process ({args.model}, {args.reps} states per size; "
           f"'auto' precision = {resolve_precision('auto')} on this CPU)")
@@ -157,8 +159,8 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(threads)
         for n in args.sizes:
             base_p50 = None
-            for precision in precisions:
-                r = bench_matrices(CostPredictor.load(args.model, precision=precision), n, args.reps, args.all_pairs_max_n)
+            for precision, predictor in predictors.items():
+                r = bench_matrices(predictor, n, args.reps, args.all_pairs_max_n)
                 r.update(threads=threads, precision=precision)
                 base_p50 = base_p50 or r["p50_ms"]
                 out["matrices"].append(r)

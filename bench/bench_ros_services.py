@@ -104,9 +104,9 @@ def main() -> int:
     calls = 100 if args.quick else args.calls
     model_path = args.model or str(shipped_model('cost_predictor.pt'))
     state, _ = scenario_state(args.n, seed=11)
-    from dual_arm_scheduler.predictor.inference import resolve_precision
+    from dual_arm_scheduler.predictor.inference import available_precisions, resolve_precision
 
-    precisions = ['float32'] + (['bfloat16'] if resolve_precision('auto') == 'bfloat16' else [])
+    precisions = available_precisions()
     rows = {}
     with domain_id() as domain:
         os.environ['ROS_DOMAIN_ID'] = str(domain)

@@ -19,6 +19,7 @@ N_TASKS, SEED = 6, 2
 START_TIMEOUT_S = 40.0
 FAST, SLOW = 2.0, 0.25         # time_scale of the quick tests, and of the cancel test (slower)
 STOP_MARGIN_S = 0.5            # wall seconds allowed beyond the braking time after a cancel
+TIME_LIMIT_MARGIN_S = 2.0      # the executor's time_limit_margin_s here (suite.yaml's)
 
 
 # ------------------------------------------------------------------ the scenario, seen by the core
@@ -129,7 +130,7 @@ def _start(ros_process, time_scale: float, fail_actions: list[str] | None = None
     if not any(p.startswith('time_limit_margin_s:=') for p in executor_params):
         # suite.yaml's margin: a simulator lagging under the tests' load must not time a goal out
         # (a simulator 8x slower than believed still does: 3.6 s needed against a 2.5 s limit)
-        executor_params = (*executor_params, 'time_limit_margin_s:=2.0')
+        executor_params = (*executor_params, f'time_limit_margin_s:={TIME_LIMIT_MARGIN_S}')
     for param in executor_params:
         args += ['-p', param]
     if fail_actions:
@@ -169,7 +170,8 @@ def test_joint_action_carries_both_boxes_to_their_place_poses(ros_process, clien
     planned_s = actions['plan'].cost_s
     # cell seconds measured from the arms, so a simulator lagging under load makes it longer: bounded
     # by the executor's time limits of the two motions (x1.1 + 2 s margin each, in cell seconds)
-    assert planned_s * 0.95 < result.duration < planned_s * 1.1 + 2 * 2.0 * FAST, (result.duration, planned_s)
+    assert planned_s * 0.95 < result.duration < planned_s * 1.1 + 2 * TIME_LIMIT_MARGIN_S * FAST, \
+        (result.duration, planned_s)
     # one validated trajectory per phase, positions and velocities at every point
     assert len(client.trajectories) == 2
     for msg in client.trajectories:

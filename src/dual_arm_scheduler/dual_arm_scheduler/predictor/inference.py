@@ -43,8 +43,15 @@ PRECISIONS = ("auto", "float32", "bfloat16")
 
 def native_bfloat16() -> bool:
     """Whether this CPU multiplies bfloat16 matrices natively (AVX512-BF16 / AMX through oneDNN);
-    elsewhere bfloat16 is emulated and slower than float32."""
-    return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    elsewhere bfloat16 is emulated and slower than float32. (torch offers the check only as a
+    private op; a build without it counts as no.)"""
+    check = getattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", None)
+    return bool(torch.backends.mkldnn.is_available() and check is not None and check())
+
+
+def available_precisions() -> tuple[str, ...]:
+    """The precisions worth timing on this CPU: float32, and bfloat16 where it is native."""
+    return ("float32", "bfloat16") if native_bfloat16() else ("float32",)
 
 
 def resolve_precision(precision: str) -> str:
