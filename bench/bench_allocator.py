@@ -35,7 +35,7 @@ for sub in ("src/dual_arm_sim", "src/dual_arm_scheduler"):
         sys.path.insert(0, str(REPO / sub))
 
 from dual_arm_scheduler import evaluation  # noqa: E402
-from dual_arm_scheduler.allocator.inference import SearchConfig, rl_allocator  # noqa: E402
+from dual_arm_scheduler.allocator.inference import PLAN_BUDGET_S, SearchConfig, rl_allocator  # noqa: E402
 from dual_arm_scheduler.allocator.policy import load_policy  # noqa: E402
 from dual_arm_scheduler.baselines import make_method  # noqa: E402
 from dual_arm_scheduler.planning import PlanningConfig, run_planning  # noqa: E402
@@ -53,9 +53,9 @@ class Setting:
 
     time_budget_s: float = SearchConfig().time_budget_s
 
-    def allocator(self, policy, ls_budget_s: float):
+    def allocator(self, policy, plan_budget_s: float):
         cfg = SearchConfig(samples=self.samples, views=self.views, time_budget_s=self.time_budget_s)
-        return rl_allocator(policy, cfg, local_search=self.local_search, local_search_budget_s=ls_budget_s)
+        return rl_allocator(policy, cfg, local_search=self.local_search, plan_budget_s=plan_budget_s)
 
 
 def scenarios_for(n: int, count: int, cell) -> list:
@@ -108,7 +108,8 @@ def main(argv=None) -> int:
     p.add_argument("--ks", type=int, nargs="+", default=[0, 4, 16, 64])
     p.add_argument("--k-sizes", type=int, nargs="*", default=[10, 20])
     p.add_argument("--exact-max-n", type=int, default=10)
-    p.add_argument("--ls-budget-s", type=float, default=1.0)
+    p.add_argument("--plan-budget-s", type=float, default=PLAN_BUDGET_S,
+                   help="rl+ls: the first plan's search and local search together")
     p.add_argument("--ablation", nargs="*", default=[], help="NAME=CHECKPOINT, evaluated at n = 10")
     p.add_argument("--oracle-instances", type=int, default=0)
     p.add_argument("--oracle-sizes", type=int, nargs="+", default=[6, 10, 20, 30, 40])
@@ -151,7 +152,7 @@ def main(argv=None) -> int:
             row["exact"] = run(lambda: make_method("exact"), problems[n])
         row["matching"] = run(lambda: make_method("matching"), problems[n])
         for s in settings:
-            row[s.name] = run(lambda s=s: s.allocator(policy, args.ls_budget_s), problems[n])
+            row[s.name] = run(lambda s=s: s.allocator(policy, args.plan_budget_s), problems[n])
         results["generalization"][n] = row
         print(f"n={n}: " + ", ".join(f"{k} {ratio(v, row['greedy']):.3f} ({v['time_s']:.2f}s)"
                                       for k, v in row.items()), flush=True)
@@ -162,7 +163,7 @@ def main(argv=None) -> int:
             for k in args.ks:
                 # no time budget here: every one of the K samples runs
                 sweep[f"K={k} views={views}"] = run(lambda k=k, v=views: Setting("", k, v, False, 0.0).allocator(
-                    policy, args.ls_budget_s), probs)
+                    policy, args.plan_budget_s), probs)
         sweep["greedy"] = results["generalization"].get(n, {}).get("greedy") or run(
             lambda: make_method("greedy"), probs)
         results["k_sweep"][n] = sweep
@@ -176,7 +177,7 @@ def main(argv=None) -> int:
             lambda: make_method("greedy"), probs)}
         for pol_name, pol in (("full", policy), (name, abl_policy)):
             for s in settings[:2]:
-                row[f"{pol_name}: {s.name}"] = run(lambda s=s, pol=pol: s.allocator(pol, args.ls_budget_s), probs)
+                row[f"{pol_name}: {s.name}"] = run(lambda s=s, pol=pol: s.allocator(pol, args.plan_budget_s), probs)
         results["ablation"][name] = {"path": path, "meta": abl_meta, "rows": row}
     if args.curves:
         results["curves"] = training_curves(args.curves, out)

@@ -100,7 +100,7 @@ class FailingExecutor(ModelExecutor):
 def test_planning_loop_recovers_from_injected_failures(policy, local_search):
     inst, model = synthetic_instance(6, seed=9)
     alloc = rl_allocator(policy, SearchConfig(samples=4, views=2), local_search=local_search,
-                         local_search_budget_s=0.2)
+                         plan_budget_s=0.4)
     executor = FailingExecutor(inst, model, failures=3)
     sched = run_planning(inst, model, alloc, executor)
     assert sched.success, sched.reason
@@ -147,3 +147,12 @@ def test_dead_end_rollouts_are_handed_to_step_back(policy):
     assert sched.success, sched.reason
     cells = [(task_to_cell(a, 5), task_to_cell(b, 5)) for a, b in sched.steps]
     assert rollout_cost(inst, model, cells)[1]
+
+
+def test_a_sampled_round_starts_only_when_it_is_expected_to_end_within_the_budget():
+    from dual_arm_scheduler.allocator.inference import _round_fits
+
+    assert _round_fits(0.5, 0.4, greedy_round=False, budget_s=1.0)
+    assert not _round_fits(0.5, 0.6, greedy_round=False, budget_s=1.0)
+    assert _round_fits(0.5, 0.6, greedy_round=True, budget_s=1.0)      # the views' greedy rollouts
+    assert not _round_fits(1.1, 0.0, greedy_round=True, budget_s=1.0)  # nothing after the budget

@@ -172,3 +172,36 @@ def test_a_wrapped_method_that_finds_no_plan_says_why():
     sched = run_planning(inst, model, PlanFollower(inner, name="greedy+ls"))
     assert not sched.success
     assert sched.reason == "plan abandoned: greedy+ls found no plan (time limit (0 s) reached)"
+
+
+def test_a_joint_budget_leaves_the_local_search_what_the_solver_left(monkeypatch):
+    """With ``joint_budget`` the improvement's budget is the plan budget less the wrapped solver's
+    time (never below ``min_budget_s``); without it, the whole budget."""
+    import time
+
+    from dual_arm_scheduler.baselines import local_search
+    from dual_arm_scheduler.baselines.common import AllocatorSolver
+    from dual_arm_scheduler.planning import PlanningConfig
+
+    class SlowSolver(AllocatorSolver):
+        def solve(self, start, first_mask):
+            time.sleep(0.3)
+            return super().solve(start, first_mask)
+
+    budgets = []
+
+    def recording_improve(costs, seq, start, first_mask=None, config=LocalSearchConfig()):
+        budgets.append(config.time_budget_s)
+        return seq, sequence_cost(costs, seq, start)
+
+    monkeypatch.setattr(local_search, "improve", recording_improve)
+    inst, model = make(5, 2)
+    start = initial_state(inst)
+    for joint, budget_s, expected in ((True, 1.0, (0.0, 0.7)), (False, 1.0, (1.0, 1.0)), (True, 0.2, (0.05, 0.05))):
+        solver = local_search.LocalSearchSolver(
+            SlowSolver(make_method("greedy"), PlanningConfig()),
+            LocalSearchConfig(time_budget_s=budget_s, joint_budget=joint, min_budget_s=0.05))
+        solver.prepare(inst, model)
+        assert solver.solve(start, np.ones((6, 6), bool))
+        low, high = expected
+        assert low <= budgets[-1] <= high + 1e-12, (joint, budget_s, budgets[-1])

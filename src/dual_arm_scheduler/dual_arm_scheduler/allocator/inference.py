@@ -51,8 +51,9 @@ class SearchConfig:
     threads: torch threads during the search.
     samples_per_round: sampled rollouts per view in one batch (0 = all samples in one batch).
     time_budget_s: no new round starts after this much time (0 = no limit): the identity view's
-        greedy rollout always runs, the other views' and the sampled rounds as long as time allows. Large n gets fewer samples, since a
-        rollout there costs (n+1)^2 cost-model rows per state it visits.
+        greedy rollout always runs, the other views' while time is left, and a sampled round only
+        when it is expected to end within the budget (``_round_fits``). Large n gets fewer samples,
+        since a rollout there costs (n+1)^2 cost-model rows per state it visits.
     """
 
     samples: int = 16
@@ -309,6 +310,17 @@ def _run_rollouts(policy: AllocatorPolicy, cache: TableCache, start: Rearrangeme
     return _Rollouts(total, history, done.sum(1))
 
 
+def _round_fits(elapsed_s: float, estimate_s: float, greedy_round: bool, budget_s: float) -> bool:
+    """Whether the next round starts: the greedy rollouts of the views start while the budget
+    lasts; a sampled round only when it is expected to end within it (the last round's time per
+    rollout times its rollouts: an overestimate, since a larger batch costs less per rollout), so
+    that at large n, where one round takes about as long as the budget, the search does not
+    overrun it by a round."""
+    if elapsed_s > budget_s:
+        return False
+    return greedy_round or elapsed_s + estimate_s <= budget_s
+
+
 def _search(policy, instance, model, config, start, first_mask, cache, t0) -> SearchResult:
     n = instance.n
     cache = cache or TableCache(instance, model)
@@ -339,10 +351,14 @@ def _search(policy, instance, model, config, start, first_mask, cache, t0) -> Se
         left -= k
     results: list[_Rollouts] = []
     views_run, greedy_run = [], []
+    per_rollout_s = 0.0
     for views, greedy_row in rounds:
-        if results and config.time_budget_s > 0 and time.perf_counter() - t0 > config.time_budget_s:
+        if results and config.time_budget_s > 0 and not _round_fits(
+                time.perf_counter() - t0, per_rollout_s * len(views), bool(greedy_row.all()), config.time_budget_s):
             break
+        round_t0 = time.perf_counter()
         results.append(_run_rollouts(policy, cache, start, first, views, greedy_row, gen))
+        per_rollout_s = (time.perf_counter() - round_t0) / len(views)
         views_run.append(views)
         greedy_run.append(greedy_row)
     total = torch.cat([x.cost_s for x in results])
@@ -366,6 +382,10 @@ def _search(policy, instance, model, config, start, first_mask, cache, t0) -> Se
 # ------------------------------------------------------------------------------------------------
 # The planning-loop adapter
 # ------------------------------------------------------------------------------------------------
+REPLAN_SEARCH_BUDGET_S = 0.2   # a re-plan's search budget: re-plans repeat on every failure
+PLAN_BUDGET_S = 1.5            # rl+ls: the first plan's search and local search together
+
+
 class RLSolver:
     """``baselines.common.Solver``: the search above from any state (used by ``PlanFollower``).
 
@@ -374,7 +394,7 @@ class RLSolver:
     """
 
     def __init__(self, policy: AllocatorPolicy, config: SearchConfig = SearchConfig(),
-                 name: str = "rl", replan_time_budget_s: float = 0.2) -> None:
+                 name: str = "rl", replan_time_budget_s: float = REPLAN_SEARCH_BUDGET_S) -> None:
         self.policy, self.config, self.name = policy, config, name
         self.replan_config = replace(config, time_budget_s=min(config.time_budget_s, replan_time_budget_s)
                                      if config.time_budget_s > 0 else replan_time_budget_s)
@@ -411,23 +431,25 @@ def load_cached_policy(path: str | Path | None = None) -> AllocatorPolicy:
 
 
 def rl_allocator(policy: AllocatorPolicy, config: SearchConfig = SearchConfig(),
-                 local_search: bool = False, local_search_budget_s: float = 1.0):
+                 local_search: bool = False, plan_budget_s: float = PLAN_BUDGET_S):
     """``policy`` as a planning-loop allocator: search, follow the plan, re-plan after failures.
 
-    ``local_search=True`` improves each plan with ``baselines.local_search`` (name 'rl+ls').
+    ``local_search=True`` improves each plan with ``baselines.local_search`` (name 'rl+ls') within
+    one budget with the search: the first plan takes ``plan_budget_s`` in all (the search at most
+    ``config.time_budget_s`` of it), a re-plan 0.1 s more than its search.
     """
     from ..baselines.common import PlanFollower
     from ..baselines.local_search import LocalSearchConfig, LocalSearchSolver
 
     solver = RLSolver(policy, config)
     if local_search:
-        ls = LocalSearchConfig(time_budget_s=local_search_budget_s,
-                               replan_budget_s=min(0.1, local_search_budget_s))
+        ls = LocalSearchConfig(time_budget_s=plan_budget_s, replan_budget_s=REPLAN_SEARCH_BUDGET_S + 0.1,
+                               joint_budget=True)
         return PlanFollower(LocalSearchSolver(solver, ls), repair="replan", name="rl+ls")
     return PlanFollower(solver, repair="replan", name="rl")
 
 
 def make_rl_allocator(path: str | Path | None = None, local_search: bool = False,
-                      config: SearchConfig = SearchConfig(), local_search_budget_s: float = 1.0):
+                      config: SearchConfig = SearchConfig(), plan_budget_s: float = PLAN_BUDGET_S):
     """The RL method of ``methods.make_allocator``: the checkpoint at ``path`` (default: shipped)."""
-    return rl_allocator(load_cached_policy(path), config, local_search, local_search_budget_s)
+    return rl_allocator(load_cached_policy(path), config, local_search, plan_budget_s)

@@ -20,7 +20,7 @@ makes.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -37,13 +37,21 @@ class LocalSearchConfig:
     """time_budget_s: wall time of the first improvement (the whole plan); replan_budget_s: of
     each later one (re-planning the rest after a failure); max_iterations: moves tried at most;
     start_temperature: simulated-annealing temperature at the start, as a fraction of the
-    initial cost (0 = plain hill climbing); seed: move sampling."""
+    initial cost (0 = plain hill climbing); seed: move sampling.
+
+    joint_budget: the two budgets cover the wrapped solver's time as well: the improvement gets
+    what the solver left of them, and at least min_budget_s. A method whose own planning time
+    grows with n (the RL search) then plans within one bound at every n, and the local search
+    takes the time the search did not need at small n.
+    """
 
     time_budget_s: float = 1.0
     replan_budget_s: float = 0.1
     max_iterations: int = 200_000
     start_temperature: float = 0.02
     seed: int = 0
+    joint_budget: bool = False
+    min_budget_s: float = 0.05
 
 
 def _moves(seq: Seq, n: int, rng: np.random.Generator) -> Seq | None:
@@ -141,13 +149,16 @@ class LocalSearchSolver:
         self._solves = 0
 
     def solve(self, start: RearrangementState, first_mask: np.ndarray) -> Seq | None:
+        t0 = time.perf_counter()
         seq = self.base.solve(start, first_mask)
         if not seq:
             return seq
         budget = self.config.time_budget_s if self._solves == 0 else self.config.replan_budget_s
+        if self.config.joint_budget:
+            budget = max(budget - (time.perf_counter() - t0), self.config.min_budget_s)
         self._solves += 1
-        cfg = LocalSearchConfig(budget, budget, self.config.max_iterations, self.config.start_temperature,
-                                self.config.seed + self._solves)
+        cfg = replace(self.config, time_budget_s=budget, replan_budget_s=budget,
+                      seed=self.config.seed + self._solves)
         best, best_cost = improve(self.costs, seq, start, first_mask, cfg)
         return best if np.isfinite(best_cost) else seq
 
