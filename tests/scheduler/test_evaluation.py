@@ -67,6 +67,35 @@ def test_small_report(small_set, tmp_path):
     assert (out / "results.jsonl").stat().st_mtime_ns >= mtime
 
 
+def test_merge_replaces_the_rerun_methods_only(small_set, tmp_path, capsys):
+    """A model changed: re-run its methods on the same sets and merge them into the full table."""
+    d, _ = small_set
+    common = ["run", "--n", "3", "--sets-dir", str(d), "--cost-model", "euclidean", "--workers", "1",
+              "--loss-instances", "0", "--quiet"]
+    assert main([*common, "--methods", "greedy", "matching", "--out", str(tmp_path / "base")]) == 0
+    assert main([*common, "--methods", "greedy", "--instances", "2", "--out", str(tmp_path / "part")]) == 0
+    assert main([*common, "--methods", "greedy", "exact", "--out", str(tmp_path / "update")]) == 0
+    out = tmp_path / "merged"
+    assert main(["merge", "--base", str(tmp_path / "base"), "--update", str(tmp_path / "update"),
+                 "--out", str(out)]) == 0
+
+    def load(run):
+        return {r["index"]: r for r in map(json.loads, (tmp_path / run / "results.jsonl").read_text().splitlines())}
+    base, update, merged = load("base"), load("update"), load("merged")
+    assert sorted(merged) == sorted(base) == [0, 1, 2]
+    for k, rec in merged.items():
+        by_method = {r["method"]: r for r in rec["results"]}
+        assert sorted(by_method) == ["exact", "greedy", "matching"]
+        assert by_method["matching"] == next(r for r in base[k]["results"] if r["method"] == "matching")
+        assert by_method["exact"] == next(r for r in update[k]["results"] if r["method"] == "exact")
+    report = (out / "report.md").read_text()
+    assert "Methods `exact`, `greedy` replaced by those of `dual-arm-eval run" in report
+    # an update that does not cover the base is refused, with one line saying which instance
+    assert main(["merge", "--base", str(tmp_path / "base"), "--update", str(tmp_path / "part"),
+                 "--out", str(tmp_path / "bad")]) == 2
+    assert "lacks n = 3 instance 2" in capsys.readouterr().err
+
+
 def test_bad_arguments_are_reported(small_set, capsys):
     d, _ = small_set
     assert main(["run", "--n", "3", "--sets-dir", str(d), "--cost-model", "magic", "--quiet"]) == 2

@@ -456,6 +456,7 @@ def write_report(records: list[dict], out_dir: Path, meta: dict) -> Path:
                   + "; ".join(f"n = {n}: {counts[n]} of {SET_COUNT} instances" for n in sizes) + ".**", ""]
     lines += [
         f"Generated {meta['date']} by `{meta['command']}` on {meta['machine']}.",
+        *([meta["replaced"]] if meta.get("replaced") else []),
         f"Cost model the methods plan on: `{meta['cost_model']}`; every joint action is planned by the "
         "motion-planning oracle (OMPL + time parameterization), with step-back where the method repairs.",
         f"Cell config hash `{meta.get('cell_hash', '?')}`; sets from recorded seeds in `benchmarks/`.",
@@ -577,6 +578,58 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def merge_records(base: list[dict], update: list[dict]) -> tuple[list[dict], list[str]]:
+    """``base``'s records with every method that ``update`` ran replaced by ``update``'s results on
+    the same instances (a model changed: re-run its methods only, keep the rest of the table).
+    Returns the merged records and the replaced methods; BenchmarkError when ``update`` does not
+    cover every instance of ``base`` or ran them on other scenarios."""
+    by_key = {(r["n"], r["index"]): r for r in update}
+    methods = sorted({x["method"] for r in update for x in r["results"]})
+    merged = []
+    for rec in base:
+        new = by_key.get((rec["n"], rec["index"]))
+        if new is None:
+            raise BenchmarkError(f"the update lacks n = {rec['n']} instance {rec['index']}: run it on the same sets")
+        if new["seed"] != rec["seed"]:
+            raise BenchmarkError(f"n = {rec['n']} instance {rec['index']}: seed {new['seed']} in the update, "
+                                 f"{rec['seed']} in the base (other sets)")
+        kept = [x for x in rec["results"] if x["method"] not in methods]
+        out = {**rec, "results": kept + [x for x in new["results"] if x["method"] in methods]}
+        out["wall_s"] = rec["wall_s"] + new["wall_s"]
+        merged.append(out)
+    return merged, methods
+
+
+def cmd_merge(args: argparse.Namespace) -> int:
+    """Write a report of ``--base`` with the methods of ``--update`` replaced (``merge_records``)."""
+    metas, records = [], []
+    for d in (Path(args.base), Path(args.update)):
+        if not (d / "results.jsonl").is_file() or not (d / "meta.json").is_file():
+            raise BenchmarkError(f"{d} holds no run (results.jsonl and meta.json are written by `dual-arm-eval run`)")
+        metas.append(json.loads((d / "meta.json").read_text()))
+        records.append(load_records(d / "results.jsonl"))
+    base_meta, update_meta = metas
+    for key in ("cost_model", "cell_hash"):
+        if base_meta.get(key) != update_meta.get(key):
+            raise BenchmarkError(f"the runs differ in {key}: {base_meta.get(key)!r} vs {update_meta.get(key)!r}")
+    merged, methods = merge_records(records[0], records[1])
+    named = ", ".join(f"`{m}`" for m in methods)
+    meta = {**base_meta,
+            "replaced": f"Methods {named} replaced by those of `{update_meta['command']}`, run later on the "
+                        "same instances.",
+            "machine": base_meta["machine"] + (f"; the update on {update_meta['machine']}"
+                                               if update_meta["machine"] != base_meta["machine"] else ""),
+            "models": f"{base_meta.get('models', '?')}; methods {named}: {update_meta.get('models', '?')}",
+            "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC") + " (merged)"}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "results.jsonl", "w") as fh:
+        fh.writelines(json.dumps(r) + "\n" for r in sorted(merged, key=lambda r: (r["n"], r["index"])))
+    (out / "meta.json").write_text(json.dumps({k: v for k, v in meta.items() if k != "date"}, indent=2))
+    print(f"report: {write_report(sorted(merged, key=lambda r: (r['n'], r['index'])), out, meta)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dual-arm-eval", description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -601,6 +654,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true")
     g = sub.add_parser("report", help="regenerate report.md and table1.png from a run's records")
     g.add_argument("--out", default="out/table1")
+    j = sub.add_parser("merge", help="a run's report with some methods replaced by another run's (same sets)")
+    j.add_argument("--base", required=True, help="the full run")
+    j.add_argument("--update", required=True, help="a run of some methods on the same instances")
+    j.add_argument("--out", required=True)
     m = sub.add_parser("make-sets", help="(re)build the benchmark sets from their recorded seeds")
     m.add_argument("--n", type=int, nargs="+", default=list(SET_SIZES))
     m.add_argument("--count", type=int, default=SET_COUNT)
@@ -618,6 +675,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_make_sets(args)
         if args.command == "report":
             return cmd_report(args)
+        if args.command == "merge":
+            return cmd_merge(args)
         return cmd_run(args, argv)
     except BenchmarkError as exc:
         print(f"dual-arm-eval: {exc}", file=sys.stderr)
