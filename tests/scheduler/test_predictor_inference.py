@@ -146,6 +146,29 @@ def test_cost_model_protocol_matches_state_api():
     np.testing.assert_allclose(one_shot.transit_s, model.matrices(np.zeros(2 * J), np.zeros(4, bool)).transit_s)
 
 
+@pytest.mark.parametrize("matrices_first", [False, True])
+def test_single_cells_equal_the_matrices(matrices_first):
+    """`step_cells` prices any joint action from any location pair as `step_costs_batch` does
+    (transit + transfer, both feasible), with or without the pair's matrices cached, including
+    idle arms, unreachable tasks and impossible states."""
+    reachable = np.ones((2, 4), bool)
+    reachable[1, 2] = False
+    model = PredictedCostModel(make_predictor(7), make_geometry(n=4, reachable=reachable))
+    locs = np.array([-1, 0, 1, 2, 3])
+    ll, lr, ii, jj = [a.ravel() for a in np.meshgrid(locs, locs, np.arange(5), np.arange(5), indexing="ij")]
+    fresh = PredictedCostModel(model.predictor, model.geometry)
+    if matrices_first:
+        fresh.step_costs_batch(locs, locs[::-1])
+    cost_s, ok = fresh.step_cells(ll, lr, ii, jj)
+    t_s, t_ok, f_s, f_ok = model.step_costs_batch(ll, lr)
+    rows = np.arange(len(ll))
+    expected_ok = t_ok[rows, ii, jj] & f_ok[rows, ii, jj]
+    assert np.array_equal(ok, expected_ok) and 0 < ok.sum() < len(ok)
+    np.testing.assert_allclose(cost_s[ok], (t_s + f_s)[rows, ii, jj][ok], rtol=1e-5, atol=1e-6)
+    with pytest.raises(InferenceInputError, match="cells must be 0..4"):
+        model.step_cells(np.array([0]), np.array([1]), np.array([5]), np.array([0]))
+
+
 def test_unreachable_location_gives_an_empty_mask():
     reachable = np.ones((2, 3), bool)
     reachable[0, 1] = False

@@ -26,11 +26,16 @@ class LocationCosts:
     `get(l, r)` -> (cost_s [n+1, n+1], legal [n+1, n+1]): step cost c_mv + c_tf (inf where not
     legal) and the static hard rules AND the model's feasibility (done tasks not applied: that is
     the caller's state). Locations in the model's form (-1 = home).
+
+    `steps(keys)` prices single joint actions (l, r, i, j) the same way; with a model that offers
+    `step_cells` (the learned predictor) only the asked-for cells are computed, which is what local
+    search needs, since each move visits a few new location pairs.
     """
 
     def __init__(self, instance: RearrangementInstance, model: CostModel) -> None:
         self.instance, self.model, self.n = instance, model, instance.n
         self._cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._cells: dict[tuple[int, int, int, int], float] = {}
         self._home: dict[tuple[int, int], float] = {}
 
     def get(self, loc_left: int, loc_right: int) -> tuple[np.ndarray, np.ndarray]:
@@ -42,6 +47,22 @@ class LocationCosts:
             self._cache[key] = (np.where(legal, t_s + f_s, np.inf), legal)
         return self._cache[key]
 
+    def steps(self, keys: list[tuple[int, int, int, int]]) -> list[float]:
+        """Step cost (inf = not legal) of each joint action (loc_left, loc_right, cell_i, cell_j)."""
+        missing = [k for k in dict.fromkeys(keys) if k not in self._cells and k[:2] not in self._cache]
+        if missing and hasattr(self.model, "step_cells"):
+            cols = np.array(missing, np.int64).T
+            cost_s, ok = self.model.step_cells(cols[0], cols[1], cols[2], cols[3])
+            ok &= self.instance.static_mask[cols[2], cols[3]]
+            self._cells.update(zip(missing, np.where(ok, cost_s, np.inf).tolist()))
+        out = []
+        for k in keys:
+            if k in self._cells:
+                out.append(self._cells[k])
+            else:
+                out.append(float(self.get(k[0], k[1])[0][k[2], k[3]]))
+        return out
+
     def return_home_s(self, loc_left: int, loc_right: int) -> float:
         key = (int(loc_left), int(loc_right))
         if key not in self._home:
@@ -50,27 +71,46 @@ class LocationCosts:
         return self._home[key]
 
 
-def sequence_cost(costs: LocationCosts, actions: list[tuple[int, int]], start: RearrangementState) -> float:
-    """Cumulative cost (eq. 1, return home included) of `actions` (cell indices) from `start`
-    under the cached model; inf when an action is illegal or tasks are left undone."""
+def _sequence_keys(costs: LocationCosts, actions: list[tuple[int, int]], start: RearrangementState):
+    """The (loc_left, loc_right, i, j) of each step and the final locations, or None when a step
+    takes a done task, breaks a static hard rule, or tasks are left undone (no model needed)."""
     n = costs.n
     done = np.array(start.done, bool)
     loc = [int(start.loc[0]), int(start.loc[1])]
-    total = 0.0
-    for i, j in actions:
-        if (i < n and done[i]) or (j < n and done[j]):
-            return float("inf")
-        cost, legal = costs.get(loc[0], loc[1])
-        if not legal[i, j]:
-            return float("inf")
-        total += float(cost[i, j])
+    static = costs.instance.static_mask
+    keys = []
+    for i, j in actions:   # the locations follow from the actions alone
+        if (i < n and done[i]) or (j < n and done[j]) or not static[i, j]:
+            return None
+        keys.append((loc[0], loc[1], int(i), int(j)))
         if i < n:
             done[i], loc[0] = True, i
         if j < n:
             done[j], loc[1] = True, j
-    if not done.all():
-        return float("inf")
-    return total + costs.return_home_s(loc[0], loc[1])
+    return (keys, loc) if done.all() else None
+
+
+def sequence_costs(costs: LocationCosts, sequences: list[list[tuple[int, int]]], start: RearrangementState) -> list[float]:
+    """Cumulative cost (eq. 1, return home included) of each action sequence (cell indices) from
+    `start` under the cached model; inf where an action is illegal or tasks are left undone. The
+    cells no sequence has priced yet are priced in one model call (local search evaluates its
+    moves in batches)."""
+    walks = [_sequence_keys(costs, seq, start) for seq in sequences]
+    step_s = costs.steps([k for w in walks if w for k in w[0]])
+    out, at = [], 0
+    for w in walks:
+        if w is None:
+            out.append(float("inf"))
+            continue
+        keys, loc = w
+        out.append(float(sum(step_s[at:at + len(keys)])) + costs.return_home_s(loc[0], loc[1]))
+        at += len(keys)
+    return out
+
+
+def sequence_cost(costs: LocationCosts, actions: list[tuple[int, int]], start: RearrangementState) -> float:
+    """`sequence_costs` of one sequence."""
+    return sequence_costs(costs, [actions], start)[0]
 
 
 class Solver(Protocol):

@@ -27,7 +27,7 @@ import numpy as np
 from ..costs import CostModel
 from ..planning import Allocator, PlanningConfig, Schedule, run_planning
 from ..problem import RearrangementInstance, RearrangementState
-from .common import AllocatorSolver, LocationCosts, PlanFollower, Solver, sequence_cost
+from .common import AllocatorSolver, LocationCosts, PlanFollower, Solver, sequence_costs
 
 Seq = list[tuple[int, int]]
 
@@ -37,7 +37,8 @@ class LocalSearchConfig:
     """time_budget_s: wall time of the first improvement (the whole plan); replan_budget_s: of
     each later one (re-planning the rest after a failure); max_iterations: moves tried at most;
     start_temperature: simulated-annealing temperature at the start, as a fraction of the
-    initial cost (0 = plain hill climbing); seed: move sampling.
+    initial cost (0 = plain hill climbing); seed: move sampling; moves_per_batch: neighbours drawn
+    and priced together (one cost-model call for the cells they visit first).
 
     joint_budget: the two budgets cover the wrapped solver's time as well: the improvement gets
     what the solver left of them, and at least min_budget_s. A method whose own planning time
@@ -52,6 +53,7 @@ class LocalSearchConfig:
     seed: int = 0
     joint_budget: bool = False
     min_budget_s: float = 0.05
+    moves_per_batch: int = 16
 
 
 def _moves(seq: Seq, n: int, rng: np.random.Generator) -> Seq | None:
@@ -107,32 +109,33 @@ def improve(costs: LocationCosts, seq: Seq, start: RearrangementState, first_mas
     rng = np.random.default_rng(config.seed)
     n = costs.n
 
-    def cost(s: Seq) -> float:
-        if first_mask is not None and s and not first_mask[s[0]]:
-            return float("inf")
-        return sequence_cost(costs, s, start)
+    def price(seqs: list[Seq]) -> list[float]:
+        values = sequence_costs(costs, seqs, start)
+        if first_mask is not None:
+            values = [c if s and first_mask[s[0]] else float("inf") for s, c in zip(seqs, values)]
+        return values
 
-    cur, cur_cost = list(seq), cost(seq)
+    cur, cur_cost = list(seq), price([seq])[0]
     best, best_cost = cur, cur_cost
     t0 = time.perf_counter()
     budget = max(config.time_budget_s, 1e-6)
     t_start = config.start_temperature * cur_cost if np.isfinite(cur_cost) else 0.0
-    for it in range(config.max_iterations):
-        if it % 64 == 0:
-            frac = (time.perf_counter() - t0) / budget
-            if frac >= 1.0:
-                break
-            temperature = t_start * (1.0 - frac)
-        cand = _moves(cur, n, rng)
-        if cand is None:
-            continue
-        c = cost(cand)
-        if not np.isfinite(c):
-            continue
-        if c < cur_cost or (temperature > 0 and rng.random() < np.exp(-(c - cur_cost) / temperature)):
-            cur, cur_cost = cand, c
-            if c < best_cost - 1e-12:
-                best, best_cost = cand, c
+    for _ in range(0, config.max_iterations, config.moves_per_batch):
+        frac = (time.perf_counter() - t0) / budget
+        if frac >= 1.0:
+            break
+        temperature = t_start * (1.0 - frac)
+        # a batch of neighbours of the current sequence, priced together; each is then accepted
+        # or not in turn against the (possibly already moved) current sequence: every candidate
+        # is a legal sequence with its exact cost, so the search stays an annealing walk
+        cands = [c for c in (_moves(cur, n, rng) for _ in range(config.moves_per_batch)) if c is not None]
+        for cand, c in zip(cands, price(cands)):
+            if not np.isfinite(c):
+                continue
+            if c < cur_cost or (temperature > 0 and rng.random() < np.exp(-(c - cur_cost) / temperature)):
+                cur, cur_cost = cand, c
+                if c < best_cost - 1e-12:
+                    best, best_cost = cand, c
     return best, best_cost
 
 

@@ -515,6 +515,58 @@ class PredictedCostModel(BatchedCostViews):
             transfer_s[k], transfer_ok[k] = self._transfer_at(a, c)
         return transit_s, transit_ok, transfer_s, transfer_ok
 
+    def step_cells(self, loc_left, loc_right, left_cell, right_cell) -> tuple[np.ndarray, np.ndarray]:
+        """Single joint actions instead of whole matrices: [B] locations and cells (index n = idle)
+        -> (transit_s + transfer_s [B], transit_ok & transfer_ok [B]), the entries `step_costs_batch`
+        would give. Local search prices a handful of new cells per move; predicting the (n+1)^2
+        cells of each location pair it visits made it ~100 moves a second at n = 40.
+        Cells of cached matrices are read from them, the rest predicted in one pass (not cached:
+        the caller caches what it asked for)."""
+        il = self._loc_index(loc_left, 0)
+        ir = self._loc_index(loc_right, 1)
+        i = np.asarray(left_cell, np.int64)
+        j = np.asarray(right_cell, np.int64)
+        if not (il.ndim == 1 and il.shape == ir.shape == i.shape == j.shape):
+            raise InferenceInputError("step_cells needs four [B] arrays of equal length")
+        if i.size and (min(i.min(), j.min()) < 0 or max(i.max(), j.max()) > self.n):
+            raise InferenceInputError(f"cells must be 0..{self.n} (n = idle)")
+        b, n = il.shape[0], self.n
+        possible = np.array([self._possible(a, c) for a, c in zip(il.tolist(), ir.tolist())], bool)
+        possible &= self._reach_ext[0][i] & self._reach_ext[1][j]
+        transit_d = np.zeros(b, np.float32)
+        transit_p = np.zeros(b, np.float32)
+        cached = np.array([(a, c) in self._transit_cache for a, c in zip(il.tolist(), ir.tolist())], bool)
+        for k in np.flatnonzero(possible & cached):
+            dur, ok = self._transit_cache[(int(il[k]), int(ir[k]))]
+            transit_d[k], transit_p[k] = dur[i[k], j[k]], float(ok[i[k], j[k]])
+        todo = np.flatnonzero(possible & ~cached)
+        if todo.size:
+            g = self.geometry
+            q_l, q_r = self._loc_q[0, il[todo]], self._loc_q[1, ir[todo]]
+            goal_l = np.where((i[todo] == n)[:, None], q_l, g.pregrasp_q[0][np.minimum(i[todo], n - 1)])
+            goal_r = np.where((j[todo] == n)[:, None], q_r, g.pregrasp_q[1][np.minimum(j[todo], n - 1)])
+            rows = encode_motions(self.predictor.layout, np.concatenate([q_l, q_r], 1),
+                                  np.concatenate([goal_l, goal_r], 1), np.zeros((todo.size, 2), bool),
+                                  np.zeros((todo.size, 2, 3)), np.full(todo.size, TRANSIT))
+            prob, dur = self.predictor.predict_rows(rows)
+            transit_d[todo] = dur
+            transit_p[todo] = (prob >= self.predictor.threshold).astype(np.float32)
+        transfer_d = np.zeros(b, np.float32)
+        transfer_p = np.zeros(b, np.float32)
+        both = possible & (i < n) & (j < n)
+        if both.any():
+            dur, prob = self._transfer_tasks()
+            transfer_d[both], transfer_p[both] = dur[i[both], j[both]], prob[i[both], j[both]]
+        for k in np.flatnonzero(possible & ((i == n) ^ (j == n))):
+            idle_arm = 0 if i[k] == n else 1
+            q_idle = self._loc_q[idle_arm, (il if idle_arm == 0 else ir)[k]]
+            dur, prob = self._idle_transfer(idle_arm, q_idle)
+            task = j[k] if idle_arm == 0 else i[k]
+            transfer_d[k], transfer_p[k] = dur[task], prob[task]
+        transfer_p[possible & (i == n) & (j == n)] = 1.0   # nothing moves (a hard rule forbids it)
+        ok = possible & (transit_p > 0.5) & (transfer_p >= self.predictor.threshold)
+        return (transit_d + transfer_d).astype(np.float64), ok
+
     def _home_table(self) -> tuple[np.ndarray, np.ndarray]:
         """(duration_s, p_feasible) [n+1, n+1] of returning home from every location pair, one pass."""
         if not self._home_cache:
