@@ -67,3 +67,17 @@ def test_cli_tiny_run_checkpoints_and_resumes(tmp_path):
     assert float(rows[-1]["charts/episodes"]) == 24
     blob = torch.load(tmp_path / ppo.CHECKPOINT, weights_only=False)
     assert blob["meta"]["iteration"] == 3 and "optimizer" in blob
+    # export: the latest checkpoint, or a kept copy of an earlier one, without the optimizer
+    from dual_arm_scheduler.allocator.policy import load_policy
+
+    snapshot = tmp_path / "kept.pt"
+    snapshot.write_bytes((tmp_path / ppo.CHECKPOINT).read_bytes())
+    argv[argv.index("--total-iterations") + 1] = "4"
+    ppo.main(argv)
+    for checkpoint, iterations in ((None, 4), (snapshot, 3)):
+        out = tmp_path / f"exported_{iterations}_{checkpoint is None}.pt"
+        extra = [] if checkpoint is None else ["--checkpoint", str(checkpoint)]
+        ppo.main(["export", "--run-dir", str(tmp_path), "--out", str(out), *extra])
+        policy, meta = load_policy(out)
+        assert meta["iterations"] == iterations and meta["checkpoint"] == str(checkpoint or tmp_path / ppo.CHECKPOINT)
+        assert "optimizer" not in torch.load(out, weights_only=False)

@@ -529,10 +529,12 @@ def train(args: Args) -> Path:
     return ckpt_path
 
 
-def export_policy(run_dir: str | Path, out_path: str | Path) -> dict:
-    """Write the run's current policy as a shippable checkpoint (weights + training record, no
-    optimizer state); returns the record stored as its metadata."""
-    blob = torch.load(str(Path(run_dir) / CHECKPOINT), weights_only=False)
+def export_policy(run_dir: str | Path, out_path: str | Path, checkpoint: str | Path | None = None) -> dict:
+    """Write the run's current policy (or ``checkpoint``, a copy of one of its checkpoints, e.g. the
+    one with the best held-out evaluation) as a shippable checkpoint (weights + training record,
+    no optimizer state); returns the record stored as its metadata."""
+    source = Path(checkpoint) if checkpoint else Path(run_dir) / CHECKPOINT
+    blob = torch.load(str(source), weights_only=False)
     policy = AllocatorPolicy(PolicyConfig(**blob["config"]))
     policy.load_state_dict(blob["state_dict"])
     args = blob["args"]
@@ -540,7 +542,7 @@ def export_policy(run_dir: str | Path, out_path: str | Path) -> dict:
             "init_from": args["init_from"], "n_tasks": args["n_tasks"], "seed": args["seed"],
             "iterations": blob["meta"]["iteration"], "episodes": blob["meta"]["episodes"],
             "transitions": blob["meta"]["global_step"], "train_wall_s": round(blob["meta"]["wall_s"], 1),
-            "args": args}
+            "checkpoint": str(source), "args": args}
     save_policy(policy, out_path, meta)
     return meta
 
@@ -551,8 +553,10 @@ def main(argv: list[str] | None = None) -> None:
         parser = argparse.ArgumentParser(prog="ppo export", description=export_policy.__doc__)
         parser.add_argument("--run-dir", required=True)
         parser.add_argument("--out", required=True)
+        parser.add_argument("--checkpoint", default=None,
+                            help="a saved checkpoint of the run to export instead of its latest")
         ns = parser.parse_args(argv[1:])
-        print(json.dumps(export_policy(ns.run_dir, ns.out), indent=1, default=str))
+        print(json.dumps(export_policy(ns.run_dir, ns.out, ns.checkpoint), indent=1, default=str))
         return
     train(parse_args(argv))
 
