@@ -111,6 +111,8 @@ def main(argv=None) -> int:
     p.add_argument("--plan-budget-s", type=float, default=PLAN_BUDGET_S,
                    help="rl+ls: the first plan's search and local search together")
     p.add_argument("--ablation", nargs="*", default=[], help="NAME=CHECKPOINT, evaluated at n = 10")
+    p.add_argument("--compare", nargs="*", default=[],
+                   help="NAME=CHECKPOINT: other allocators (e.g. trained at another n) in the generalization section")
     p.add_argument("--oracle-instances", type=int, default=0)
     p.add_argument("--oracle-sizes", type=int, nargs="+", default=[6, 10, 20, 30, 40])
     p.add_argument("--curves", nargs="*", default=[],
@@ -136,7 +138,10 @@ def main(argv=None) -> int:
     settings = [Setting("rl greedy decoding", 0, 1), Setting(f"rl K={default.samples} x{default.views} views",
                 default.samples, default.views), Setting("rl K=16 x4 + local search", default.samples,
                 default.views, True)]
+    compared = [("", policy)] + [(name, load_policy(path)[0])
+                                 for name, _, path in (spec.partition("=") for spec in args.compare)]
     results: dict = {"allocator": args.allocator, "allocator_meta": meta, "generalization": {},
+                     "compare": dict(spec.partition("=")[::2] for spec in args.compare),
                      "k_sweep": {}, "ablation": {}, "search_default": asdict(default)}
     problems: dict[int, list] = {}
     t0 = time.time()
@@ -151,8 +156,10 @@ def main(argv=None) -> int:
         if n <= args.exact_max_n:
             row["exact"] = run(lambda: make_method("exact"), problems[n])
         row["matching"] = run(lambda: make_method("matching"), problems[n])
-        for s in settings:
-            row[s.name] = run(lambda s=s: s.allocator(policy, args.plan_budget_s), problems[n])
+        for name, pol in compared:
+            for s in settings:
+                row[f"{name}: {s.name}" if name else s.name] = run(
+                    lambda s=s, pol=pol: s.allocator(pol, args.plan_budget_s), problems[n])
         results["generalization"][n] = row
         print(f"n={n}: " + ", ".join(f"{k} {ratio(v, row['greedy']):.3f} ({v['time_s']:.2f}s)"
                                       for k, v in row.items()), flush=True)
@@ -210,7 +217,7 @@ def training_curves(specs: list[str], out: Path) -> dict:
         ax.plot(its, [pts[i] for i in its], marker=".", label=name)
     ax.axhline(1.0, color="grey", ls="--", lw=0.8)
     ax.set_xlabel("PPO iteration (128 episodes each)")
-    ax.set_ylabel("held-out cost / greedy rule (n = 10)")
+    ax.set_ylabel("held-out cost / greedy rule (the run's n)")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "training_curves.png", dpi=110)
@@ -251,7 +258,9 @@ def write_report(results: dict, out: Path) -> None:
     gen = results["generalization"]
     if gen:
         names = list(next(iter(gen.values())).keys())
-        lines += ["## Generalization (trained at n = 10)", "",
+        trained_n = results.get("allocator_meta", {}).get("n_tasks", "?")
+        others = "".join(f"; `{k}`: `{v}`" for k, v in results.get("compare", {}).items())
+        lines += [f"## Generalization (the allocator trained at n = {trained_n}{others})", "",
                   "| n | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
         for n, row in gen.items():
             cells = [f"{ratio(row[k], row['greedy']):.3f} / {row[k]['success']:.0%} / {row[k]['time_s']:.2f}s"
