@@ -156,3 +156,13 @@ def test_a_sampled_round_starts_only_when_it_is_expected_to_end_within_the_budge
     assert not _round_fits(0.5, 0.6, greedy_round=False, budget_s=1.0)
     assert _round_fits(0.5, 0.6, greedy_round=True, budget_s=1.0)      # the views' greedy rollouts
     assert not _round_fits(1.1, 0.0, greedy_round=True, budget_s=1.0)  # nothing after the budget
+
+
+def test_the_round_estimate_uses_the_rounds_run_so_far():
+    from dual_arm_scheduler.allocator.inference import _round_estimate_s
+
+    assert _round_estimate_s([], 16) == 0.0
+    assert _round_estimate_s([(1, 0.2)], 3) == pytest.approx(0.6)                  # per rollout
+    assert _round_estimate_s([(1, 0.2), (3, 0.3)], 16) == pytest.approx(0.3 + 0.05 * 13)  # the line
+    assert _round_estimate_s([(1, 0.2), (3, 0.3), (16, 0.5)], 16) == pytest.approx(0.5)  # same size
+    assert _round_estimate_s([(1, 0.3), (3, 0.2)], 16) == pytest.approx(0.2)        # never a falling line

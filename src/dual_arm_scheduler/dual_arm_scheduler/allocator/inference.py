@@ -310,10 +310,28 @@ def _run_rollouts(policy: AllocatorPolicy, cache: TableCache, start: Rearrangeme
     return _Rollouts(total, history, done.sum(1))
 
 
+def _round_estimate_s(round_times: list[tuple[int, float]], rollouts: int) -> float:
+    """Expected seconds of a round of ``rollouts`` batched rollouts, from the rounds run so far
+    ((rollouts, seconds) each): the last round of that size; else the line through the last two
+    sizes (a batch costs a fixed part per decision step plus a part per rollout); else the last
+    round's time per rollout (an overestimate: a larger batch costs less per rollout)."""
+    if not round_times:
+        return 0.0
+    same = [t for r, t in round_times if r == rollouts]
+    if same:
+        return same[-1]
+    sizes: dict[int, float] = {r: t for r, t in round_times}
+    if len(sizes) >= 2:
+        (r0, t0), (r1, t1) = list(sizes.items())[-2:]
+        slope = max((t1 - t0) / (r1 - r0), 0.0)
+        return max(t1 + slope * (rollouts - r1), 0.0)
+    r, t = round_times[-1]
+    return t * rollouts / r
+
+
 def _round_fits(elapsed_s: float, estimate_s: float, greedy_round: bool, budget_s: float) -> bool:
     """Whether the next round starts: the greedy rollouts of the views start while the budget
-    lasts; a sampled round only when it is expected to end within it (the last round's time per
-    rollout times its rollouts: an overestimate, since a larger batch costs less per rollout), so
+    lasts; a sampled round only when it is expected to end within it (``_round_estimate_s``), so
     that at large n, where one round takes about as long as the budget, the search does not
     overrun it by a round."""
     if elapsed_s > budget_s:
@@ -351,14 +369,15 @@ def _search(policy, instance, model, config, start, first_mask, cache, t0) -> Se
         left -= k
     results: list[_Rollouts] = []
     views_run, greedy_run = [], []
-    per_rollout_s = 0.0
+    round_times: list[tuple[int, float]] = []   # (rollouts, seconds) of each round run
     for views, greedy_row in rounds:
         if results and config.time_budget_s > 0 and not _round_fits(
-                time.perf_counter() - t0, per_rollout_s * len(views), bool(greedy_row.all()), config.time_budget_s):
+                time.perf_counter() - t0, _round_estimate_s(round_times, len(views)), bool(greedy_row.all()),
+                config.time_budget_s):
             break
         round_t0 = time.perf_counter()
         results.append(_run_rollouts(policy, cache, start, first, views, greedy_row, gen))
-        per_rollout_s = (time.perf_counter() - round_t0) / len(views)
+        round_times.append((len(views), time.perf_counter() - round_t0))
         views_run.append(views)
         greedy_run.append(greedy_row)
     total = torch.cat([x.cost_s for x in results])
