@@ -205,3 +205,12 @@ def test_a_joint_budget_leaves_the_local_search_what_the_solver_left(monkeypatch
         assert solver.solve(start, np.ones((6, 6), bool))
         low, high = expected
         assert low <= budgets[-1] <= high + 1e-12, (joint, budget_s, budgets[-1])
+
+
+def test_the_start_temperature_cools_with_the_plan_length():
+    from dual_arm_scheduler.baselines.local_search import _start_temperature
+
+    cfg = LocalSearchConfig(start_temperature=0.02, anneal_steps=8)
+    assert _start_temperature(10.0, 6, cfg) == pytest.approx(0.2)            # short plans: as configured
+    assert _start_temperature(10.0, 16, cfg) == pytest.approx(0.2 / 4)       # twice as long: a quarter
+    assert _start_temperature(float("inf"), 6, cfg) == 0.0

@@ -37,8 +37,9 @@ class LocalSearchConfig:
     """time_budget_s: wall time of the first improvement (the whole plan); replan_budget_s: of
     each later one (re-planning the rest after a failure); max_iterations: moves tried at most;
     start_temperature: simulated-annealing temperature at the start, as a fraction of the
-    initial cost (0 = plain hill climbing); seed: move sampling; moves_per_batch: neighbours drawn
-    and priced together (one cost-model call for the cells they visit first).
+    initial cost (0 = plain hill climbing), cooler for plans longer than anneal_steps steps
+    (`_start_temperature`); seed: move sampling; moves_per_batch: neighbours drawn and priced
+    together (one cost-model call for the cells they visit first).
 
     joint_budget: the two budgets cover the wrapped solver's time as well: the improvement gets
     what the solver left of them, and at least min_budget_s. A method whose own planning time
@@ -54,6 +55,7 @@ class LocalSearchConfig:
     joint_budget: bool = False
     min_budget_s: float = 0.05
     moves_per_batch: int = 16
+    anneal_steps: int = 8
 
 
 def _moves(seq: Seq, n: int, rng: np.random.Generator) -> Seq | None:
@@ -97,14 +99,24 @@ def _moves(seq: Seq, n: int, rng: np.random.Generator) -> Seq | None:
     return s
 
 
+def _start_temperature(cost_s: float, steps: int, config: LocalSearchConfig) -> float:
+    """`start_temperature` x the plan's cost, cooled by (anneal_steps / steps)^2 for plans longer
+    than `anneal_steps`: the neighbourhood grows with the square of the plan's length while the
+    moves a budget affords do not, and on 25-step plans (n = 40) within a second a hot start only
+    wandered (the plain hill climb found 2-3 % more, bench_local_search)."""
+    if not np.isfinite(cost_s):
+        return 0.0
+    return config.start_temperature * cost_s * min(1.0, (config.anneal_steps / max(steps, 1)) ** 2)
+
+
 def improve(costs: LocationCosts, seq: Seq, start: RearrangementState, first_mask: np.ndarray | None = None,
             config: LocalSearchConfig = LocalSearchConfig()) -> tuple[Seq, float]:
     """Improve `seq` (cell indices from `start`); returns (best sequence found, its cost).
 
     Simulated annealing over the moves above: a worse neighbour is accepted with probability
-    exp(-delta / T), T falling linearly from `start_temperature` x the initial cost to 0 over the
-    time budget (hill climbing at the end); the best sequence seen is returned, so the result is
-    never worse than `seq`.
+    exp(-delta / T), T falling linearly from `_start_temperature` to 0 over the time budget (hill
+    climbing at the end); the best sequence seen is returned, so the result is never worse than
+    `seq`.
     """
     rng = np.random.default_rng(config.seed)
     n = costs.n
@@ -119,7 +131,7 @@ def improve(costs: LocationCosts, seq: Seq, start: RearrangementState, first_mas
     best, best_cost = cur, cur_cost
     t0 = time.perf_counter()
     budget = max(config.time_budget_s, 1e-6)
-    t_start = config.start_temperature * cur_cost if np.isfinite(cur_cost) else 0.0
+    t_start = _start_temperature(cur_cost, len(seq), config)
     for _ in range(0, config.max_iterations, config.moves_per_batch):
         frac = (time.perf_counter() - t0) / budget
         if frac >= 1.0:
