@@ -321,7 +321,7 @@ def write_report(results: dict, out: Path) -> None:
         lines.append("")
     if results.get("curves"):
         lines += ["## Training curves", "", "Held-out greedy decoding (no search) against the greedy rule "
-                  "without step-back, same 128 instances, every 5 iterations:", "",
+                  "without step-back, on each run's fixed held-out set at its n, every 5 iterations:", "",
                   "| run | iterations | last ratio | best ratio |", "|---|---|---|---|"]
         for name, c in results["curves"].items():
             if c["ratio"]:
