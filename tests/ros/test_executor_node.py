@@ -180,7 +180,8 @@ def test_joint_action_carries_both_boxes_to_their_place_poses(ros_process, clien
         assert all(len(p.positions) == len(p.velocities) == 12 for p in msg.points)
         assert not np.any(np.asarray(msg.points[-1].velocities))
     # feedback and result travel on different topics: the last feedback may land after the result
-    wait_for(lambda: feedback and feedback[-1].feedback.phase == 'release', 2.0)
+    # (in a fresh clone under load once more than 2 s after it)
+    wait_for(lambda: feedback and feedback[-1].feedback.phase == 'release', 10.0)
     phases = [f.feedback.phase for f in feedback]
     assert [p for k, p in enumerate(phases) if k == 0 or phases[k - 1] != p] == \
         ['planning', 'transit', 'grasp', 'transfer', 'release']
