@@ -613,6 +613,7 @@ def cmd_merge(args: argparse.Namespace) -> int:
         if base_meta.get(key) != update_meta.get(key):
             raise BenchmarkError(f"the runs differ in {key}: {base_meta.get(key)!r} vs {update_meta.get(key)!r}")
     merged, methods = merge_records(records[0], records[1])
+    merged.sort(key=lambda r: (r["n"], r["index"]))
     named = ", ".join(f"`{m}`" for m in methods)
     meta = {**base_meta,
             "replaced": f"Methods {named} replaced by those of `{update_meta['command']}`, run later on the "
@@ -624,9 +625,9 @@ def cmd_merge(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "results.jsonl", "w") as fh:
-        fh.writelines(json.dumps(r) + "\n" for r in sorted(merged, key=lambda r: (r["n"], r["index"])))
+        fh.writelines(json.dumps(r) + "\n" for r in merged)
     (out / "meta.json").write_text(json.dumps({k: v for k, v in meta.items() if k != "date"}, indent=2))
-    print(f"report: {write_report(sorted(merged, key=lambda r: (r['n'], r['index'])), out, meta)}")
+    print(f"report: {write_report(merged, out, meta)}")
     return 0
 
 

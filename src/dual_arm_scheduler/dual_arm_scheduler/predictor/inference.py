@@ -281,28 +281,21 @@ class PredictedCostModel(BatchedCostViews):
     # --- row building (vectorized over cells) ---------------------------------------------------
     def _transit_rows(self, q_left: np.ndarray, q_right: np.ndarray) -> np.ndarray:
         """Rows [B*(n+1)^2, D] of the transit motions from B start pairs ([B, J] each)."""
-        g = self.geometry
         n1, b = self.n + 1, q_left.shape[0]
-        goal_l = np.concatenate([np.broadcast_to(g.pregrasp_q[0], (b, self.n, self._j)), q_left[:, None]], axis=1)
-        goal_r = np.concatenate([np.broadcast_to(g.pregrasp_q[1], (b, self.n, self._j)), q_right[:, None]], axis=1)
-        q_start = np.concatenate([q_left, q_right], axis=1)  # [B, 2J]
-        q_start = np.broadcast_to(q_start[:, None, None, :], (b, n1, n1, 2 * self._j))
-        q_goal = np.concatenate(
-            [
-                np.broadcast_to(goal_l[:, :, None, :], (b, n1, n1, self._j)),
-                np.broadcast_to(goal_r[:, None, :, :], (b, n1, n1, self._j)),
-            ],
-            axis=3,
-        )
-        rows = b * n1 * n1
-        return encode_motions(
-            self.predictor.layout,
-            q_start.reshape(rows, -1),
-            q_goal.reshape(rows, -1),
-            np.zeros((rows, 2), bool),
-            np.zeros((rows, 2, 3)),
-            np.full(rows, TRANSIT),
-        )
+        ii, jj = (a.ravel() for a in np.meshgrid(np.arange(n1), np.arange(n1), indexing="ij"))
+        return self._transit_cell_rows(np.repeat(q_left, n1 * n1, axis=0), np.repeat(q_right, n1 * n1, axis=0),
+                                       np.tile(ii, b), np.tile(jj, b))
+
+    def _transit_cell_rows(self, q_left: np.ndarray, q_right: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Rows [M, D] of single transits: from (q_left, q_right) [M, J] to the pre-grasps of cells
+        (i, j) [M]; an idle arm (cell n) stays where it is."""
+        g, n = self.geometry, self.n
+        goal_l = np.where((i == n)[:, None], q_left, g.pregrasp_q[0][np.minimum(i, n - 1)])
+        goal_r = np.where((j == n)[:, None], q_right, g.pregrasp_q[1][np.minimum(j, n - 1)])
+        m = i.shape[0]
+        return encode_motions(self.predictor.layout, np.concatenate([q_left, q_right], axis=1),
+                              np.concatenate([goal_l, goal_r], axis=1), np.zeros((m, 2), bool),
+                              np.zeros((m, 2, 3)), np.full(m, TRANSIT))
 
     def _transfer_rows(self, left: np.ndarray, right: np.ndarray, q_idle: np.ndarray | None, idle_arm: int | None):
         """Rows of transfers for task pairs (left[k], right[k]); an idle side (index n) stays at q_idle."""
@@ -534,23 +527,16 @@ class PredictedCostModel(BatchedCostViews):
         possible = np.array([self._possible(a, c) for a, c in zip(il.tolist(), ir.tolist())], bool)
         possible &= self._reach_ext[0][i] & self._reach_ext[1][j]
         transit_d = np.zeros(b, np.float32)
-        transit_p = np.zeros(b, np.float32)
+        transit_ok = np.zeros(b, bool)
         cached = np.array([(a, c) in self._transit_cache for a, c in zip(il.tolist(), ir.tolist())], bool)
         for k in np.flatnonzero(possible & cached):
             dur, ok = self._transit_cache[(int(il[k]), int(ir[k]))]
-            transit_d[k], transit_p[k] = dur[i[k], j[k]], float(ok[i[k], j[k]])
+            transit_d[k], transit_ok[k] = dur[i[k], j[k]], ok[i[k], j[k]]
         todo = np.flatnonzero(possible & ~cached)
         if todo.size:
-            g = self.geometry
-            q_l, q_r = self._loc_q[0, il[todo]], self._loc_q[1, ir[todo]]
-            goal_l = np.where((i[todo] == n)[:, None], q_l, g.pregrasp_q[0][np.minimum(i[todo], n - 1)])
-            goal_r = np.where((j[todo] == n)[:, None], q_r, g.pregrasp_q[1][np.minimum(j[todo], n - 1)])
-            rows = encode_motions(self.predictor.layout, np.concatenate([q_l, q_r], 1),
-                                  np.concatenate([goal_l, goal_r], 1), np.zeros((todo.size, 2), bool),
-                                  np.zeros((todo.size, 2, 3)), np.full(todo.size, TRANSIT))
-            prob, dur = self.predictor.predict_rows(rows)
-            transit_d[todo] = dur
-            transit_p[todo] = (prob >= self.predictor.threshold).astype(np.float32)
+            rows = self._transit_cell_rows(self._loc_q[0, il[todo]], self._loc_q[1, ir[todo]], i[todo], j[todo])
+            prob, transit_d[todo] = self.predictor.predict_rows(rows)
+            transit_ok[todo] = prob >= self.predictor.threshold
         transfer_d = np.zeros(b, np.float32)
         transfer_p = np.zeros(b, np.float32)
         both = possible & (i < n) & (j < n)
@@ -564,7 +550,7 @@ class PredictedCostModel(BatchedCostViews):
             task = j[k] if idle_arm == 0 else i[k]
             transfer_d[k], transfer_p[k] = dur[task], prob[task]
         transfer_p[possible & (i == n) & (j == n)] = 1.0   # nothing moves (a hard rule forbids it)
-        ok = possible & (transit_p > 0.5) & (transfer_p >= self.predictor.threshold)
+        ok = possible & transit_ok & (transfer_p >= self.predictor.threshold)
         return (transit_d + transfer_d).astype(np.float64), ok
 
     def _home_table(self) -> tuple[np.ndarray, np.ndarray]:
