@@ -53,7 +53,6 @@ from dual_arm_sim.motion import IDLE, MotionOracle, OracleConfig
 Result = ExecuteJointAction.Result
 LOOP_PERIOD_S = 0.01          # wall period of the monitoring loop
 FEEDBACK_PERIOD_S = 0.1       # wall period of feedback while moving
-STATE_WAIT_S = 2.0            # how long a goal waits for a first joint_states / workspace/state
 STALE_JOINT_STATES_S = 1.0    # joint_states older than this = no measurement
 GRIPPER_TIMEOUT_S = 5.0       # wall seconds for a gripper service to answer
 RELEASE_CONFIRM_S = 2.0       # wall seconds for workspace/state to show a released task
@@ -94,7 +93,8 @@ class ExecutorNode(Node):
         super().__init__('executor', **kwargs)
         self._group = ReentrantCallbackGroup()
         self._declare_parameters()
-        self._config, self._planning_time_s, fail = self._settings_from(self._parameter_values())
+        self._config, self._planning_time_s, self._state_wait_s, fail = \
+            self._settings_from(self._parameter_values())
         self._faults = FaultInjector(fail)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         path = self.get_parameter('cell_config').value
@@ -129,6 +129,9 @@ class ExecutorNode(Node):
             ('path_lag_s', defaults.path_lag_s, 'measurement lag forgiven by the path tolerance [wall s] '
                                                 '(>= 0)'),
             ('planning_time_s', OracleConfig().planning_time_s, 'OMPL time budget per motion [s] (> 0)'),
+            ('state_wait_s', 10.0, 'how long a goal waits for a first workspace/state and fresh joint_states '
+                                   'of arms at rest [wall s] (> 0); DDS discovery of a just-started node can '
+                                   'take seconds'),
         )
         for name, default, description in table:
             self.declare_parameter(name, default, ParameterDescriptor(
@@ -139,7 +142,7 @@ class ExecutorNode(Node):
 
     def _parameter_values(self) -> dict:
         names = ('cell_config', 'time_scale', 'goal_tolerance_rad', 'path_tolerance_rad', 'path_lag_s',
-                 'time_limit_scaling', 'time_limit_margin_s', 'planning_time_s', 'fail_actions')
+                 'time_limit_scaling', 'time_limit_margin_s', 'planning_time_s', 'state_wait_s', 'fail_actions')
         values = {}
         for name in names:
             try:
@@ -149,8 +152,9 @@ class ExecutorNode(Node):
         return values
 
     @staticmethod
-    def _settings_from(values: dict) -> tuple[ExecutionConfig, float, frozenset]:
-        """(execution config, planning time, fault pairs) from parameter values; ValueError if bad."""
+    def _settings_from(values: dict) -> tuple[ExecutionConfig, float, float, frozenset]:
+        """(execution config, planning time, state wait, fault pairs) from parameter values;
+        ValueError if bad."""
         config = ExecutionConfig(
             time_scale=float(values['time_scale']), goal_tolerance_rad=float(values['goal_tolerance_rad']),
             path_tolerance_rad=float(values['path_tolerance_rad']),
@@ -158,10 +162,12 @@ class ExecutorNode(Node):
             time_limit_scaling=float(values['time_limit_scaling']),
             time_limit_margin_s=float(values['time_limit_margin_s']))
         planning_time_s = float(values['planning_time_s'])
-        if not (math.isfinite(planning_time_s) and planning_time_s > 0):
-            raise ValueError(f'planning_time_s must be > 0, got {planning_time_s}')
+        state_wait_s = float(values['state_wait_s'])
+        for name, value in (('planning_time_s', planning_time_s), ('state_wait_s', state_wait_s)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f'{name} must be > 0, got {value}')
         fail = parse_fail_actions([e for e in values['fail_actions'] or [] if e])
-        return config, planning_time_s, fail
+        return config, planning_time_s, state_wait_s, fail
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         """Validate a change; apply it to the next goal. cell_config is read at start-up only."""
@@ -172,10 +178,10 @@ class ExecutorNode(Node):
                                            reason='cell_config is read at start-up: restart the node')
             values[p.name] = p.value
         try:
-            config, planning_time_s, fail = self._settings_from(values)
+            config, planning_time_s, state_wait_s, fail = self._settings_from(values)
         except (TypeError, ValueError) as error:
             return SetParametersResult(successful=False, reason=str(error))
-        self._config, self._planning_time_s = config, planning_time_s
+        self._config, self._planning_time_s, self._state_wait_s = config, planning_time_s, state_wait_s
         if any(p.name == 'fail_actions' for p in params):
             self._faults = FaultInjector(fail)
         return SetParametersResult(successful=True)
@@ -339,17 +345,17 @@ class ExecutorNode(Node):
 
     def _wait_for_state(self) -> tuple[WorkspaceSnapshot, Measured]:
         """The latest workspace state and a fresh measurement of arms at rest (bounded wait)."""
-        deadline = time.monotonic() + STATE_WAIT_S
+        deadline = time.monotonic() + self._state_wait_s
         while time.monotonic() < deadline and not (self._workspace is not None and self._fresh_measurement()
                                                    and self._at_rest()):
             time.sleep(LOOP_PERIOD_S)
         if self._workspace is None:
-            raise GoalFailed(Result.INVALID_GOAL, f'no workspace/state received within {STATE_WAIT_S} s')
+            raise GoalFailed(Result.INVALID_GOAL, f'no workspace/state received within {self._state_wait_s:.1f} s')
         if not self._fresh_measurement():
             raise GoalFailed(Result.INVALID_JOINTS, f'no joint_states for {list(self._limits.names)} '
                                                     f'within the last {STALE_JOINT_STATES_S} s')
         if not self._at_rest():
-            raise GoalFailed(Result.INVALID_JOINTS, f'the arms are still moving after {STATE_WAIT_S} s '
+            raise GoalFailed(Result.INVALID_JOINTS, f'the arms are still moving after {self._state_wait_s:.1f} s '
                                                     f'(max {np.max(np.abs(self._measured.v)):.3f} rad/s)')
         return self._workspace, self._measured
 
