@@ -125,3 +125,45 @@ def test_mask_violation_by_an_allocator_is_an_error():
 
     with pytest.raises(ValueError, match="global mask forbids"):
         run_planning(inst, model, Bad())
+
+
+class ScriptedAllocator:
+    """Proposes the first action of `script` the mask allows at the state's (done count, locations),
+    recording the mask it was shown; None (a dead end) when the script has nothing allowed."""
+
+    name = "scripted"
+
+    def __init__(self, script):
+        self.script, self.seen = script, []
+
+    def reset(self, instance, model):
+        pass
+
+    def propose(self, instance, state, matrix):
+        key = (int(np.sum(state.done)), tuple(int(x) for x in state.loc))
+        self.seen.append((key, matrix.mask.copy()))
+        return next((a for a in self.script.get(key, ()) if matrix.mask[a]), None)
+
+
+@pytest.mark.parametrize("by_locations", [True, False])
+def test_a_failure_is_masked_at_every_state_with_the_same_locations_when_the_executor_says_so(by_locations):
+    """Left arm: task 0 (the right idle), then task 1 fails from there; after the step-back it
+    reaches the same locations by task 3 then task 0. An executor whose outcomes depend on the
+    locations alone has task 1 masked there too; another executor has it tried again."""
+    inst, model = make(4, 3)
+    n = inst.n
+    idle = n
+    assert inst.reachable[0, [0, 1, 3]].all()
+    script = {(0, (-1, -1)): [(0, idle), (3, idle)], (1, (0, -1)): [(1, idle)], (1, (3, -1)): [(0, idle)],
+              (2, (0, -1)): [(1, idle)]}
+    alloc = ScriptedAllocator(script)
+    inner = ModelExecutor(inst, model)
+    inner.by_locations = by_locations
+    ex = FailingExecutor(inner, lambda s, a: tuple(s.loc) == (0, -1) and a == (1, idle))
+    ex.by_locations = by_locations
+    run_planning(inst, model, alloc, ex, PlanningConfig(max_step_backs=20))
+    at_second_visit = [mask for key, mask in alloc.seen if key == (2, (0, -1))]
+    assert at_second_visit, "the script did not reach (0, -1) a second time"
+    assert cost_matrix(inst, model, replay(inst, model, [(3, -1), (0, -1)])[-1]).mask[1, idle]
+    assert bool(at_second_visit[0][1, idle]) is (not by_locations)
+    assert len(ex.failed) == (1 if by_locations else 2)

@@ -5,7 +5,9 @@ and the cooperative cost matrix; an *executor* plans (or executes) it. On failur
 masked at that state and the allocator asked again; when no legal action remains at a state (or
 the allocator has none to offer), the loop reverts one step (step-back) and masks the action that
 led into the dead end. Masks are keyed by the discrete state (done set, both locations), so a
-failure learnt on one branch is remembered on every branch that reaches the same state.
+failure learnt on one branch is remembered on every branch that reaches the same state; a failed
+action of an executor whose outcomes depend on the locations alone (`Executor.by_locations`) is
+masked at every state with those locations.
 
 Two executors: `OracleExecutor` plans each joint action with the motion-planning oracle (the
 ground truth; what the benchmark scores), `ModelExecutor` takes the cost model's word (how an
@@ -64,13 +66,21 @@ class StepOutcome:
 
 
 class Executor(Protocol):
+    """`by_locations`: an action's outcome depends on the arms' locations alone, not on which
+    tasks are done (both executors here: the model's costs and the oracle's cache are keyed so).
+    The loop then masks a failed action at every state with those locations, instead of at the
+    one state, so no method is sent into the same failed motion again from another branch."""
+
     def execute(self, state: RearrangementState, action: tuple[int, int]) -> StepOutcome: ...
     def return_home(self, state: RearrangementState) -> StepOutcome: ...
     calls: int
+    by_locations: bool
 
 
 class ModelExecutor:
     """Takes the cost model's costs and feasibility as the truth (planning without a planner)."""
+
+    by_locations = True
 
     def __init__(self, instance: RearrangementInstance, model: CostModel) -> None:
         self.instance, self.model, self.calls = instance, model, 0
@@ -93,11 +103,13 @@ class OracleExecutor:
     """Plans every joint action with `dual_arm_sim.motion.MotionOracle.plan_joint_action`.
 
     The arms' configuration at a state is fixed by the locations (`oracle.location_q`), so results
-    are cached per (locations, action): a step-back that returns to a state re-uses its plans.
-    Given `oracle_costs` (a `costs.OracleCostModel` over the same oracle, e.g. the model a method
+    are cached per (locations, action): a step-back that returns to a state re-uses its plans, and
+    a failure holds at every state with those locations (`by_locations`). Given `oracle_costs` (a `costs.OracleCostModel` over the same oracle, e.g. the model a method
     plans on), an action whose two motions that model already planned is executed with exactly
     those motions: the costs planned on and the costs measured are then the same.
     """
+
+    by_locations = True
 
     def __init__(self, instance: RearrangementInstance, oracle, oracle_costs=None) -> None:
         self.instance, self.oracle, self.calls = instance, oracle, 0
@@ -260,6 +272,8 @@ def run_planning(
     states: list[RearrangementState] = [initial_state(instance) if start is None else start]
     taken: list[tuple[tuple[int, int], StepOutcome, float]] = []  # action, outcome, predicted cost
     banned = {k: set(v) for k, v in (banned or {}).items()}
+    failed_at_locations: dict[tuple[int, int], set[tuple[int, int]]] = {}   # see Executor.by_locations
+    by_locations = bool(getattr(executor, "by_locations", False))
     step_backs = rejected = 0
     reason, home = "", None
 
@@ -294,7 +308,7 @@ def run_planning(
             cm = cost_matrix(instance, model, state)  # the cost-model query counts as planning time
             alloc_time += time.perf_counter() - t
             mask = cm.mask.copy()
-            for a in banned.get(state.key(), ()):
+            for a in (*banned.get(state.key(), ()), *failed_at_locations.get(tuple(state.loc), ())):
                 mask[a] = False
             if not mask.any():
                 dead_end = True
@@ -315,6 +329,8 @@ def run_planning(
                     outcome = executor.execute(state, action)
                     if not outcome.feasible:
                         banned.setdefault(state.key(), set()).add(action)
+                        if by_locations:
+                            failed_at_locations.setdefault(tuple(state.loc), set()).add(action)
                         rejected += 1
                         reason = f"joint action {action} failed ({outcome.reason})"
                         continue
