@@ -166,3 +166,30 @@ def test_the_round_estimate_uses_the_rounds_run_so_far():
     assert _round_estimate_s([(1, 0.2), (3, 0.3)], 16) == pytest.approx(0.3 + 0.05 * 13)  # the line
     assert _round_estimate_s([(1, 0.2), (3, 0.3), (16, 0.5)], 16) == pytest.approx(0.5)  # same size
     assert _round_estimate_s([(1, 0.3), (3, 0.2)], 16) == pytest.approx(0.2)        # never a falling line
+
+
+def test_a_search_whose_rollouts_all_dead_end_is_widened_a_bounded_number_of_times(policy, monkeypatch):
+    from dual_arm_scheduler.allocator import inference
+
+    inst, base = synthetic_instance(5, seed=4)
+    model = TrapModel(base)
+    trapped = np.zeros((6, 6), bool)
+    trapped[0, 5] = True                                 # only "left takes task 0": every rollout dead-ends
+    searched = []
+
+    def recording_search(*args, **kwargs):
+        searched.append(args[3])
+        return search(*args, **kwargs)
+
+    monkeypatch.setattr(inference, "search", recording_search)
+    solver = inference.RLSolver(policy, SearchConfig(samples=0, views=1))
+    solver.prepare(inst, model)
+    start = inference.RearrangementState(np.zeros(5, bool), (inference.HOME, inference.HOME), 0.0)
+    solves = inference.DEAD_END_RETRIES + 2
+    for _ in range(solves):
+        assert solver.solve(start, trapped)[0] == (0, 5)    # the furthest dead-end rollout, as before
+        assert not np.isfinite(solver.last.cost_s)
+    assert len(searched) == solves + inference.DEAD_END_RETRIES
+    widened = [c for c in searched if c.samples > 0]
+    assert len(widened) == inference.DEAD_END_RETRIES and all(c.samples >= 16 for c in widened)
+    assert len({c.seed for c in widened}) == len(widened)

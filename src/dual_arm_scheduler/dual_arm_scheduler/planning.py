@@ -104,9 +104,10 @@ class OracleExecutor:
 
     The arms' configuration at a state is fixed by the locations (`oracle.location_q`), so results
     are cached per (locations, action): a step-back that returns to a state re-uses its plans, and
-    a failure holds at every state with those locations (`by_locations`). Given `oracle_costs` (a `costs.OracleCostModel` over the same oracle, e.g. the model a method
-    plans on), an action whose two motions that model already planned is executed with exactly
-    those motions: the costs planned on and the costs measured are then the same.
+    a failure holds at every state with those locations (`by_locations`). Given `oracle_costs` (a
+    `costs.OracleCostModel` over the same oracle, e.g. the model a method plans on), an action
+    whose two motions that model already planned is executed with exactly those motions: the
+    costs planned on and the costs measured are then the same.
     """
 
     by_locations = True

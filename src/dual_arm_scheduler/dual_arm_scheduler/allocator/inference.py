@@ -403,13 +403,15 @@ def _search(policy, instance, model, config, start, first_mask, cache, t0) -> Se
 # ------------------------------------------------------------------------------------------------
 REPLAN_SEARCH_BUDGET_S = 0.2   # a re-plan's search budget: re-plans repeat on every failure
 PLAN_BUDGET_S = 1.5            # rl+ls: the first plan's search and local search together
+DEAD_END_RETRIES = 2           # wider searches per run after a search whose every rollout dead-ended
 
 
 class RLSolver:
     """``baselines.common.Solver``: the search above from any state (used by ``PlanFollower``).
 
     The first solve of a run uses ``config``; re-plans (after an executor failure or a step-back)
-    use ``replan_time_budget_s``, since they repeat on every failure the oracle reports.
+    use ``replan_time_budget_s``, since they repeat on every failure the oracle reports. A search
+    whose every rollout dead-ends is run once more, wider (at most ``DEAD_END_RETRIES`` per run).
     """
 
     def __init__(self, policy: AllocatorPolicy, config: SearchConfig = SearchConfig(),
@@ -423,11 +425,22 @@ class RLSolver:
         self.instance, self.model = instance, model
         self.cache = TableCache(instance, model)   # shared by every re-plan of this run
         self.solves = 0
+        self.retries_left = DEAD_END_RETRIES
 
     def solve(self, start: RearrangementState, first_mask: np.ndarray) -> list[tuple[int, int]] | None:
         config = self.config if self.solves == 0 else self.replan_config
         self.solves += 1
         self.last = search(self.policy, self.instance, self.model, config, start, first_mask, self.cache)
+        if not np.isfinite(self.last.cost_s) and self.retries_left > 0:
+            # Every rollout dead-ended under the model. Following the furthest one leads the planning
+            # loop into the dead end, out of which it steps back one action at a time: a dead-end
+            # end game can use up the step-back limit. A wider search (the first plan's budget, 4x the
+            # samples, fresh seed) finds a complete plan when the short re-plan search missed one; it
+            # is bounded per run, since where the end game is dead under the model it only adds time.
+            self.retries_left -= 1
+            retry = replace(self.config, seed=self.config.seed + self.solves,
+                            samples=max(4 * self.config.samples, 16))
+            self.last = search(self.policy, self.instance, self.model, retry, start, first_mask, self.cache)
         return self.last.actions
 
 
