@@ -128,6 +128,33 @@ def test_local_search_improves_a_bad_sequence():
     assert best_cost == pytest.approx(sequence_cost(costs, best, start))
 
 
+def test_local_search_stops_once_the_best_stalls_and_otherwise_uses_its_budget(monkeypatch):
+    from dual_arm_scheduler.baselines import local_search
+
+    inst, model = make(6, 31)
+    costs = LocationCosts(inst, model)
+    start = initial_state(inst)
+    serial = [(t, 6) if inst.reachable[0, t] else (6, t) for t in range(6)]
+    priced = []
+
+    def counting_costs(costs, seqs, start):
+        priced.append(len(seqs))
+        return sequence_cost_batch(costs, seqs, start)
+
+    sequence_cost_batch = local_search.sequence_costs
+    monkeypatch.setattr(local_search, "sequence_costs", counting_costs)
+    stalled = LocalSearchConfig(time_budget_s=60.0, max_iterations=50_000, stall_factor=5.0)
+    best, best_cost = improve(costs, serial, start, config=stalled)
+    assert best_cost < sequence_cost(costs, serial, start)
+    # it stopped long before 50,000 moves: at most 5 x steps^2 moves after the last improvement
+    # (the best plan has at most 6 steps), each of which took at least one batch
+    assert sum(priced) < 50_000 / 4
+    priced.clear()
+    improve(costs, serial, start, config=LocalSearchConfig(time_budget_s=60.0, max_iterations=2_000,
+                                                           stall_factor=0.0))
+    assert len(priced) == 1 + 2_000 // LocalSearchConfig().moves_per_batch   # the start, then every batch
+
+
 def test_mtsp_without_repair_fails_honestly_with_repair_recovers():
     # crowded tables: the per-arm routes ignore the safety rule and collide
     failures = 0

@@ -39,7 +39,12 @@ class LocalSearchConfig:
     start_temperature: simulated-annealing temperature at the start, as a fraction of the
     initial cost (0 = plain hill climbing), cooler for plans longer than anneal_steps steps
     (`_start_temperature`); seed: move sampling; moves_per_batch: neighbours drawn and priced
-    together (one cost-model call for the cells they visit first).
+    together (one cost-model call for the cells they visit first); stall_factor: stop before the
+    budget once stall_factor x steps^2 moves in a row have not improved the best sequence (about
+    20 draws of each neighbour: the neighbourhood has ~4 steps^2 moves; 0 = always use the whole
+    budget). Short plans (small n, the end game of a re-plan) converge in milliseconds, and
+    searching on for the rest of the budget only added planning time; long plans never stall
+    within a budget.
 
     joint_budget: the two budgets cover the wrapped solver's time as well: the improvement gets
     what the solver left of them, and at least min_budget_s. A method whose own planning time
@@ -56,6 +61,7 @@ class LocalSearchConfig:
     min_budget_s: float = 0.05
     moves_per_batch: int = 16
     anneal_steps: int = 8
+    stall_factor: float = 80.0
 
 
 def _moves(seq: Seq, n: int, rng: np.random.Generator) -> Seq | None:
@@ -132,22 +138,25 @@ def improve(costs: LocationCosts, seq: Seq, start: RearrangementState, first_mas
     t0 = time.perf_counter()
     budget = max(config.time_budget_s, 1e-6)
     t_start = _start_temperature(cur_cost, len(seq), config)
+    stall_moves = config.stall_factor * len(seq) ** 2 if config.stall_factor > 0 else float("inf")
+    since_best = 0
     for _ in range(0, config.max_iterations, config.moves_per_batch):
         frac = (time.perf_counter() - t0) / budget
-        if frac >= 1.0:
+        if frac >= 1.0 or since_best >= stall_moves:
             break
         temperature = t_start * (1.0 - frac)
         # a batch of neighbours of the current sequence, priced together; each is then accepted
         # or not in turn against the (possibly already moved) current sequence: every candidate
         # is a legal sequence with its exact cost, so the search stays an annealing walk
         cands = [c for c in (_moves(cur, n, rng) for _ in range(config.moves_per_batch)) if c is not None]
+        since_best += config.moves_per_batch
         for cand, c in zip(cands, price(cands)):
             if not np.isfinite(c):
                 continue
             if c < cur_cost or (temperature > 0 and rng.random() < np.exp(-(c - cur_cost) / temperature)):
                 cur, cur_cost = cand, c
                 if c < best_cost - 1e-12:
-                    best, best_cost = cand, c
+                    best, best_cost, since_best = cand, c, 0
     return best, best_cost
 
 
