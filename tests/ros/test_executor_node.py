@@ -53,7 +53,7 @@ class Client:
     """Action client plus what a cell controller can watch: states, markers, trajectories."""
 
     def __init__(self, node):
-        from rclpy.action import ActionClient
+        from dual_arm_scheduler.nodes.action_client import RaceFreeActionClient
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
         from sensor_msgs.msg import JointState
         from trajectory_msgs.msg import JointTrajectory
@@ -74,7 +74,7 @@ class Client:
         node.create_subscription(MarkerArray, 'workspace/markers', self.markers.append, latched)
         node.create_subscription(JointTrajectory, 'arm_controller/joint_trajectory', self.trajectories.append,
                                  QoSProfile(depth=10))
-        self.action = ActionClient(node, ExecuteJointAction, 'executor/execute_joint_action')
+        self.action = RaceFreeActionClient(node, ExecuteJointAction, 'executor/execute_joint_action')
 
     def _on_joint_state(self, msg) -> None:
         self.joint_states.append((time.monotonic(), np.asarray(msg.position), np.asarray(msg.velocity)))

@@ -114,10 +114,12 @@ def test_predict_costs_service_across_processes(ros_context, spin_node, ros_proc
 
 
 def _action_pair(ros_context, spin_node):
-    from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse
+    from rclpy.action import ActionServer, CancelResponse, GoalResponse
     from rclpy.callback_groups import ReentrantCallbackGroup
     from rclpy.node import Node
+
     from dual_arm_msgs.action import ExecuteJointAction
+    from dual_arm_scheduler.nodes.action_client import RaceFreeActionClient
 
     server_node = spin_node(Node('eja_server', context=ros_context))
     server = ActionServer(
@@ -127,7 +129,7 @@ def _action_pair(ros_context, spin_node):
         cancel_callback=lambda goal_handle: CancelResponse.ACCEPT,
         callback_group=ReentrantCallbackGroup())
     client_node = spin_node(Node('eja_client', context=ros_context))
-    client = ActionClient(client_node, ExecuteJointAction, 'executor/execute_joint_action')
+    client = RaceFreeActionClient(client_node, ExecuteJointAction, 'executor/execute_joint_action')
     assert client.wait_for_server(timeout_sec=10.0)
     return server, client, ExecuteJointAction
 
@@ -149,6 +151,35 @@ def test_execute_joint_action_feedback_and_result(ros_context, spin_node):
     progress = [f.feedback.progress for f in feedback]
     assert progress == sorted(progress) and progress[-1] == pytest.approx(1.0)
     assert {f.feedback.phase for f in feedback} == {'transit', 'transfer'}
+
+
+class _SlowToRecord:
+    """An action client handle that pauses after sending a goal request, before rclpy records its
+    sequence number: the window of ros2/rclpy#1123, widened so that the response lands in it."""
+
+    def __init__(self, handle) -> None:
+        self._handle = handle
+
+    def send_goal_request(self, request):
+        sequence_number = self._handle.send_goal_request(request)
+        time.sleep(0.5)
+        return sequence_number
+
+    def __getattr__(self, name):
+        return getattr(self._handle, name)
+
+
+def test_a_goal_response_taken_before_its_request_is_recorded_is_not_lost(ros_context, spin_node):
+    """With rclpy's own ActionClient this goal's future never completes (the response is dropped
+    as 'unexpected'); RaceFreeActionClient holds the response back until the request is recorded."""
+    from dual_arm_msgs.msg import JointAction
+
+    _server, client, ExecuteJointAction = _action_pair(ros_context, spin_node)
+    client._client_handle = _SlowToRecord(client._client_handle)
+    goal = ExecuteJointAction.Goal(action=JointAction(left_task=1, right_task=JointAction.IDLE))
+    future = client.send_goal_async(goal)
+    assert wait_for(future.done, 5.0), 'the goal response was lost'
+    assert future.result().accepted
 
 
 def test_execute_joint_action_cancel(ros_context, spin_node):

@@ -78,7 +78,9 @@ def _read_mcap(path: Path) -> dict[str, list]:
 def test_bag_of_a_short_run_has_every_message(ros_context, spin_node, ros_process, tmp_path):
     from action_msgs.msg import GoalStatusArray
     from diagnostic_msgs.msg import DiagnosticStatus
-    from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse
+    from rclpy.action import ActionServer, CancelResponse, GoalResponse
+
+    from dual_arm_scheduler.nodes.action_client import RaceFreeActionClient
     from rclpy.callback_groups import ReentrantCallbackGroup
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
@@ -118,7 +120,7 @@ def test_bag_of_a_short_run_has_every_message(ros_context, spin_node, ros_proces
     # our own witness of what the action server publishes on its status topic
     status_seen = []
     node.create_subscription(GoalStatusArray, STATUS, status_seen.append, 10)
-    client = ActionClient(node, ExecuteJointAction, 'executor/execute_joint_action')
+    client = RaceFreeActionClient(node, ExecuteJointAction, 'executor/execute_joint_action')
     assert client.wait_for_server(timeout_sec=10.0)
     time.sleep(0.3)
 

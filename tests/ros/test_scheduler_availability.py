@@ -26,7 +26,7 @@ def _model() -> str:
 
 def test_missing_servers_abort_with_a_message_then_the_next_goal_works(ros_context, spin_node, ros_process):
     from action_msgs.msg import GoalStatus
-    from rclpy.action import ActionClient
+    from dual_arm_scheduler.nodes.action_client import RaceFreeActionClient
     from rclpy.node import Node
 
     from dual_arm_msgs.action import Rearrange
@@ -37,7 +37,7 @@ def test_missing_servers_abort_with_a_message_then_the_next_goal_works(ros_conte
     scheduler = ros_process(node_command('dual_arm_scheduler.nodes.scheduler', '-p', f'server_wait_s:={WAIT_S}'),
                             name='scheduler')
     node = spin_node(Node('availability_test', context=ros_context))
-    client = ActionClient(node, Rearrange, 'dual_arm/rearrange')
+    client = RaceFreeActionClient(node, Rearrange, 'dual_arm/rearrange')
     assert client.wait_for_server(timeout_sec=60.0), 'the scheduler never came up'
 
     def rearrange():

@@ -46,7 +46,7 @@ class Watcher:
         from dual_arm_msgs.action import Rearrange
         from dual_arm_msgs.msg import WorkspaceState
         from dual_arm_msgs.srv import PlanSchedule
-        from rclpy.action import ActionClient
+        from dual_arm_scheduler.nodes.action_client import RaceFreeActionClient
 
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -62,7 +62,7 @@ class Watcher:
         n.create_subscription(MarkerArray, 'workspace/markers', self.markers.append, latched)
         n.create_subscription(JointTrajectory, 'arm_controller/joint_trajectory', self.trajectories.append,
                               QoSProfile(depth=50))
-        self.rearrange = ActionClient(n, Rearrange, 'dual_arm/rearrange')
+        self.rearrange = RaceFreeActionClient(n, Rearrange, 'dual_arm/rearrange')
         self.plan = n.create_client(PlanSchedule, 'dual_arm/plan')
         self.reset = n.create_client(Trigger, 'simulator/reset')
         self.executor = MultiThreadedExecutor(num_threads=3, context=context)

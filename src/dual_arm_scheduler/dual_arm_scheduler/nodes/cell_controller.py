@@ -20,11 +20,11 @@ import sys
 from typing import Callable, Sequence
 
 import rclpy
-from rclpy.action import ActionClient
 from rclpy.node import Node
 
 from dual_arm_msgs.action import Rearrange
 from dual_arm_msgs.srv import PlanSchedule
+from dual_arm_scheduler.nodes.action_client import RaceFreeActionClient
 
 
 class CellControllerError(RuntimeError):
@@ -37,7 +37,7 @@ class CellController(Node):
     def __init__(self, node_name: str = 'cell_controller', **kwargs):
         super().__init__(node_name, **kwargs)
         self.plan_client = self.create_client(PlanSchedule, 'dual_arm/plan')
-        self.rearrange_client = ActionClient(self, Rearrange, 'dual_arm/rearrange')
+        self.rearrange_client = RaceFreeActionClient(self, Rearrange, 'dual_arm/rearrange')
 
     def wait_for_suite(self, timeout_s: float = 60.0) -> None:
         if not self.rearrange_client.wait_for_server(timeout_sec=timeout_s):

@@ -17,7 +17,7 @@ import numpy as np
 from action_msgs.msg import GoalStatus
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -27,6 +27,7 @@ from dual_arm_msgs.action import ExecuteJointAction, Rearrange
 from dual_arm_msgs.msg import JointAction, ObjectTask, Schedule, WorkspaceState
 from dual_arm_msgs.srv import PlanSchedule, PredictCosts
 from dual_arm_scheduler.methods import check_method, make_allocator, method_names
+from dual_arm_scheduler.nodes.action_client import RaceFreeActionClient
 from dual_arm_scheduler.nodes.conversions import snapshot_from_workspace_state
 from dual_arm_scheduler.online import (ExecutionAborted, OnlineConfig, OnlineResult, StopRequested,
                                        run_online)
@@ -181,7 +182,7 @@ class SchedulerNode(Node):
                                  callback_group=clients)
         self.predict_client = self.create_client(PredictCosts, 'cost_predictor/predict_costs',
                                                  callback_group=clients)
-        self.execute_client = ActionClient(self, ExecuteJointAction, 'executor/execute_joint_action',
+        self.execute_client = RaceFreeActionClient(self, ExecuteJointAction, 'executor/execute_joint_action',
                                            callback_group=clients)
         self.schedule_pub = self.create_publisher(Schedule, 'scheduler/schedule', LATCHED)
         self.status_pub = self.create_publisher(DiagnosticStatus, 'scheduler/status', 10)
