@@ -435,8 +435,9 @@ class RLSolver:
             # Every rollout dead-ended under the model. Following the furthest one leads the planning
             # loop into the dead end, out of which it steps back one action at a time: a dead-end
             # end game can use up the step-back limit. A wider search (the first plan's budget, 4x the
-            # samples, fresh seed) finds a complete plan when the short re-plan search missed one; it
-            # is bounded per run, since where the end game is dead under the model it only adds time.
+            # samples and at least 16, fresh seed) finds a complete plan when the short re-plan search
+            # missed one. It is bounded per run: where the end game is dead under the model it only
+            # adds time.
             self.retries_left -= 1
             retry = replace(self.config, seed=self.config.seed + self.solves,
                             samples=max(4 * self.config.samples, 16))
