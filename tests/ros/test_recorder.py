@@ -79,8 +79,6 @@ def test_bag_of_a_short_run_has_every_message(ros_context, spin_node, ros_proces
     from action_msgs.msg import GoalStatusArray
     from diagnostic_msgs.msg import DiagnosticStatus
     from rclpy.action import ActionServer, CancelResponse, GoalResponse
-
-    from dual_arm_scheduler.nodes.action_client import RaceFreeActionClient
     from rclpy.callback_groups import ReentrantCallbackGroup
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
@@ -89,6 +87,7 @@ def test_bag_of_a_short_run_has_every_message(ros_context, spin_node, ros_proces
 
     from dual_arm_msgs.action import ExecuteJointAction
     from dual_arm_msgs.msg import JointAction, Schedule, WorkspaceState
+    from dual_arm_scheduler.nodes.action_client import RaceFreeActionClient
 
     node = spin_node(Node('run_talker', context=ros_context))
     pubs = {

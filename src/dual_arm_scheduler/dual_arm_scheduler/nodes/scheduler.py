@@ -183,7 +183,7 @@ class SchedulerNode(Node):
         self.predict_client = self.create_client(PredictCosts, 'cost_predictor/predict_costs',
                                                  callback_group=clients)
         self.execute_client = RaceFreeActionClient(self, ExecuteJointAction, 'executor/execute_joint_action',
-                                           callback_group=clients)
+                                                   callback_group=clients)
         self.schedule_pub = self.create_publisher(Schedule, 'scheduler/schedule', LATCHED)
         self.status_pub = self.create_publisher(DiagnosticStatus, 'scheduler/status', 10)
         self.plan_service = self.create_service(PlanSchedule, 'dual_arm/plan', self.on_plan,
