@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+import uuid
 
 import numpy as np
 import pytest
@@ -50,7 +51,11 @@ def actions():
 
 # ------------------------------------------------------------------ the test's side of the wire
 class Client:
-    """Action client plus what a cell controller can watch: states, markers, trajectories."""
+    """Action client plus what a cell controller can watch: states, markers, trajectories, and the
+    goals' feedback. Feedback is read from the action's feedback topic, not through the client's
+    feedback callback: rclpy removes that callback when the result arrives, and feedback and
+    result travel separately, so under load the last feedback messages came after the result and
+    were dropped."""
 
     def __init__(self, node):
         from dual_arm_scheduler.nodes.action_client import RaceFreeActionClient
@@ -75,6 +80,15 @@ class Client:
         node.create_subscription(JointTrajectory, 'arm_controller/joint_trajectory', self.trajectories.append,
                                  QoSProfile(depth=10))
         self.action = RaceFreeActionClient(node, ExecuteJointAction, 'executor/execute_joint_action')
+        self._feedback_by_goal: dict[bytes, list] = {}
+        node.create_subscription(ExecuteJointAction.Impl.FeedbackMessage,
+                                 'executor/execute_joint_action/_action/feedback', self._on_feedback,
+                                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+
+    def _on_feedback(self, msg) -> None:
+        received = self._feedback_by_goal.get(bytes(msg.goal_id.uuid))
+        if received is not None:
+            received.append(msg)
 
     def _on_joint_state(self, msg) -> None:
         self.joint_states.append((time.monotonic(), np.asarray(msg.position), np.asarray(msg.velocity)))
@@ -91,9 +105,13 @@ class Client:
         from dual_arm_msgs.action import ExecuteJointAction
         from dual_arm_msgs.msg import JointAction
 
+        from unique_identifier_msgs.msg import UUID
+
         goal = ExecuteJointAction.Goal(action=JointAction(left_task=left, right_task=right))
-        callback = feedback.append if feedback is not None else None
-        future = self.action.send_goal_async(goal, feedback_callback=callback)
+        goal_id = UUID(uuid=list(uuid.uuid4().bytes))
+        if feedback is not None:
+            self._feedback_by_goal[bytes(goal_id.uuid)] = feedback
+        future = self.action.send_goal_async(goal, goal_uuid=goal_id)
         assert wait_for(future.done, 10.0), 'the goal was neither accepted nor rejected'
         return future.result()
 
@@ -179,8 +197,7 @@ def test_joint_action_carries_both_boxes_to_their_place_poses(ros_process, clien
         assert np.all(np.diff(times) > 0) and len(msg.joint_names) == 12
         assert all(len(p.positions) == len(p.velocities) == 12 for p in msg.points)
         assert not np.any(np.asarray(msg.points[-1].velocities))
-    # feedback and result travel on different topics: the last feedback may land after the result
-    # (in a fresh clone under load once more than 2 s after it)
+    # feedback and result travel separately: the last feedback may land after the result
     wait_for(lambda: feedback and feedback[-1].feedback.phase == 'release', 10.0)
     phases = [f.feedback.phase for f in feedback]
     assert [p for k, p in enumerate(phases) if k == 0 or phases[k - 1] != p] == \
@@ -231,10 +248,13 @@ def test_cancel_during_transit_holds_the_arms_and_reports_canceled(ros_process, 
     feedback = []
     handle = client.send(left, right, feedback)
     assert handle.accepted
+    # the executor is busy from the moment it accepts; asked here, the second goal's round trip is
+    # not spent between the transit getting under way and the cancel (under load it once took the
+    # rest of the transit)
+    assert not client.send(right, left).accepted, 'a second goal was accepted while one runs'
     def under_way() -> bool:
         return any(f.feedback.phase == 'transit' and f.feedback.progress > 0.1 for f in feedback)
     assert wait_for(under_way, 30.0), 'the transit never got under way'
-    assert not client.send(right, left).accepted, 'a second goal was accepted while one runs'
     assert np.max(np.abs(client.joint_states[-1][2])) > 0.05, 'the arms are not moving before the cancel'
     cancel_s = time.monotonic()
     cancel = handle.cancel_goal_async()
