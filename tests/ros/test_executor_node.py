@@ -97,6 +97,17 @@ class Client:
         assert wait_for(lambda: self.joint_states and self.states and self.markers, START_TIMEOUT_S), \
             'the simulator never published joint_states, workspace/state and workspace/markers'
         assert self.action.wait_for_server(timeout_sec=START_TIMEOUT_S), 'no executor action server'
+        # wait_for_server sees the executor's request readers, not whether the executor has matched
+        # this client's response readers yet: a goal sent in between ran, but its acceptance was
+        # dropped ("failed to send response (timeout)") in a fresh clone. A service round trip
+        # with the executor node, whose client is created after the action client, shows that
+        # discovery has come back this way.
+        from rclpy.parameter_client import AsyncParameterClient
+
+        params = AsyncParameterClient(self.node, 'executor')
+        assert params.wait_for_services(timeout_sec=START_TIMEOUT_S)
+        answer = params.get_parameters(['time_scale'])
+        assert wait_for(answer.done, START_TIMEOUT_S), 'the executor never answered a service call'
 
     def q(self) -> np.ndarray:
         return self.joint_states[-1][1]
