@@ -427,8 +427,15 @@ class RLSolver:
         self.solves = 0
         self.retries_left = DEAD_END_RETRIES
 
-    def solve(self, start: RearrangementState, first_mask: np.ndarray) -> list[tuple[int, int]] | None:
+    budgeted = True  # ``baselines.portfolio``: solve() takes the time it may use
+
+    def solve(self, start: RearrangementState, first_mask: np.ndarray,
+              time_budget_s: float | None = None) -> list[tuple[int, int]] | None:
+        """The search's plan from ``start``; ``time_budget_s`` caps its budget (None: the config's)."""
         config = self.config if self.solves == 0 else self.replan_config
+        if time_budget_s is not None:
+            cap_s = time_budget_s if config.time_budget_s <= 0 else min(config.time_budget_s, time_budget_s)
+            config = replace(config, time_budget_s=max(cap_s, 1e-3))  # 0 would mean no limit
         self.solves += 1
         self.last = search(self.policy, self.instance, self.model, config, start, first_mask, self.cache)
         if not np.isfinite(self.last.cost_s) and self.retries_left > 0:
@@ -464,25 +471,37 @@ def load_cached_policy(path: str | Path | None = None) -> AllocatorPolicy:
 
 
 def rl_allocator(policy: AllocatorPolicy, config: SearchConfig = SearchConfig(),
-                 local_search: bool = False, plan_budget_s: float = PLAN_BUDGET_S):
+                 local_search: bool = False, plan_budget_s: float = PLAN_BUDGET_S,
+                 portfolio: bool = False):
     """``policy`` as a planning-loop allocator: search, follow the plan, re-plan after failures.
 
     ``local_search=True`` improves each plan with ``baselines.local_search`` (name 'rl+ls') within
     one budget with the search: the first plan takes ``plan_budget_s`` in all (the search at most
     ``config.time_budget_s`` of it), a re-plan 0.1 s more than its search.
+
+    ``portfolio=True`` (name 'portfolio', 'portfolio+ls') plans every time with both the search and
+    perfect matching + TSP and keeps the plan cheaper under the cost model
+    (``baselines.portfolio``); the local search, within the same budget, improves the winner.
     """
     from ..baselines.common import PlanFollower
     from ..baselines.local_search import LocalSearchConfig, LocalSearchSolver
+    from ..baselines.matching import MatchingSolver
+    from ..baselines.portfolio import PortfolioConfig, PortfolioSolver
 
     solver = RLSolver(policy, config)
+    if portfolio:
+        budgets = PortfolioConfig(time_budget_s=config.time_budget_s if config.time_budget_s > 0 else float("inf"),
+                                  replan_budget_s=REPLAN_SEARCH_BUDGET_S)
+        solver = PortfolioSolver([solver, MatchingSolver()], budgets, name="portfolio")
     if local_search:
         ls = LocalSearchConfig(time_budget_s=plan_budget_s, replan_budget_s=REPLAN_SEARCH_BUDGET_S + 0.1,
                                joint_budget=True)
-        return PlanFollower(LocalSearchSolver(solver, ls), repair="replan", name="rl+ls")
-    return PlanFollower(solver, repair="replan", name="rl")
+        solver = LocalSearchSolver(solver, ls)
+    return PlanFollower(solver, repair="replan", name=solver.name)
 
 
 def make_rl_allocator(path: str | Path | None = None, local_search: bool = False,
-                      config: SearchConfig = SearchConfig(), plan_budget_s: float = PLAN_BUDGET_S):
-    """The RL method of ``methods.make_allocator``: the checkpoint at ``path`` (default: shipped)."""
-    return rl_allocator(load_cached_policy(path), config, local_search, plan_budget_s)
+                      config: SearchConfig = SearchConfig(), plan_budget_s: float = PLAN_BUDGET_S,
+                      portfolio: bool = False):
+    """The RL methods of ``methods.make_allocator``: the checkpoint at ``path`` (default: shipped)."""
+    return rl_allocator(load_cached_policy(path), config, local_search, plan_budget_s, portfolio)
