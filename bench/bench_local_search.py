@@ -90,7 +90,8 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     cell = evaluation._cell()
-    settings = {"matrices": local_search.LocalSearchConfig(time_budget_s=args.budget_s, moves_per_batch=1),
+    settings = {"matrices": local_search.LocalSearchConfig(time_budget_s=args.budget_s, moves_per_batch=1,
+                                                                max_moves_per_batch=1),
                 "cells": local_search.LocalSearchConfig(time_budget_s=args.budget_s)}
     summary = {}
     for n in args.n:

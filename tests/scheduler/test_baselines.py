@@ -152,7 +152,9 @@ def test_local_search_stops_once_the_best_stalls_and_otherwise_uses_its_budget(m
     priced.clear()
     improve(costs, serial, start, config=LocalSearchConfig(time_budget_s=60.0, max_iterations=2_000,
                                                            stall_factor=0.0))
-    assert len(priced) == 1 + 2_000 // LocalSearchConfig().moves_per_batch   # the start, then every batch
+    per_batch = local_search.batch_moves(len(serial), LocalSearchConfig())
+    assert per_batch == 36                                    # 6 steps: steps^2 moves a batch
+    assert len(priced) == -(-2_000 // per_batch) + 1          # the start, then every batch
 
 
 def test_mtsp_without_repair_fails_honestly_with_repair_recovers():

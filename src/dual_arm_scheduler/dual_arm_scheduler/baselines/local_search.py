@@ -38,8 +38,9 @@ class LocalSearchConfig:
     each later one (re-planning the rest after a failure); max_iterations: moves tried at most;
     start_temperature: simulated-annealing temperature at the start, as a fraction of the
     initial cost (0 = plain hill climbing), cooler for plans longer than anneal_steps steps
-    (`_start_temperature`); seed: move sampling; moves_per_batch: neighbours drawn and priced
-    together (one cost-model call for the cells they visit first); stall_factor: stop before the
+    (`_start_temperature`); seed: move sampling; moves_per_batch, max_moves_per_batch: the
+    neighbours drawn and priced together (one cost-model call for the cells they visit first) are
+    steps^2 clipped to these (`batch_moves`); stall_factor: stop before the
     budget once stall_factor x steps^2 moves in a row have not improved the best sequence (about
     20 draws of each neighbour: the neighbourhood has ~4 steps^2 moves; 0 = always use the whole
     budget). Short plans (small n, the end game of a re-plan) converge in milliseconds, and
@@ -60,6 +61,7 @@ class LocalSearchConfig:
     joint_budget: bool = False
     min_budget_s: float = 0.05
     moves_per_batch: int = 16
+    max_moves_per_batch: int = 256
     anneal_steps: int = 8
     stall_factor: float = 80.0
 
@@ -115,6 +117,15 @@ def _start_temperature(cost_s: float, steps: int, config: LocalSearchConfig) -> 
     return config.start_temperature * cost_s * min(1.0, (config.anneal_steps / max(steps, 1)) ** 2)
 
 
+def batch_moves(steps: int, config: LocalSearchConfig) -> int:
+    """Neighbours per cost-model call: steps^2 (a quarter of the ~4 steps^2 neighbourhood), within
+    [moves_per_batch, max_moves_per_batch]. Each call has a fixed cost, and from a good plan (matching
+    + TSP at n = 30-40) few moves improve, so drawing them against a slightly stale current
+    sequence costs little: on matching plans at n = 40 a 0.5 s search gained 0.74 % with 256 moves a
+    call against 0.34 % with 16; at n = 10, 49 moves a call did as well as 16."""
+    return int(np.clip(steps * steps, config.moves_per_batch, max(config.moves_per_batch, config.max_moves_per_batch)))
+
+
 def improve(costs: LocationCosts, seq: Seq, start: RearrangementState, first_mask: np.ndarray | None = None,
             config: LocalSearchConfig = LocalSearchConfig()) -> tuple[Seq, float]:
     """Improve `seq` (cell indices from `start`); returns (best sequence found, its cost).
@@ -140,7 +151,8 @@ def improve(costs: LocationCosts, seq: Seq, start: RearrangementState, first_mas
     t_start = _start_temperature(cur_cost, len(seq), config)
     stall_moves = config.stall_factor * len(seq) ** 2 if config.stall_factor > 0 else float("inf")
     since_best = 0
-    for _ in range(0, config.max_iterations, config.moves_per_batch):
+    per_batch = batch_moves(len(seq), config)
+    for _ in range(0, config.max_iterations, per_batch):
         frac = (time.perf_counter() - t0) / budget
         if frac >= 1.0 or since_best >= stall_moves:
             break
@@ -148,8 +160,8 @@ def improve(costs: LocationCosts, seq: Seq, start: RearrangementState, first_mas
         # a batch of neighbours of the current sequence, priced together; each is then accepted
         # or not in turn against the (possibly already moved) current sequence: every candidate
         # is a legal sequence with its exact cost, so the search stays an annealing walk
-        cands = [c for c in (_moves(cur, n, rng) for _ in range(config.moves_per_batch)) if c is not None]
-        since_best += config.moves_per_batch
+        cands = [c for c in (_moves(cur, n, rng) for _ in range(per_batch)) if c is not None]
+        since_best += per_batch
         for cand, c in zip(cands, price(cands)):
             if not np.isfinite(c):
                 continue
