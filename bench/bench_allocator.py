@@ -227,7 +227,8 @@ def training_curves(specs: list[str], out: Path) -> dict:
 
 def oracle_benchmark(args, out: Path) -> Path:
     """The core benchmark on the first N instances of each set, plans executed by the oracle."""
-    cfg = evaluation.EvalConfig(methods=("exact", "matching", "greedy", "greedy+ls", "rl", "rl+ls"),
+    cfg = evaluation.EvalConfig(methods=("exact", "matching", "greedy", "greedy+ls", "rl", "rl+ls",
+                                         "portfolio+ls"),
                                 predictor_path=args.predictor, allocator_path=args.allocator,
                                 exact_max_n=args.exact_max_n,
                                 loss_n=-1)   # the predicted-vs-oracle-cost section is the core report's

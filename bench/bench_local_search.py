@@ -8,11 +8,14 @@ For each benchmark instance the greedy plan (on the shipped cost predictor) is i
 
 - `matrices`: the model without `step_cells`, so every location pair a move visits costs a whole
   (n+1)^2 predicted matrix, one move at a time (the local search before cell pricing);
-- `cells`: `LocationCosts.steps` asks the predictor for the visited cells only, for 16 moves at
-  once (the shipped setting).
+- `cells16`: `LocationCosts.steps` asks the predictor for the visited cells only, 16 moves at once
+  (the setting before the batch grew with the plan);
+- `cells`: the same, steps^2 moves at once, 16 to 256 (`local_search.batch_moves`, the shipped
+  setting).
 
-Printed per n: moves evaluated per second and the mean cost improvement over the greedy plan,
-and the ratio cells / matrices of both. Costs are the predictor's (what the search optimizes).
+Printed per n: moves evaluated per second and the mean cost improvement over the greedy plan of
+each, and the ratios of moves per second cells / matrices and cells / cells16. Costs are the
+predictor's (what the search optimizes).
 """
 
 from __future__ import annotations
@@ -92,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     cell = evaluation._cell()
     settings = {"matrices": local_search.LocalSearchConfig(time_budget_s=args.budget_s, moves_per_batch=1,
                                                                 max_moves_per_batch=1),
+                "cells16": local_search.LocalSearchConfig(time_budget_s=args.budget_s, max_moves_per_batch=16),
                 "cells": local_search.LocalSearchConfig(time_budget_s=args.budget_s)}
     summary = {}
     for n in args.n:
@@ -109,10 +113,11 @@ def main(argv: list[str] | None = None) -> int:
                 rows[name]["moves_per_s"].append(moves / (time.perf_counter() - t0))
                 rows[name]["gain"].append(1.0 - best / first)
         summary[n] = {name: {k: float(np.mean(v)) for k, v in r.items()} for name, r in rows.items()}
-        m, c = summary[n]["matrices"], summary[n]["cells"]
-        print(f"n={n}: matrices {m['moves_per_s']:7.0f} moves/s, cost -{100 * m['gain']:.2f} %; "
-              f"cells {c['moves_per_s']:7.0f} moves/s, cost -{100 * c['gain']:.2f} %; "
-              f"moves/s ratio cells/matrices {c['moves_per_s'] / max(m['moves_per_s'], 1e-9):.1f}x "
+        m, c16, c = (summary[n][k] for k in ("matrices", "cells16", "cells"))
+        print(f"n={n}: " + "; ".join(f"{k} {v['moves_per_s']:7.0f} moves/s, cost -{100 * v['gain']:.2f} %"
+                                     for k, v in summary[n].items())
+              + f"; moves/s ratio cells/matrices {c['moves_per_s'] / max(m['moves_per_s'], 1e-9):.1f}x, "
+              f"cells/cells16 {c['moves_per_s'] / max(c16['moves_per_s'], 1e-9):.1f}x "
               f"(budget {args.budget_s} s, {len(rows['cells']['gain'])} greedy plans)", flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

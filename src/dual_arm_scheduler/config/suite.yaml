@@ -33,7 +33,7 @@
 
 /**/scheduler:
   ros__parameters:
-    method: rl+ls              # rl, greedy, matching, exact, mtsp, each optionally +ls
+    method: portfolio+ls       # portfolio, rl, greedy, matching, exact, mtsp, each optionally +ls
     allocator_model: ''        # '' = the shipped models/allocator.pt
     server_wait_s: 5.0
     predictor_timeout_s: 10.0

@@ -42,7 +42,7 @@ SET_COUNT = 100
 SEED_BASE = 90_000_000  # disjoint from training (allocator) and label-generation seeds
 SET_SCHEMA_VERSION = 1
 SET_NAME = "table1"
-DEFAULT_METHODS = ("exact", "matching", "mtsp", "greedy", "greedy+ls", "rl")
+DEFAULT_METHODS = ("exact", "matching", "mtsp", "greedy", "greedy+ls", "matching+ls", "rl", "rl+ls", "portfolio+ls")
 COST_MODELS = ("predicted", "euclidean", "oracle")
 
 

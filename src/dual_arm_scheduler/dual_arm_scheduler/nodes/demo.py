@@ -24,7 +24,8 @@ DEFAULT_OUT = 'runs/demo'
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog='dual-arm-demo', description=__doc__.splitlines()[0])
-    parser.add_argument('--method', default='rl+ls', help='scheduling method (rl+ls, rl, greedy, matching, exact, mtsp, ...)')
+    parser.add_argument('--method', default='portfolio+ls',
+                        help='scheduling method (portfolio+ls, rl+ls, rl, greedy, matching, exact, mtsp, ...)')
     parser.add_argument('--n-tasks', type=int, default=10, help='boxes in the sampled scenario')
     parser.add_argument('--seed', type=int, default=7, help='scenario seed')
     parser.add_argument('--time-scale', type=float, default=2.0, help='cell seconds per wall second')
