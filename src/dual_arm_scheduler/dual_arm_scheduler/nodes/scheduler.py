@@ -20,6 +20,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
+from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from dual_arm_sim.ros_main import run_node
@@ -40,6 +41,7 @@ from dual_arm_sim.motion import IDLE, MotionOracle
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 NOTHING_MOVED = (ExecuteJointAction.Result.PLANNING_FAILED, ExecuteJointAction.Result.INVALID_GOAL)
+EXECUTOR_PARAMS_WAIT_S = 2.0  # how long confirm_executor looks for the executor's parameter services
 
 
 class GoalRejected(ValueError):
@@ -184,6 +186,8 @@ class SchedulerNode(Node):
                                                  callback_group=clients)
         self.execute_client = RaceFreeActionClient(self, ExecuteJointAction, 'executor/execute_joint_action',
                                                    callback_group=clients)
+        # created after the action client, for confirm_executor
+        self.executor_params = AsyncParameterClient(self, 'executor', callback_group=clients)
         self.schedule_pub = self.create_publisher(Schedule, 'scheduler/schedule', LATCHED)
         self.status_pub = self.create_publisher(DiagnosticStatus, 'scheduler/status', 10)
         self.plan_service = self.create_service(PlanSchedule, 'dual_arm/plan', self.on_plan,
@@ -194,6 +198,24 @@ class SchedulerNode(Node):
             cancel_callback=lambda goal_handle: CancelResponse.ACCEPT, callback_group=servers)
         self.publish_status(DiagnosticStatus.OK, 'idle')
         self.get_logger().info(f'ready (method {self.method})')
+
+    def confirm_executor(self) -> None:
+        """One service round trip with the executor node before the first joint action.
+
+        wait_for_server shows that this node sees the executor's request readers, not that the
+        executor has matched this node's response readers yet: a goal sent in between is executed,
+        but its acceptance can be dropped ("failed to send response (timeout)"), and the scheduler
+        would give up on a goal that moves the cell. A reply from the executor's parameter services,
+        whose client this node created after the action client, shows that discovery has come back
+        this way. An executor without them (another implementation of the action, a remapped name)
+        is not refused: the check is skipped with a warning.
+        """
+        if not self.executor_params.wait_for_services(timeout_sec=min(self.server_wait_s, EXECUTOR_PARAMS_WAIT_S)):
+            self.get_logger().warning('no parameter services of node "executor": sending goals without '
+                                      'the discovery round trip', once=True)
+            return
+        wait_future(self.executor_params.get_parameters(['use_sim_time']), self.server_wait_s,
+                    'the executor (parameter round trip)')
 
     # ------------------------------------------------------------------ parameters and state
     def read_limits(self) -> None:
@@ -328,6 +350,7 @@ class SchedulerNode(Node):
             if not self.execute_client.wait_for_server(timeout_sec=self.server_wait_s):
                 raise GoalRejected(f'executor unavailable: no executor/execute_joint_action action '
                                    f'server within {self.server_wait_s:.1f} s')
+            self.confirm_executor()
             allocator = make_allocator(method, self.allocator_model)
         except (GoalRejected, ValueError, KeyError) as error:
             return self.abort(goal_handle, str(error))
