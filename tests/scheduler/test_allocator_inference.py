@@ -1,5 +1,7 @@
 """Inference tests of the allocator: views, batched search, the planning loop with step-back."""
 
+import time
+
 import numpy as np
 import pytest
 import torch
@@ -10,7 +12,7 @@ from dual_arm_scheduler.allocator.instances import SyntheticCell, synthetic_inst
 from dual_arm_scheduler.allocator.policy import AllocatorPolicy, PolicyConfig, observation_from_state
 from dual_arm_scheduler.planning import ModelExecutor, StepOutcome, run_planning
 from dual_arm_scheduler.problem import (
-    BatchedRearrangementEnv, RearrangementInstance, rollout_cost, task_to_cell, wrap_angle)
+    BatchedRearrangementEnv, RearrangementInstance, RearrangementState, rollout_cost, task_to_cell, wrap_angle)
 
 FIELDS = ("task_x", "depot_x", "cell_x", "mask")
 
@@ -193,3 +195,43 @@ def test_a_search_whose_rollouts_all_dead_end_is_widened_a_bounded_number_of_tim
     widened = [c for c in searched if c.samples > 0]
     assert len(widened) == inference.DEAD_END_RETRIES and all(c.samples >= 16 for c in widened)
     assert len({c.seed for c in widened}) == len(widened)
+
+
+@pytest.mark.parametrize("strict, rounds", [(False, 2), (True, 1)])
+def test_a_strict_budget_starts_no_round_expected_to_overrun_it(policy, monkeypatch, strict, rounds):
+    # Each round made to take 0.1 s: after the identity view's greedy rollout (0.1 s of a 0.3 s
+    # budget) the other views' greedy rollouts (3 rollouts, expected 0.3 s) start unless the budget
+    # is strict, the portfolio's share of a joint budget.
+    from dual_arm_scheduler.allocator import inference
+
+    calls = []
+    run = inference._run_rollouts
+
+    def slow(*args):
+        calls.append(time.perf_counter())
+        time.sleep(0.1)
+        return run(*args)
+
+    monkeypatch.setattr(inference, "_run_rollouts", slow)
+    inst, model = synthetic_instance(5, seed=2)
+    config = SearchConfig(samples=4, views=4, time_budget_s=0.3, strict_budget=strict)
+    res = search(policy, inst, model, config)
+    assert len(calls) == rounds and res.actions
+    assert len(res.rollout_costs_s) == (1 if strict else 4)
+
+
+def test_a_budget_handed_down_caps_the_search_and_makes_it_strict(policy, monkeypatch):
+    from dual_arm_scheduler.allocator import inference
+
+    seen = []
+    real = inference.search
+    monkeypatch.setattr(inference, "search", lambda *a, **k: seen.append(a[3]) or real(*a, **k))
+    inst, model = synthetic_instance(5, seed=2)
+    solver = inference.RLSolver(policy, SearchConfig(samples=2, views=2, time_budget_s=1.0))
+    solver.prepare(inst, model)
+    start = RearrangementState(np.zeros(5, bool), (-1, -1), 0.0)
+    mask = np.ones((6, 6), bool)
+    assert solver.solve(start, mask, time_budget_s=0.25)
+    assert solver.solve(start, mask)
+    assert (seen[0].time_budget_s, seen[0].strict_budget) == (0.25, True)
+    assert (seen[1].time_budget_s, seen[1].strict_budget) == (inference.REPLAN_SEARCH_BUDGET_S, False)

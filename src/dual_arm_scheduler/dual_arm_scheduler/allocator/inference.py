@@ -54,6 +54,9 @@ class SearchConfig:
         greedy rollout always runs, the other views' while time is left, and a sampled round only
         when it is expected to end within the budget (``_round_fits``). Large n gets fewer samples,
         since a rollout there costs (n+1)^2 cost-model rows per state it visits.
+    strict_budget: the other views' greedy rollouts, too, start only when they are expected to end
+        within the budget (for a share of a joint budget: the portfolio's, where the time the search
+        overruns is taken from the local search after it).
     """
 
     samples: int = 16
@@ -63,6 +66,7 @@ class SearchConfig:
     threads: int = 1
     samples_per_round: int = 4
     time_budget_s: float = 1.0
+    strict_budget: bool = False
 
     def __post_init__(self) -> None:
         if not 1 <= self.views <= 4:
@@ -372,8 +376,8 @@ def _search(policy, instance, model, config, start, first_mask, cache, t0) -> Se
     round_times: list[tuple[int, float]] = []   # (rollouts, seconds) of each round run
     for views, greedy_row in rounds:
         if results and config.time_budget_s > 0 and not _round_fits(
-                time.perf_counter() - t0, _round_estimate_s(round_times, len(views)), bool(greedy_row.all()),
-                config.time_budget_s):
+                time.perf_counter() - t0, _round_estimate_s(round_times, len(views)),
+                bool(greedy_row.all()) and not config.strict_budget, config.time_budget_s):
             break
         round_t0 = time.perf_counter()
         results.append(_run_rollouts(policy, cache, start, first, views, greedy_row, gen))
@@ -431,11 +435,12 @@ class RLSolver:
 
     def solve(self, start: RearrangementState, first_mask: np.ndarray,
               time_budget_s: float | None = None) -> list[tuple[int, int]] | None:
-        """The search's plan from ``start``; ``time_budget_s`` caps its budget (None: the config's)."""
+        """The search's plan from ``start``. ``time_budget_s`` (a share of a joint budget, from
+        ``baselines.portfolio``) caps its budget, strictly (``SearchConfig.strict_budget``)."""
         config = self.config if self.solves == 0 else self.replan_config
         if time_budget_s is not None:
             cap_s = time_budget_s if config.time_budget_s <= 0 else min(config.time_budget_s, time_budget_s)
-            config = replace(config, time_budget_s=max(cap_s, 1e-3))  # 0 would mean no limit
+            config = replace(config, time_budget_s=max(cap_s, 1e-3), strict_budget=True)  # 0: no limit
         self.solves += 1
         self.last = search(self.policy, self.instance, self.model, config, start, first_mask, self.cache)
         if not np.isfinite(self.last.cost_s) and self.retries_left > 0:
