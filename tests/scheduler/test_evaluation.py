@@ -90,6 +90,11 @@ def test_merge_replaces_the_rerun_methods_only(small_set, tmp_path, capsys):
         assert by_method["exact"] == next(r for r in update[k]["results"] if r["method"] == "exact")
     report = (out / "report.md").read_text()
     assert "Methods `exact`, `greedy` replaced by those of `dual-arm-eval run" in report
+    # a merge into a merge keeps both notes, in the order of the runs
+    assert main(["merge", "--base", str(out), "--update", str(tmp_path / "base"), "--out", str(tmp_path / "again")]) == 0
+    again = (tmp_path / "again" / "report.md").read_text()
+    first, second = (again.index(f"Methods {m} replaced") for m in ("`exact`, `greedy`", "`greedy`, `matching`"))
+    assert first < second
     # an update that does not cover the base is refused, with one line saying which instance
     assert main(["merge", "--base", str(tmp_path / "base"), "--update", str(tmp_path / "part"),
                  "--out", str(tmp_path / "bad")]) == 2

@@ -615,9 +615,12 @@ def cmd_merge(args: argparse.Namespace) -> int:
     merged, methods = merge_records(records[0], records[1])
     merged.sort(key=lambda r: (r["n"], r["index"]))
     named = ", ".join(f"`{m}`" for m in methods)
+    # a base that is itself a merge keeps its own note: the notes then read in the order of the runs
+    earlier = base_meta.get("replaced", "")
     meta = {**base_meta,
-            "replaced": f"Methods {named} replaced by those of `{update_meta['command']}`, run later on the "
-                        "same instances.",
+            "replaced": (f"{earlier} " if earlier else "")
+                        + f"Methods {named} replaced by those of `{update_meta['command']}`, run later on the "
+                          "same instances.",
             "machine": base_meta["machine"] + (f"; the update on {update_meta['machine']}"
                                                if update_meta["machine"] != base_meta["machine"] else ""),
             "models": f"{base_meta.get('models', '?')}; methods {named}: {update_meta.get('models', '?')}",
