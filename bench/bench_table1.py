@@ -77,6 +77,9 @@ def main(argv: list[str] | None = None) -> int:
         shipped = REPO / "src/dual_arm_scheduler/models/cost_predictor.pt"
         cost_model = "predicted" if shipped.is_file() else "euclidean"
         print(f"cost model: {cost_model}" + ("" if shipped.is_file() else " (no shipped predictor)"))
+    # figures of the code as it is now: the run does not resume an earlier one's records
+    for stale in ("results.jsonl", "config.json"):
+        (out / stale).unlink(missing_ok=True)
     run_argv = ["run", "--instances", str(args.instances), "--n", *map(str, args.n), "--methods", *args.methods,
                 "--cost-model", cost_model, "--workers", str(args.workers), "--out", str(out)]
     return evaluation.main(run_argv)

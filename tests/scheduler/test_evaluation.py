@@ -31,7 +31,7 @@ def test_set_from_recorded_seeds(small_set):
         load_set(set_path(d, 7))
 
 
-def test_small_report(small_set, tmp_path):
+def test_small_report(small_set, tmp_path, capsys):
     d, _ = small_set
     out = tmp_path / "out"
     argv = ["run", "--n", "3", "--sets-dir", str(d), "--cost-model", "euclidean", "--methods", "exact",
@@ -65,6 +65,11 @@ def test_small_report(small_set, tmp_path):
     assert main(argv) == 0
     assert len((out / "results.jsonl").read_text().splitlines()) == 3
     assert (out / "results.jsonl").stat().st_mtime_ns >= mtime
+    # resuming with other methods would keep the old records without them: refused, one line
+    other = [a for a in argv if a != "mtsp"]
+    assert main(other) == 2
+    assert "holds a run with other settings (methods)" in capsys.readouterr().err
+    assert len((out / "results.jsonl").read_text().splitlines()) == 3
 
 
 def test_merge_replaces_the_rerun_methods_only(small_set, tmp_path, capsys):

@@ -525,6 +525,21 @@ def models_line(config: EvalConfig) -> str:
     return ", ".join(parts)
 
 
+def _check_resumable(out: Path, config: EvalConfig) -> None:
+    """A run resumes the records in ``out`` only when they were made with the same settings: the
+    records are keyed by instance alone, so another method list or cost model would silently
+    keep the old records (and leave the new methods out of the report)."""
+    old_path = out / "config.json"
+    if not (out / "results.jsonl").is_file() or not old_path.is_file():
+        return
+    old = json.loads(old_path.read_text()).get("config", {})
+    new = json.loads(json.dumps(asdict(config)))
+    changed = sorted(k for k in new if old.get(k) != new[k])
+    if changed:
+        raise BenchmarkError(f"{out} holds a run with other settings ({', '.join(changed)}): resume it with "
+                             "the same arguments, or choose another --out")
+
+
 def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     from dual_arm_sim.cell import Cell
 
@@ -547,6 +562,7 @@ def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     # covers every set evenly, and `dual-arm-eval report` turns it into an honest reduced table
     jobs.sort(key=lambda j: (j.index, j.n))
     out = Path(args.out)
+    _check_resumable(out, config)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps({"config": asdict(config), "argv": list(argv)}, indent=2))
     meta = {
