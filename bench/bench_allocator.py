@@ -238,6 +238,7 @@ def oracle_benchmark(args, out: Path) -> Path:
         jobs += [evaluation.InstanceJob(n, i, scen[i], cfg) for i in range(min(args.oracle_instances, len(scen)))]
     odir = out / "oracle"
     odir.mkdir(parents=True, exist_ok=True)
+    (odir / "results.jsonl").unlink(missing_ok=True)   # records keyed by instance: no stale methods
     evaluation.run_jobs(jobs, odir / "results.jsonl", workers=1)
     records = sorted(evaluation.load_records(odir / "results.jsonl"), key=lambda r: (r["n"], r["index"]))
     meta = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
