@@ -53,3 +53,23 @@ def test_namespaced_suite_and_a_crashed_child_stop_everything(ros_context, spin_
         assert 'executor exited with code -9' in (tmp_path / 'bringup.log').read_text()
     finally:
         stop_child(bringup)
+
+
+def test_a_wait_on_a_context_shut_down_by_sigint_counts_as_a_clean_stop():
+    """SIGINT shuts the context down; if that lands between an executor's check of the context and
+    its wait, rclpy raises RCLError, not ExternalShutdownException. Bringup once exited 1 on it."""
+    import rclpy
+    from rclpy._rclpy_pybind11 import RCLError
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+    from dual_arm_sim.ros_main import shut_down_during_wait
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    assert not shut_down_during_wait(RCLError('live context'), context)
+    rclpy.shutdown(context=context)
+    with pytest.raises(RCLError) as caught:          # what the executor's wait does then
+        _rclpy.WaitSet(0, 0, 0, 0, 0, 0, context.handle)
+    assert 'context is not valid' in str(caught.value)
+    assert shut_down_during_wait(caught.value, context)
+    assert not shut_down_during_wait(ValueError('other'), context)

@@ -128,9 +128,10 @@ def test_follows_a_trajectory_until_joint_states_reach_its_end(simulator):
     assert len(msg.name) == 12 and msg.name[0] == 'left_joint1' and msg.name[6] == 'right_joint1'
     q0 = client.q()
     count = len(client.joint_states)
-    time.sleep(1.0)
     # the publishing rate from the simulator's own stamps (best-effort delivery may drop a few under
-    # load): the median spacing of consecutive stamps must be at most 20 ms
+    # load, and a starved test client may take them late): the median spacing of consecutive stamps
+    # of the next 20 messages must be at most 20 ms
+    assert wait_for(lambda: len(client.joint_states) - count > 20, 10.0), 'joint_states stopped'
     stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in client.joint_states[count:]])
     spacing = np.diff(stamps)
     assert stamps.size > 10 and float(np.median(spacing[spacing > 0])) <= 0.02, 'joint_states below 50 Hz'

@@ -11,6 +11,7 @@ import sys
 from typing import Callable
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
@@ -20,15 +21,23 @@ STARTUP_ERRORS = (ValueError, OSError, KeyError, InvalidParameterTypeException,
                   InvalidParameterValueException)
 
 
-def _raise_keyboard_interrupt(signum, frame):
+def raise_keyboard_interrupt(signum, frame):
+    """SIGTERM handler: stop as on Ctrl-C."""
     raise KeyboardInterrupt
+
+
+def shut_down_during_wait(error: Exception, context=None) -> bool:
+    """Whether ``error`` is a clean shutdown in disguise: when SIGINT shuts the context down
+    between an executor's check of it and its wait, rclpy raises RCLError ("the given context is
+    not valid") instead of ExternalShutdownException."""
+    return isinstance(error, RCLError) and not rclpy.ok(context=context)
 
 
 def run_node(make_node: Callable[[], Node], name: str, args=None, threads: int = 1,
              startup_errors: tuple[type[BaseException], ...] = STARTUP_ERRORS) -> int:
     """Run one node until shutdown; returns the process exit code."""
     rclpy.init(args=args if args is not None else sys.argv)
-    signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
+    signal.signal(signal.SIGTERM, raise_keyboard_interrupt)
     try:
         node = make_node()
     except startup_errors as error:
@@ -41,6 +50,9 @@ def run_node(make_node: Callable[[], Node], name: str, args=None, threads: int =
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError as error:
+        if not shut_down_during_wait(error, node.context):
+            raise
     finally:
         executor.shutdown()
         node.destroy_node()

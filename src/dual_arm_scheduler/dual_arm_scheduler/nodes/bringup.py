@@ -15,9 +15,11 @@ from pathlib import Path
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
+from dual_arm_sim.ros_main import raise_keyboard_interrupt, shut_down_during_wait
 from dual_arm_scheduler.paths import package_data_dir
 from dual_arm_scheduler.supervisor import ChildSpec, Supervisor
 
@@ -126,13 +128,9 @@ class Bringup(Node):
         print(f'bringup: stopped {", ".join(f"{k}={v}" for k, v in codes.items())}', flush=True)
 
 
-def _raise_keyboard_interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
 def main(args=None) -> int:
     rclpy.init(args=args if args is not None else sys.argv)
-    signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
+    signal.signal(signal.SIGTERM, raise_keyboard_interrupt)
     try:
         node = Bringup()
     except ValueError as error:
@@ -145,6 +143,10 @@ def main(args=None) -> int:
         if status == EXIT_OK:
             status = node.watch()
     except (KeyboardInterrupt, ExternalShutdownException):
+        status = EXIT_OK
+    except RCLError as error:
+        if not shut_down_during_wait(error, node.context):
+            raise
         status = EXIT_OK
     finally:
         node.stop_all()
