@@ -201,7 +201,7 @@ def test_a_search_whose_rollouts_all_dead_end_is_widened_a_bounded_number_of_tim
 def test_a_strict_budget_starts_no_round_expected_to_overrun_it(policy, monkeypatch, strict, rounds):
     # Each round made to take 0.1 s: after the identity view's greedy rollout (0.1 s of a 0.3 s
     # budget) the other views' greedy rollouts (3 rollouts, expected 0.3 s) start unless the budget
-    # is strict, the portfolio's share of a joint budget.
+    # is strict, the portfolio's share of a joint budget. No sampled rounds: only that one decision.
     from dual_arm_scheduler.allocator import inference
 
     calls = []
@@ -214,7 +214,7 @@ def test_a_strict_budget_starts_no_round_expected_to_overrun_it(policy, monkeypa
 
     monkeypatch.setattr(inference, "_run_rollouts", slow)
     inst, model = synthetic_instance(5, seed=2)
-    config = SearchConfig(samples=4, views=4, time_budget_s=0.3, strict_budget=strict)
+    config = SearchConfig(samples=0, views=4, time_budget_s=0.3, strict_budget=strict)
     res = search(policy, inst, model, config)
     assert len(calls) == rounds and res.actions
     assert len(res.rollout_costs_s) == (1 if strict else 4)

@@ -111,9 +111,14 @@ def test_a_budgeted_solver_runs_last_with_what_the_others_left():
     portfolio.prepare(inst, model)
     portfolio.solve(start, mask)
     assert fixed.calls_at[0] < budgeted.calls_at[0]
-    assert 0.2 < budgeted.budgets[0] <= 0.3
+    # what matching's 0.1 s (or more, on a loaded machine) left of the 0.4 s, at the call
+    fixed_took_s = budgeted.calls_at[0] - fixed.calls_at[0]
+    assert budgeted.budgets[0] == pytest.approx(0.4 - fixed_took_s, abs=0.01)
+    assert budgeted.budgets[0] <= 0.3
     portfolio.solve(start, mask)                             # a re-plan: its own, smaller budget
-    assert config.min_budget_s <= budgeted.budgets[1] <= 0.05
+    fixed_took_s = budgeted.calls_at[1] - fixed.calls_at[1]
+    assert budgeted.budgets[1] == pytest.approx(max(0.15 - fixed_took_s, config.min_budget_s), abs=0.01)
+    assert budgeted.budgets[1] <= 0.05
     portfolio.prepare(inst, model)                           # a new run starts with the first budget
     portfolio.solve(start, mask)
     assert budgeted.budgets[2] > 0.2

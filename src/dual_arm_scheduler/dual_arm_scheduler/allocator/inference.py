@@ -418,6 +418,8 @@ class RLSolver:
     whose every rollout dead-ends is run once more, wider (at most ``DEAD_END_RETRIES`` per run).
     """
 
+    budgeted = True  # ``baselines.portfolio``: solve() takes the time it may use
+
     def __init__(self, policy: AllocatorPolicy, config: SearchConfig = SearchConfig(),
                  name: str = "rl", replan_time_budget_s: float = REPLAN_SEARCH_BUDGET_S) -> None:
         self.policy, self.config, self.name = policy, config, name
@@ -430,8 +432,6 @@ class RLSolver:
         self.cache = TableCache(instance, model)   # shared by every re-plan of this run
         self.solves = 0
         self.retries_left = DEAD_END_RETRIES
-
-    budgeted = True  # ``baselines.portfolio``: solve() takes the time it may use
 
     def solve(self, start: RearrangementState, first_mask: np.ndarray,
               time_budget_s: float | None = None) -> list[tuple[int, int]] | None:
