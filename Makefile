@@ -21,7 +21,7 @@ test-ros: setup
 	@$(ENV) python -m pytest -m ros $(PYTEST_ARGS)
 
 demo: setup
-	@$(ENV) python -m dual_arm_scheduler.nodes.demo $(DEMO_ARGS)
+	@$(ENV) python -m dual_arm_scheduler.ros.demo $(DEMO_ARGS)
 
 # Benchmarks print tables of figures (ratios against baselines measured in the same run); each
 # script says what it measured and how to run the full version.

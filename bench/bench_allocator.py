@@ -34,12 +34,12 @@ for sub in ("src/dual_arm_sim", "src/dual_arm_scheduler"):
     if str(REPO / sub) not in sys.path:
         sys.path.insert(0, str(REPO / sub))
 
-from dual_arm_scheduler import evaluation  # noqa: E402
-from dual_arm_scheduler.allocator.inference import PLAN_BUDGET_S, SearchConfig, rl_allocator  # noqa: E402
-from dual_arm_scheduler.allocator.policy import load_policy  # noqa: E402
-from dual_arm_scheduler.baselines import make_method  # noqa: E402
-from dual_arm_scheduler.planning import PlanningConfig, run_planning  # noqa: E402
-from dual_arm_scheduler.problem import RearrangementInstance  # noqa: E402
+from dual_arm_scheduler.tools import evaluation  # noqa: E402
+from dual_arm_scheduler.methods.rl import PLAN_BUDGET_S, SearchConfig, rl_allocator  # noqa: E402
+from dual_arm_scheduler.learning.allocator.policy import load_policy  # noqa: E402
+from dual_arm_scheduler.methods import make_method  # noqa: E402
+from dual_arm_scheduler.core.planning import PlanningConfig, run_planning  # noqa: E402
+from dual_arm_scheduler.core.problem import RearrangementInstance  # noqa: E402
 
 DEFAULT_ALLOCATOR = REPO / "src/dual_arm_scheduler/models/allocator.pt"
 

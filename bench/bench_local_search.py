@@ -33,11 +33,11 @@ for sub in ("src/dual_arm_sim", "src/dual_arm_scheduler"):
     if str(REPO / sub) not in sys.path:
         sys.path.insert(0, str(REPO / sub))
 
-from dual_arm_scheduler.baselines import local_search  # noqa: E402
-from dual_arm_scheduler.baselines import make_method  # noqa: E402
-from dual_arm_scheduler.baselines.common import LocationCosts, sequence_costs  # noqa: E402
-from dual_arm_scheduler.planning import PlanningConfig, run_planning  # noqa: E402
-from dual_arm_scheduler.problem import initial_state, task_to_cell  # noqa: E402
+from dual_arm_scheduler.methods import local_search  # noqa: E402
+from dual_arm_scheduler.methods import make_method  # noqa: E402
+from dual_arm_scheduler.methods.common import LocationCosts, sequence_costs  # noqa: E402
+from dual_arm_scheduler.core.planning import PlanningConfig, run_planning  # noqa: E402
+from dual_arm_scheduler.core.problem import initial_state, task_to_cell  # noqa: E402
 
 
 class MatricesOnly:
@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
     from bench_allocator import build_problems
 
-    from dual_arm_scheduler import evaluation
+    from dual_arm_scheduler.tools import evaluation
 
     torch.set_num_threads(1)
     cell = evaluation._cell()

@@ -26,9 +26,9 @@ for sub in ("src/dual_arm_sim", "src/dual_arm_scheduler"):
     if str(REPO / sub) not in sys.path:
         sys.path.insert(0, str(REPO / sub))
 
-from dual_arm_scheduler.predictor import labels  # noqa: E402
-from dual_arm_scheduler.predictor.dataset import read_shard  # noqa: E402
-from dual_arm_scheduler.predictor.inference import (  # noqa: E402
+from dual_arm_scheduler.learning.predictor import labels  # noqa: E402
+from dual_arm_scheduler.learning.predictor.dataset import read_shard  # noqa: E402
+from dual_arm_scheduler.learning.predictor.inference import (  # noqa: E402
     CostPredictor, PredictedCostModel, available_precisions, resolve_precision,
 )
 
@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{lab['straight_ms']:.1f} | {lab['planner_ms']:.0f} | {100 * lab['feasible_share']:.0f}% |")
         print()
     for directory in args.labels_manifest:
-        from dual_arm_scheduler.predictor.dataset import read_manifest
+        from dual_arm_scheduler.learning.predictor.dataset import read_manifest
 
         m = read_manifest(Path(directory))
         rate = m["total_motions"] / max(m["label_seconds"], 1e-9)

@@ -31,8 +31,8 @@ def percentile_ms(samples_s: list[float], q: float) -> float:
 
 
 def in_process_latency(state, model_path: str, calls: int, precision: str) -> list[float]:
-    from dual_arm_scheduler.nodes.conversions import snapshot_from_workspace_state
-    from dual_arm_scheduler.predictor.inference import CostPredictor, PredictedCostModel
+    from dual_arm_scheduler.ros.conversions import snapshot_from_workspace_state
+    from dual_arm_scheduler.learning.predictor.inference import CostPredictor, PredictedCostModel
     from dual_arm_sim.cell import Cell
     from dual_arm_sim.motion import MotionOracle
 
@@ -59,7 +59,7 @@ def dds_latency(state, model_path: str, calls: int, precision: str) -> list[floa
     from dual_arm_msgs.srv import PredictCosts
 
     child = subprocess.Popen(
-        [sys.executable, '-m', 'dual_arm_scheduler.nodes.cost_predictor', '--ros-args',
+        [sys.executable, '-m', 'dual_arm_scheduler.ros.cost_predictor', '--ros-args',
          '-p', f'model_path:={model_path}', '-p', 'max_tasks:=60', '-p', f'precision:={precision}'],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     rclpy.init()
@@ -104,7 +104,7 @@ def main() -> int:
     calls = 100 if args.quick else args.calls
     model_path = args.model or str(shipped_model('cost_predictor.pt'))
     state, _ = scenario_state(args.n, seed=11)
-    from dual_arm_scheduler.predictor.inference import available_precisions, resolve_precision
+    from dual_arm_scheduler.learning.predictor.inference import available_precisions, resolve_precision
 
     precisions = available_precisions()
     rows = {}

@@ -5,7 +5,7 @@
 
 Full version: `dual-arm-eval run` (all 100 instances per set; see src/dual_arm_scheduler/benchmarks).
 
-1. Exact-search scaling: the DP (baselines/exact.py) on random instances with Euclidean costs for
+1. Exact-search scaling: the DP (methods/exact.py) on random instances with Euclidean costs for
    growing n, until one build takes longer than a minute; prints the time per n and the largest n
    within a minute, and writes them to OUT/exact_scaling.json.
 2. Table I, reduced: `dual-arm-eval run --instances K` on the first K instances of each benchmark
@@ -27,10 +27,10 @@ for sub in ("src/dual_arm_sim", "src/dual_arm_scheduler"):
     if str(REPO / sub) not in sys.path:
         sys.path.insert(0, str(REPO / sub))
 
-from dual_arm_scheduler import evaluation  # noqa: E402
-from dual_arm_scheduler.baselines.exact import ExactConfig, ExactValueTable  # noqa: E402
-from dual_arm_scheduler.costs import EuclideanCostModel  # noqa: E402
-from dual_arm_scheduler.problem import sample_geometric_instance  # noqa: E402
+from dual_arm_scheduler.tools import evaluation  # noqa: E402
+from dual_arm_scheduler.methods.exact import ExactConfig, ExactValueTable  # noqa: E402
+from dual_arm_scheduler.core.costs import EuclideanCostModel  # noqa: E402
+from dual_arm_scheduler.core.problem import sample_geometric_instance  # noqa: E402
 
 MINUTE_S = 60.0
 

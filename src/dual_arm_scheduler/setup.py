@@ -36,19 +36,19 @@ setup(
     entry_points={
         'console_scripts': [
             # ROS executables (ros2 run dual_arm_scheduler <name>)
-            'scheduler = dual_arm_scheduler.nodes.scheduler:main',
-            'executor = dual_arm_scheduler.nodes.executor:main',
-            'cost_predictor = dual_arm_scheduler.nodes.cost_predictor:main',
-            'bringup = dual_arm_scheduler.nodes.bringup:main',
-            'recorder = dual_arm_scheduler.nodes.recorder:main',
+            'scheduler = dual_arm_scheduler.ros.scheduler:main',
+            'executor = dual_arm_scheduler.ros.executor:main',
+            'cost_predictor = dual_arm_scheduler.ros.cost_predictor:main',
+            'bringup = dual_arm_scheduler.ros.bringup:main',
+            'recorder = dual_arm_scheduler.ros.recorder:main',
             # command-line tools
-            'dual-arm-labels = dual_arm_scheduler.predictor.labels:main',
-            'dual-arm-train-predictor = dual_arm_scheduler.predictor.train:main',
-            'dual-arm-predictor-report = dual_arm_scheduler.predictor.report:main',
-            'dual-arm-train-allocator = dual_arm_scheduler.allocator.ppo:main',
-            'dual-arm-eval = dual_arm_scheduler.evaluation:main',
-            'dual-arm-demo = dual_arm_scheduler.nodes.demo:main',
-            'dual-arm-cell-controller = dual_arm_scheduler.nodes.cell_controller:main',
+            'dual-arm-labels = dual_arm_scheduler.learning.predictor.labels:main',
+            'dual-arm-train-predictor = dual_arm_scheduler.learning.predictor.train:main',
+            'dual-arm-predictor-report = dual_arm_scheduler.learning.predictor.report:main',
+            'dual-arm-train-allocator = dual_arm_scheduler.learning.allocator.ppo:main',
+            'dual-arm-eval = dual_arm_scheduler.tools.evaluation:main',
+            'dual-arm-demo = dual_arm_scheduler.ros.demo:main',
+            'dual-arm-cell-controller = dual_arm_scheduler.ros.cell_controller:main',
         ],
     },
 )

@@ -23,7 +23,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'simulator = dual_arm_sim.simulator_node:main',
+            'simulator = dual_arm_sim.ros.simulator:main',
         ],
     },
 )

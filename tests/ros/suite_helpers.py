@@ -17,7 +17,7 @@ def node_command(module: str, *ros_args: str) -> list[str]:
 def scenario_state(n_tasks: int, seed: int):
     """A WorkspaceState of a sampled scenario with both arms at home (the cell's own IK and FK)."""
     from dual_arm_msgs.msg import ArmState, WorkspaceState
-    from dual_arm_scheduler.nodes.conversions import task_to_msg
+    from dual_arm_scheduler.ros.conversions import task_to_msg
     from dual_arm_sim.cell import Cell
     from dual_arm_sim.scenario import sample_scenario
 

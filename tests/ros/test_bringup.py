@@ -31,7 +31,7 @@ def test_namespaced_suite_and_a_crashed_child_stop_everything(ros_context, spin_
         params['/**/cost_predictor']['ros__parameters']['model_path'] = os.environ['DUAL_ARM_PREDICTOR_MODEL']
     params_file = tmp_path / 'cell2_params.yaml'    # the path marks this suite's processes
     params_file.write_text(yaml.safe_dump(params))
-    bringup = start_child([sys.executable, '-m', 'dual_arm_scheduler.nodes.bringup', '--ros-args',
+    bringup = start_child([sys.executable, '-m', 'dual_arm_scheduler.ros.bringup', '--ros-args',
                            '-r', '__ns:=/cell2', '-p', f'params_file:={params_file}',
                            '-p', f'output_dir:={tmp_path}'], tmp_path / 'bringup.log')
     try:
@@ -45,7 +45,7 @@ def test_namespaced_suite_and_a_crashed_child_stop_everything(ros_context, spin_
         children = [pid for pid in _processes_with(str(params_file)) if pid != bringup.pid]
         assert len(children) == 4, f'expected 4 children, found {children}'
         (executor,) = [pid for pid in children
-                       if 'nodes.executor' in open(f'/proc/{pid}/cmdline').read().replace('\0', ' ')]
+                       if 'ros.executor' in open(f'/proc/{pid}/cmdline').read().replace('\0', ' ')]
         os.kill(executor, signal.SIGKILL)
         bringup.wait(timeout=60)
         assert bringup.returncode == 3, f'bringup exited {bringup.returncode}, expected 3 (a child died)'
@@ -62,7 +62,7 @@ def test_a_wait_on_a_context_shut_down_by_sigint_counts_as_a_clean_stop():
     from rclpy._rclpy_pybind11 import RCLError
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
-    from dual_arm_sim.ros_main import shut_down_during_wait
+    from dual_arm_sim.ros.main import shut_down_during_wait
 
     context = rclpy.Context()
     rclpy.init(context=context)

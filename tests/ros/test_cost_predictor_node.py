@@ -18,7 +18,7 @@ def predictor_client(ros_context, spin_node, ros_process):
     from rclpy.node import Node
     from dual_arm_msgs.srv import PredictCosts
 
-    ros_process(node_command('dual_arm_scheduler.nodes.cost_predictor', '-p', 'max_tasks:=12'),
+    ros_process(node_command('dual_arm_scheduler.ros.cost_predictor', '-p', 'max_tasks:=12'),
                 name='cost_predictor')
     node = spin_node(Node('predictor_test_client', context=ros_context))
     client = node.create_client(PredictCosts, 'cost_predictor/predict_costs')
@@ -32,7 +32,7 @@ def predictor_client(ros_context, spin_node, ros_process):
 
 
 def test_matrix_from_the_shipped_model(predictor_client):
-    from dual_arm_scheduler.predictor.inference import CostPredictor, PredictedCostModel
+    from dual_arm_scheduler.learning.predictor.inference import CostPredictor, PredictedCostModel
     from dual_arm_scheduler.paths import shipped_model
     from dual_arm_sim.cell import Cell
     from dual_arm_sim.motion import MotionOracle

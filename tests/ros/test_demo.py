@@ -13,7 +13,7 @@ pytestmark = pytest.mark.ros
 
 def test_demo_writes_bag_summary_gantt_and_gif(tmp_path):
     out = tmp_path / 'demo'
-    args = [sys.executable, '-m', 'dual_arm_scheduler.nodes.demo', '--n-tasks', '4', '--seed', '1',
+    args = [sys.executable, '-m', 'dual_arm_scheduler.ros.demo', '--n-tasks', '4', '--seed', '1',
             '--time-scale', '3', '--out', str(out)]
     if os.environ.get('DUAL_ARM_PREDICTOR_MODEL'):
         args += ['--predictor-model', os.environ['DUAL_ARM_PREDICTOR_MODEL']]

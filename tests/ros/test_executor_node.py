@@ -58,7 +58,7 @@ class Client:
     were dropped."""
 
     def __init__(self, node):
-        from dual_arm_scheduler.nodes.action_client import RaceFreeActionClient
+        from dual_arm_scheduler.ros.action_client import RaceFreeActionClient
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
         from sensor_msgs.msg import JointState
         from trajectory_msgs.msg import JointTrajectory
@@ -148,9 +148,9 @@ def _start(ros_process, time_scale: float, fail_actions: list[str] | None = None
     """Simulator and executor as child processes (sim_time_scale: a mismatched simulator)."""
     python = sys.executable
     sim_scale = time_scale if sim_time_scale is None else sim_time_scale
-    ros_process([python, '-m', 'dual_arm_sim.simulator_node', '--ros-args', '-p', f'n_tasks:={N_TASKS}',
+    ros_process([python, '-m', 'dual_arm_sim.ros.simulator', '--ros-args', '-p', f'n_tasks:={N_TASKS}',
                  '-p', f'seed:={SEED}', '-p', f'time_scale:={sim_scale}'], name='simulator')
-    args = [python, '-m', 'dual_arm_scheduler.nodes.executor', '--ros-args',
+    args = [python, '-m', 'dual_arm_scheduler.ros.executor', '--ros-args',
             '-p', f'time_scale:={time_scale}']
     if not any(p.startswith('path_tolerance_rad:=') for p in executor_params):
         # unchecked unless a test is about it: the simulator's lag under the tests' own load would
@@ -383,8 +383,8 @@ def _still(client) -> bool:
 # ------------------------------------------------------------------ conversions, no DDS
 def test_workspace_state_round_trip_and_core_views(actions):
     from dual_arm_msgs.msg import JointAction, ObjectTask
-    from dual_arm_scheduler.execution import WorkspaceSnapshot
-    from dual_arm_scheduler.nodes import conversions as c
+    from dual_arm_scheduler.core.execution import WorkspaceSnapshot
+    from dual_arm_scheduler.ros import conversions as c
 
     scenario = actions['scenario']
     names = tuple(f'{arm}_joint{k}' for arm in ('left', 'right') for k in range(1, 7))
@@ -412,7 +412,7 @@ def test_workspace_state_round_trip_and_core_views(actions):
 
 def test_trajectory_and_joint_state_conversions(actions):
     from sensor_msgs.msg import JointState
-    from dual_arm_scheduler.nodes import conversions as c
+    from dual_arm_scheduler.ros import conversions as c
 
     traj = actions['plan'].transit.trajectory
     msg = c.trajectory_to_msg(traj)

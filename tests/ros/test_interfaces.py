@@ -119,7 +119,7 @@ def _action_pair(ros_context, spin_node):
     from rclpy.node import Node
 
     from dual_arm_msgs.action import ExecuteJointAction
-    from dual_arm_scheduler.nodes.action_client import RaceFreeActionClient
+    from dual_arm_scheduler.ros.action_client import RaceFreeActionClient
 
     server_node = spin_node(Node('eja_server', context=ros_context))
     server = ActionServer(

@@ -20,7 +20,7 @@ sys.path.insert(0, str(HERE))
 
 from interface_fixtures import execute_joint_action_double, make_workspace_state  # noqa: E402
 
-RECORDER = [sys.executable, '-m', 'dual_arm_scheduler.nodes.recorder', '--ros-args']
+RECORDER = [sys.executable, '-m', 'dual_arm_scheduler.ros.recorder', '--ros-args']
 FEEDBACK = '/executor/execute_joint_action/_action/feedback'
 STATUS = '/executor/execute_joint_action/_action/status'
 
@@ -62,7 +62,7 @@ def _read_mcap(path: Path) -> dict[str, list]:
     from mcap.records import Schema
     from mcap_ros2.decoder import DecoderFactory
 
-    from dual_arm_scheduler.bag import mcap_ros2_schema
+    from dual_arm_scheduler.tools.bag import mcap_ros2_schema
     factory, decoders, out = DecoderFactory(), {}, {}
     (mcap_file,) = path.glob('*.mcap')
     with open(mcap_file, 'rb') as f:
@@ -87,7 +87,7 @@ def test_bag_of_a_short_run_has_every_message(ros_context, spin_node, ros_proces
 
     from dual_arm_msgs.action import ExecuteJointAction
     from dual_arm_msgs.msg import JointAction, Schedule, WorkspaceState
-    from dual_arm_scheduler.nodes.action_client import RaceFreeActionClient
+    from dual_arm_scheduler.ros.action_client import RaceFreeActionClient
 
     node = spin_node(Node('run_talker', context=ros_context))
     pubs = {
@@ -200,7 +200,7 @@ def test_bag_of_a_simulator_run_misses_nothing(ros_context, spin_node, ros_proce
 
     from dual_arm_msgs.msg import WorkspaceState
 
-    sim = ros_process([sys.executable, '-m', 'dual_arm_sim.simulator_node', '--ros-args', '-p', 'n_tasks:=2',
+    sim = ros_process([sys.executable, '-m', 'dual_arm_sim.ros.simulator', '--ros-args', '-p', 'n_tasks:=2',
                        '-p', 'time_scale:=4.0'], name='simulator')
     node = spin_node(Node('witness', context=ros_context))
     seen = {'/joint_states': [], '/workspace/state': [], '/arm_controller/status': []}
@@ -311,7 +311,7 @@ def test_message_classes_and_qos_offers_are_translated():
 
     from dual_arm_msgs.action import Rearrange
     from dual_arm_msgs.srv import LoadScenario
-    from dual_arm_scheduler.nodes.recorder import message_class, qos_offer, suite_topics
+    from dual_arm_scheduler.ros.recorder import message_class, qos_offer, suite_topics
 
     assert message_class('std_msgs/msg/String') is String
     assert message_class('dual_arm_msgs/action/Rearrange_FeedbackMessage') is Rearrange.Impl.FeedbackMessage

@@ -1,6 +1,6 @@
 """The scheduler without its servers: a goal aborts with a message after a bounded wait, the node
 stays up, and the next goal works once the predictor and executor are back. The last goal is sent by
-the README's cell-controller example (`python -m dual_arm_scheduler.nodes.cell_controller`)."""
+the README's cell-controller example (`python -m dual_arm_scheduler.ros.cell_controller`)."""
 from __future__ import annotations
 
 import os
@@ -26,15 +26,15 @@ def _model() -> str:
 
 def test_missing_servers_abort_with_a_message_then_the_next_goal_works(ros_context, spin_node, ros_process):
     from action_msgs.msg import GoalStatus
-    from dual_arm_scheduler.nodes.action_client import RaceFreeActionClient
+    from dual_arm_scheduler.ros.action_client import RaceFreeActionClient
     from rclpy.node import Node
 
     from dual_arm_msgs.action import Rearrange
 
     scale = f'time_scale:={TIME_SCALE}'
-    ros_process(node_command('dual_arm_sim.simulator_node', '-p', f'n_tasks:={N_TASKS}', '-p', f'seed:={SEED}',
+    ros_process(node_command('dual_arm_sim.ros.simulator', '-p', f'n_tasks:={N_TASKS}', '-p', f'seed:={SEED}',
                              '-p', scale), name='simulator')
-    scheduler = ros_process(node_command('dual_arm_scheduler.nodes.scheduler', '-p', f'server_wait_s:={WAIT_S}'),
+    scheduler = ros_process(node_command('dual_arm_scheduler.ros.scheduler', '-p', f'server_wait_s:={WAIT_S}'),
                             name='scheduler')
     node = spin_node(Node('availability_test', context=ros_context))
     client = RaceFreeActionClient(node, Rearrange, 'dual_arm/rearrange')
@@ -53,7 +53,7 @@ def test_missing_servers_abort_with_a_message_then_the_next_goal_works(ros_conte
     assert 'cost predictor unavailable' in outcome.result.message
     assert waited_s < WAIT_S + 10.0, f'the abort took {waited_s:.1f} s: the wait must be bounded'
 
-    ros_process(node_command('dual_arm_scheduler.nodes.cost_predictor', '-p', f'model_path:={_model()}'),
+    ros_process(node_command('dual_arm_scheduler.ros.cost_predictor', '-p', f'model_path:={_model()}'),
                 name='cost_predictor')
     assert wait_for(lambda: node.count_publishers('workspace/state') > 0, 30.0)
     assert wait_for(lambda: any(name == '/cost_predictor/predict_costs'
@@ -65,13 +65,13 @@ def test_missing_servers_abort_with_a_message_then_the_next_goal_works(ros_conte
     assert outcome.status == GoalStatus.STATUS_ABORTED and 'executor unavailable' in outcome.result.message
     assert scheduler.poll() is None, 'the scheduler must stay up'
 
-    ros_process(node_command('dual_arm_scheduler.nodes.executor', '-p', scale, '-p', 'path_tolerance_rad:=0.0',
+    ros_process(node_command('dual_arm_scheduler.ros.executor', '-p', scale, '-p', 'path_tolerance_rad:=0.0',
                              '-p', 'time_limit_margin_s:=3.0'),
                 name='executor')
     assert wait_for(lambda: any(name == '/executor/execute_joint_action/_action/send_goal'
                                 for name, _ in node.get_service_names_and_types()), 60.0)
     for _ in range(3):   # as above: the scheduler may see the executor a moment after we do
-        example = subprocess.run([sys.executable, '-m', 'dual_arm_scheduler.nodes.cell_controller',
+        example = subprocess.run([sys.executable, '-m', 'dual_arm_scheduler.ros.cell_controller',
                                   '--method', 'greedy'], capture_output=True, text=True, timeout=180)
         if 'executor unavailable' not in example.stdout:
             break

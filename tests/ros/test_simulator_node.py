@@ -105,7 +105,7 @@ def simulator(ros_process, ros_context, spin_node):
     from rclpy.node import Node
 
     def start(*params: str):
-        args = [sys.executable, '-m', 'dual_arm_sim.simulator_node', '--ros-args',
+        args = [sys.executable, '-m', 'dual_arm_sim.ros.simulator', '--ros-args',
                 '-p', f'n_tasks:={N_TASKS}', '-p', f'seed:={SEED}']
         for p in params:
             args += ['-p', p]
@@ -368,7 +368,7 @@ def test_bad_parameters_exit_with_one_line():
     for param, expected in (('time_scale:=-2.0', 'time_scale must be in (0, 100.0]'),
                             ('scenario_file:=/no/such.json', "scenario_file '/no/such.json' does not exist"),
                             ('n_tasks:=0', 'n_tasks must be >= 1')):
-        run = subprocess.run([sys.executable, '-m', 'dual_arm_sim.simulator_node', '--ros-args',
+        run = subprocess.run([sys.executable, '-m', 'dual_arm_sim.ros.simulator', '--ros-args',
                               '-p', param], capture_output=True, text=True, timeout=60)
         assert run.returncode == 2, run.stderr
         lines = [line for line in run.stderr.splitlines() if line.startswith('simulator:')]

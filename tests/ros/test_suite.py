@@ -46,7 +46,7 @@ class Watcher:
         from dual_arm_msgs.action import Rearrange
         from dual_arm_msgs.msg import WorkspaceState
         from dual_arm_msgs.srv import PlanSchedule
-        from dual_arm_scheduler.nodes.action_client import RaceFreeActionClient
+        from dual_arm_scheduler.ros.action_client import RaceFreeActionClient
 
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -123,7 +123,7 @@ def suite(tmp_path_factory):
     context = Context()
     rclpy.init(context=context)
     watcher = Watcher(context)   # subscribed before anything is published: counts are complete
-    bringup = start_child([sys.executable, '-m', 'dual_arm_scheduler.nodes.bringup', '--ros-args',
+    bringup = start_child([sys.executable, '-m', 'dual_arm_scheduler.ros.bringup', '--ros-args',
                            '-p', f'params_file:={params_file}', '-p', 'record:=true',
                            '-p', f'output_dir:={out}'], out / 'bringup.log')
     try:
@@ -248,7 +248,7 @@ def test_the_bag_reads_back_with_the_published_counts(suite):
     from mcap_ros2.decoder import DecoderFactory
     from rosbags.rosbag2 import Reader
 
-    from dual_arm_scheduler.bag import make_typestore
+    from dual_arm_scheduler.tools.bag import make_typestore
 
     watcher, out = suite['watcher'], suite['out']
     n_trajectories, n_feedback = len(watcher.trajectories), len(watcher.feedback)

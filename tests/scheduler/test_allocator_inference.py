@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 import torch
 
-from dual_arm_scheduler.allocator.inference import (
+from dual_arm_scheduler.methods.rl import (
     MIRROR, SWAP, SWAP_MIRROR, SearchConfig, TableCache, _observe, apply_view, rl_allocator, search)
-from dual_arm_scheduler.allocator.instances import SyntheticCell, synthetic_instance
-from dual_arm_scheduler.allocator.policy import AllocatorPolicy, PolicyConfig, observation_from_state
-from dual_arm_scheduler.planning import ModelExecutor, StepOutcome, run_planning
-from dual_arm_scheduler.problem import (
+from dual_arm_scheduler.learning.allocator.instances import SyntheticCell, synthetic_instance
+from dual_arm_scheduler.learning.allocator.policy import AllocatorPolicy, PolicyConfig, observation_from_state
+from dual_arm_scheduler.core.planning import ModelExecutor, StepOutcome, run_planning
+from dual_arm_scheduler.core.problem import (
     BatchedRearrangementEnv, RearrangementInstance, RearrangementState, rollout_cost, task_to_cell, wrap_angle)
 
 FIELDS = ("task_x", "depot_x", "cell_x", "mask")
@@ -152,7 +152,7 @@ def test_dead_end_rollouts_are_handed_to_step_back(policy):
 
 
 def test_a_sampled_round_starts_only_when_it_is_expected_to_end_within_the_budget():
-    from dual_arm_scheduler.allocator.inference import _round_fits
+    from dual_arm_scheduler.methods.rl import _round_fits
 
     assert _round_fits(0.5, 0.4, greedy_round=False, budget_s=1.0)
     assert not _round_fits(0.5, 0.6, greedy_round=False, budget_s=1.0)
@@ -161,7 +161,7 @@ def test_a_sampled_round_starts_only_when_it_is_expected_to_end_within_the_budge
 
 
 def test_the_round_estimate_uses_the_rounds_run_so_far():
-    from dual_arm_scheduler.allocator.inference import _round_estimate_s
+    from dual_arm_scheduler.methods.rl import _round_estimate_s
 
     assert _round_estimate_s([], 16) == 0.0
     assert _round_estimate_s([(1, 0.2)], 3) == pytest.approx(0.6)                  # per rollout
@@ -171,7 +171,7 @@ def test_the_round_estimate_uses_the_rounds_run_so_far():
 
 
 def test_a_search_whose_rollouts_all_dead_end_is_widened_a_bounded_number_of_times(policy, monkeypatch):
-    from dual_arm_scheduler.allocator import inference
+    from dual_arm_scheduler.methods import rl as inference
 
     inst, base = synthetic_instance(5, seed=4)
     model = TrapModel(base)
@@ -202,7 +202,7 @@ def test_a_strict_budget_starts_no_round_expected_to_overrun_it(policy, monkeypa
     # Each round made to take 0.1 s: after the identity view's greedy rollout (0.1 s of a 0.3 s
     # budget) the other views' greedy rollouts (3 rollouts, expected 0.3 s) start unless the budget
     # is strict, the portfolio's share of a joint budget. No sampled rounds: only that one decision.
-    from dual_arm_scheduler.allocator import inference
+    from dual_arm_scheduler.methods import rl as inference
 
     calls = []
     run = inference._run_rollouts
@@ -221,7 +221,7 @@ def test_a_strict_budget_starts_no_round_expected_to_overrun_it(policy, monkeypa
 
 
 def test_a_budget_handed_down_caps_the_search_and_makes_it_strict(policy, monkeypatch):
-    from dual_arm_scheduler.allocator import inference
+    from dual_arm_scheduler.methods import rl as inference
 
     seen = []
     real = inference.search

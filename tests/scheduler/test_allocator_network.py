@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from dual_arm_scheduler.allocator.policy import (
+from dual_arm_scheduler.learning.allocator.policy import (
     AllocatorPolicy, PolicyConfig, joint_log_probs, load_policy, observation_from_tensors, save_policy,
     select_actions)
 
@@ -114,7 +114,7 @@ def test_bad_config_is_rejected():
 
 
 def test_compaction_drops_done_tasks_and_maps_actions_back():
-    from dual_arm_scheduler.allocator.policy import compact_observation, expand_actions
+    from dual_arm_scheduler.learning.allocator.policy import compact_observation, expand_actions
 
     obs = random_obs(4, 6, seed=8)
     small, index = compact_observation(obs)

@@ -4,10 +4,10 @@ import csv
 
 import torch
 
-from dual_arm_scheduler.allocator import ppo
-from dual_arm_scheduler.allocator.instances import synthetic_instance
-from dual_arm_scheduler.allocator.policy import AllocatorPolicy
-from dual_arm_scheduler.problem import BatchedRearrangementEnv
+from dual_arm_scheduler.learning.allocator import ppo
+from dual_arm_scheduler.learning.allocator.instances import synthetic_instance
+from dual_arm_scheduler.learning.allocator.policy import AllocatorPolicy
+from dual_arm_scheduler.core.problem import BatchedRearrangementEnv
 
 
 def test_gae_with_gamma_one_and_lambda_one_is_the_return_to_go_minus_value():
@@ -68,7 +68,7 @@ def test_cli_tiny_run_checkpoints_and_resumes(tmp_path):
     blob = torch.load(tmp_path / ppo.CHECKPOINT, weights_only=False)
     assert blob["meta"]["iteration"] == 3 and "optimizer" in blob
     # export: the latest checkpoint, or a kept copy of an earlier one, without the optimizer
-    from dual_arm_scheduler.allocator.policy import load_policy
+    from dual_arm_scheduler.learning.allocator.policy import load_policy
 
     snapshot = tmp_path / "kept.pt"
     snapshot.write_bytes((tmp_path / ppo.CHECKPOINT).read_bytes())

@@ -3,10 +3,10 @@
 import numpy as np
 import torch
 
-from dual_arm_scheduler.allocator.inference import SearchConfig, default_model_path, search
-from dual_arm_scheduler.allocator.instances import synthetic_instance
-from dual_arm_scheduler.allocator.policy import load_policy
-from dual_arm_scheduler.problem import BatchedRearrangementEnv, rollout_cost
+from dual_arm_scheduler.methods.rl import SearchConfig, default_model_path, search
+from dual_arm_scheduler.learning.allocator.instances import synthetic_instance
+from dual_arm_scheduler.learning.allocator.policy import load_policy
+from dual_arm_scheduler.core.problem import BatchedRearrangementEnv, rollout_cost
 
 
 def random_policy_costs(instances, rollouts: int, seed: int) -> np.ndarray:

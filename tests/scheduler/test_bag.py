@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
-from dual_arm_scheduler.bag import (BagTypes, BagWriter, QosOffer, adapted_subscription_qos,
+from dual_arm_scheduler.tools.bag import (BagTypes, BagWriter, QosOffer, adapted_subscription_qos,
                                     interface_definitions, make_typestore, matches_every_offer,
                                     mcap_ros2_schema, qualify_types)
 

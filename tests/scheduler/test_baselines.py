@@ -4,13 +4,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dual_arm_scheduler.baselines import (
+from dual_arm_scheduler.methods import (
     BASE_METHODS, MethodConfig, ExactValueTable, LocationCosts, make_method, plan, sequence_cost,
 )
-from dual_arm_scheduler.baselines.local_search import LocalSearchConfig, improve
-from dual_arm_scheduler.baselines.routing import solve_tsp, solve_two_vehicle
-from dual_arm_scheduler.costs import EuclideanCostModel
-from dual_arm_scheduler.problem import (
+from dual_arm_scheduler.methods.local_search import LocalSearchConfig, improve
+from dual_arm_scheduler.methods.routing import solve_tsp, solve_two_vehicle
+from dual_arm_scheduler.core.costs import EuclideanCostModel
+from dual_arm_scheduler.core.problem import (
     RearrangementInstance, cost_matrix, global_mask, initial_state, sample_geometric_instance, step,
     task_to_cell,
 )
@@ -129,7 +129,7 @@ def test_local_search_improves_a_bad_sequence():
 
 
 def test_local_search_stops_once_the_best_stalls_and_otherwise_uses_its_budget(monkeypatch):
-    from dual_arm_scheduler.baselines import local_search
+    from dual_arm_scheduler.methods import local_search
 
     inst, model = make(6, 31)
     costs = LocationCosts(inst, model)
@@ -167,7 +167,7 @@ def test_mtsp_without_repair_fails_honestly_with_repair_recovers():
             failures += 1
             assert sched.reason.startswith("plan abandoned")
     assert failures >= 1
-    from dual_arm_scheduler.baselines import MTSPConfig
+    from dual_arm_scheduler.methods import MTSPConfig
     cfg = MethodConfig(mtsp=MTSPConfig(repair="replan"))
     for seed in range(6):
         inst, model = make(8, 40 + seed, crowded=True)
@@ -193,8 +193,8 @@ def test_unknown_method_is_rejected():
 def test_a_wrapped_method_that_finds_no_plan_says_why():
     """`+ls` runs its base method on the predicted costs first; when that finds no plan from the
     start state, the run ends with the base's reason, not a bare 'no feasible joint action'."""
-    from dual_arm_scheduler.baselines.common import AllocatorSolver, PlanFollower
-    from dual_arm_scheduler.planning import PlanningConfig, run_planning
+    from dual_arm_scheduler.methods.common import AllocatorSolver, PlanFollower
+    from dual_arm_scheduler.core.planning import PlanningConfig, run_planning
 
     inst, model = make(4, 3)
     inner = AllocatorSolver(make_method("greedy"), PlanningConfig(time_limit_s=1e-9))
@@ -208,9 +208,9 @@ def test_a_joint_budget_leaves_the_local_search_what_the_solver_left(monkeypatch
     time (never below ``min_budget_s``); without it, the whole budget."""
     import time
 
-    from dual_arm_scheduler.baselines import local_search
-    from dual_arm_scheduler.baselines.common import AllocatorSolver
-    from dual_arm_scheduler.planning import PlanningConfig
+    from dual_arm_scheduler.methods import local_search
+    from dual_arm_scheduler.methods.common import AllocatorSolver
+    from dual_arm_scheduler.core.planning import PlanningConfig
 
     class SlowSolver(AllocatorSolver):
         def solve(self, start, first_mask):
@@ -237,7 +237,7 @@ def test_a_joint_budget_leaves_the_local_search_what_the_solver_left(monkeypatch
 
 
 def test_the_start_temperature_cools_with_the_plan_length():
-    from dual_arm_scheduler.baselines.local_search import _start_temperature
+    from dual_arm_scheduler.methods.local_search import _start_temperature
 
     cfg = LocalSearchConfig(start_temperature=0.02, anneal_steps=8)
     assert _start_temperature(10.0, 6, cfg) == pytest.approx(0.2)            # short plans: as configured

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from dual_arm_scheduler.evaluation import (
+from dual_arm_scheduler.tools.evaluation import (
     SET_COUNT, BenchmarkError, benchmark_seed, load_set, main, make_set, save_set, set_path,
     summarize,
 )

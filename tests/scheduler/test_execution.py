@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from dual_arm_scheduler.execution import (
+from dual_arm_scheduler.core.execution import (
     ACTIVE, DONE, PENDING, ExecutionConfig, FaultInjector, InvalidGoal, JointLimits, MotionStatus,
     TrajectoryError, TrajectoryMonitor, WorkspaceSnapshot, check_safety_rule, clip_measured,
     execution_phases, hold_target, hold_trajectory, interpolate_positions, parse_fail_actions,

@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from dual_arm_scheduler.baselines import make_method
-from dual_arm_scheduler.costs import EuclideanCostModel
-from dual_arm_scheduler.online import OnlineConfig, run_online
-from dual_arm_scheduler.planning import ModelExecutor, StepOutcome
-from dual_arm_scheduler.problem import sample_geometric_instance
+from dual_arm_scheduler.methods import make_method
+from dual_arm_scheduler.core.costs import EuclideanCostModel
+from dual_arm_scheduler.core.online import OnlineConfig, run_online
+from dual_arm_scheduler.core.planning import ModelExecutor, StepOutcome
+from dual_arm_scheduler.core.problem import sample_geometric_instance
 
 
 class FailingExecutor:

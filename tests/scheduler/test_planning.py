@@ -4,10 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dual_arm_scheduler.baselines import make_method, plan
-from dual_arm_scheduler.costs import EuclideanCostModel
-from dual_arm_scheduler.planning import ModelExecutor, PlanningConfig, StepOutcome, run_planning
-from dual_arm_scheduler.problem import (
+from dual_arm_scheduler.methods import make_method, plan
+from dual_arm_scheduler.core.costs import EuclideanCostModel
+from dual_arm_scheduler.core.planning import ModelExecutor, PlanningConfig, StepOutcome, run_planning
+from dual_arm_scheduler.core.problem import (
     RearrangementState, cost_matrix, initial_state, sample_geometric_instance, step, task_to_cell,
 )
 

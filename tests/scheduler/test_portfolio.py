@@ -6,12 +6,12 @@ import time
 import numpy as np
 import pytest
 
-from dual_arm_scheduler.baselines import AllocatorSolver, GreedyAllocator, LocationCosts, MatchingSolver, sequence_cost
-from dual_arm_scheduler.baselines.portfolio import PortfolioConfig, PortfolioSolver
-from dual_arm_scheduler.costs import EuclideanCostModel
+from dual_arm_scheduler.methods import AllocatorSolver, GreedyAllocator, LocationCosts, MatchingSolver, sequence_cost
+from dual_arm_scheduler.methods.portfolio import PortfolioConfig, PortfolioSolver
+from dual_arm_scheduler.core.costs import EuclideanCostModel
 from dual_arm_scheduler.methods import make_allocator, method_names
-from dual_arm_scheduler.planning import run_planning
-from dual_arm_scheduler.problem import initial_state, sample_geometric_instance
+from dual_arm_scheduler.core.planning import run_planning
+from dual_arm_scheduler.core.problem import initial_state, sample_geometric_instance
 
 
 def make(n: int, seed: int):

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from dual_arm_scheduler.costs import CostModel
-from dual_arm_scheduler.predictor.features import TRANSFER, TRANSIT, encode_motions
-from dual_arm_scheduler.predictor.inference import (
+from dual_arm_scheduler.core.costs import CostModel
+from dual_arm_scheduler.learning.predictor.features import TRANSFER, TRANSIT, encode_motions
+from dual_arm_scheduler.learning.predictor.inference import (
     CostPredictor,
     InferenceInputError,
     PredictedCostModel,
@@ -20,7 +20,7 @@ from dual_arm_scheduler.predictor.inference import (
     hard_rule_mask,
     predict_cost_matrices,
 )
-from dual_arm_scheduler.predictor.model import CostPredictorNet, PredictorConfig
+from dual_arm_scheduler.learning.predictor.model import CostPredictorNet, PredictorConfig
 
 J = 6
 
@@ -262,7 +262,7 @@ def test_bad_model_arguments_get_their_message(tmp_path):
 
 def test_geometry_from_the_oracle_and_the_per_scenario_cache():
     """IK comes from the oracle once per scenario; a new task set builds a new model."""
-    from dual_arm_scheduler.predictor.inference import PredictedCostCache
+    from dual_arm_scheduler.learning.predictor.inference import PredictedCostCache
     from dual_arm_sim.cell import Cell
     from dual_arm_sim.scenario import sample_scenario
 

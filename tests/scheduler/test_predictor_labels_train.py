@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 import torch
 
-from dual_arm_scheduler.predictor import labels, report
-from dual_arm_scheduler.predictor.dataset import MANIFEST_NAME, load_dataset, read_shard
-from dual_arm_scheduler.predictor.features import MotionLayout
-from dual_arm_scheduler.predictor.model import load_checkpoint
-from dual_arm_scheduler.predictor.train import main as train_main
+from dual_arm_scheduler.learning.predictor import labels, report
+from dual_arm_scheduler.learning.predictor.dataset import MANIFEST_NAME, load_dataset, read_shard
+from dual_arm_scheduler.learning.predictor.features import MotionLayout
+from dual_arm_scheduler.learning.predictor.model import load_checkpoint
+from dual_arm_scheduler.learning.predictor.train import main as train_main
 
 SMALL = ["--num-motions", "120", "--scenarios-per-shard", "1", "--motions-per-scenario", "60", "--seed", "3",
          "--tasks-per-scenario", "6", "--no-progress"]

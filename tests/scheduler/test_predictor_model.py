@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from dual_arm_scheduler.predictor.features import TRANSFER, TRANSIT, MotionLayout, encode_motions
-from dual_arm_scheduler.predictor.model import (
+from dual_arm_scheduler.learning.predictor.features import TRANSFER, TRANSIT, MotionLayout, encode_motions
+from dual_arm_scheduler.learning.predictor.model import (
     CostPredictorNet,
     PredictorConfig,
     CheckpointInfo,
@@ -124,7 +124,7 @@ def test_straight_head_predicts_the_lower_bound_exactly():
 
 def test_fk_features_match_the_cell_and_survive_the_checkpoint(tmp_path):
     """The FK layer reproduces dual_arm_sim's fingertip FK; a kinematic checkpoint reloads exactly."""
-    from dual_arm_scheduler.predictor.kinematics import TwoArmFK, chains_from_cell_config, n_geometric_features
+    from dual_arm_scheduler.learning.predictor.kinematics import TwoArmFK, chains_from_cell_config, n_geometric_features
     from dual_arm_sim.cell import Cell, load_cell_config
 
     config = load_cell_config()
@@ -158,7 +158,7 @@ def test_fk_features_match_the_cell_and_survive_the_checkpoint(tmp_path):
 
 
 def test_unique_rows_reconstructs_every_row():
-    from dual_arm_scheduler.predictor.kinematics import _unique_rows
+    from dual_arm_scheduler.learning.predictor.kinematics import _unique_rows
 
     base = torch.randn(7, 24)
     rows = base[torch.tensor([0, 3, 3, 6, 0, 1, 1, 1, 5])]

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from dual_arm_scheduler.costs import CostModel, EuclideanConfig, EuclideanCostModel, trapezoid_duration_s
-from dual_arm_scheduler.problem import (
+from dual_arm_scheduler.core.costs import CostModel, EuclideanConfig, EuclideanCostModel, trapezoid_duration_s
+from dual_arm_scheduler.core.problem import (
     DEPOT_FEATURES, TASK_FEATURES, BatchedRearrangementEnv, RearrangementInstance, cost_matrix,
     global_mask, initial_state, node_features, rollout_cost, sample_geometric_instance, step,
 )

@@ -4,10 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dual_arm_scheduler.baselines import make_method, plan
-from dual_arm_scheduler.costs import CostModel, EuclideanCostModel, OracleCostModel
-from dual_arm_scheduler.planning import OracleExecutor, StepOutcome, run_planning
-from dual_arm_scheduler.problem import (
+from dual_arm_scheduler.methods import make_method, plan
+from dual_arm_scheduler.core.costs import CostModel, EuclideanCostModel, OracleCostModel
+from dual_arm_scheduler.core.planning import OracleExecutor, StepOutcome, run_planning
+from dual_arm_scheduler.core.problem import (
     BatchedRearrangementEnv, RearrangementInstance, apply_action, cost_matrix, initial_state,
     node_features, task_to_cell,
 )
@@ -144,9 +144,9 @@ def test_predicted_model_plugs_into_dp_env_and_loop(world):
     """A (randomly initialized) learned cost model drives the DP, the batched env and the loop."""
     import torch
 
-    from dual_arm_scheduler.baselines import ExactValueTable, LocationCosts, sequence_cost
-    from dual_arm_scheduler.predictor.inference import CostPredictor, PredictedCostModel
-    from dual_arm_scheduler.predictor.model import CostPredictorNet, PredictorConfig
+    from dual_arm_scheduler.methods import ExactValueTable, LocationCosts, sequence_cost
+    from dual_arm_scheduler.learning.predictor.inference import CostPredictor, PredictedCostModel
+    from dual_arm_scheduler.learning.predictor.model import CostPredictorNet, PredictorConfig
 
     _, oracle, inst = world
     torch.manual_seed(0)

@@ -3,7 +3,7 @@ import os
 import sys
 import time
 
-from dual_arm_scheduler.supervisor import ChildSpec, Supervisor
+from dual_arm_scheduler.ros.supervisor import ChildSpec, Supervisor
 
 SLEEPER = (sys.executable, '-c', 'import time; time.sleep(60)')
 # a child that ignores SIGINT and has a grandchild: only SIGKILL of the group ends both

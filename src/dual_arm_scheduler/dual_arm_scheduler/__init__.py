@@ -1,1 +1,1 @@
-"""Cooperative mTSP scheduling of a dual-arm cell: cost models, allocators, baselines, nodes."""
+"""Cooperative mTSP scheduling of a dual-arm cell: core, methods, learning, tools and the ROS layer."""

@@ -12,7 +12,7 @@ from typing import Sequence
 import numpy as np
 import pybullet
 
-from .cell import CellConfig, _urdf_path, load_cell_config
+from dual_arm_sim.cell import CellConfig, _urdf_path, load_cell_config
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,565 @@
+"""PPO training of the attention allocator, in CleanRL's single readable loop.
+
+Run (in the background, resumable; a second call with the same ``--run-dir`` continues the run)::
+
+    nice -n 10 python -m dual_arm_scheduler.learning.allocator.ppo --run-dir runs/allocator --n-tasks 10
+    python -m dual_arm_scheduler.learning.allocator.ppo export --run-dir runs/allocator --out models/allocator.pt
+
+Per-step PPO, not whole-episode: each joint action is one PPO action, advantages come from GAE with a
+learned value of the state. Why: an episode at n = 10 has 5-10 decisions whose costs arrive step by
+step; a per-step critic credits each decision with its own cost instead of the whole schedule's,
+which is what makes PPO's many epochs over one batch of rollouts pay off on a CPU budget. The
+episode-level alternative (REINFORCE with the episode return, as attention-learn-to-route) needs no
+critic but far more episodes per improvement. gamma = 1 because the objective is the undiscounted
+cumulative cost; lambda < 1 trades the critic's bias for variance.
+
+One iteration = ``num_envs`` fresh episodes run to the end (an episode has at most n steps: every step
+completes a task, or the episode ends with no legal action left), stored in preallocated buffers
+[n, num_envs, ...]; the update uses only the live steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import math
+import os
+import random
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from dual_arm_scheduler.core.problem import BatchedRearrangementEnv
+from dual_arm_scheduler.learning.allocator.instances import InstanceSource, instance_source
+from dual_arm_scheduler.learning.allocator.policy import (AllocatorPolicy, PolicyConfig, PolicyInput, compact_observation, expand_actions,
+                     observation_from_state, save_policy, select_actions)
+
+
+@dataclass
+class Args:
+    """Arguments of a PPO run (each field is a command-line option, '_' written as '-')."""
+
+    exp_name: str = "allocator_ppo"
+    """Name of the experiment (part of the run name in the log)."""
+    seed: int = 1
+    """Seed of torch, numpy, random and of the training instances."""
+    run_dir: str = "runs/allocator"
+    """Where checkpoints, args.json, the CSV log and the PNG curve go. Resumes if a checkpoint exists."""
+    threads: int = 1
+    """torch intra-op threads (the machine has 2 cores shared with other work: 1 avoids contention)."""
+    costs: str = "synthetic"
+    """Training costs: 'synthetic' (Cartesian Euclidean on sampled boxes) or 'predicted' (the learned
+    cost predictor on real scenarios)."""
+    predictor_path: str | None = None
+    """Cost-predictor checkpoint for --costs predicted (default: the shipped one)."""
+    init_from: str | None = None
+    """Start a new run from these policy weights (e.g. a synthetic pre-training checkpoint)."""
+    n_tasks: int = 10
+    """Tasks per training instance (the paper trains at n = 10)."""
+    pool_size: int = 1024
+    """Training instances held at once; their cost tables are built once."""
+    pool_refresh: int = 128
+    """Instances of the pool replaced by fresh ones every ``refresh_every`` iterations (0 = fixed)."""
+    refresh_every: int = 1
+    """Iterations between pool refreshes (predicted costs take ~0.5 s per instance to tabulate)."""
+    num_envs: int = 128
+    """Episodes per iteration (one batched environment)."""
+    total_iterations: int = 100_000
+    """Stop after this many iterations (a wall-clock limit usually stops the run first)."""
+    max_minutes: float = 0.0
+    """Stop after this many minutes of this process (0 = no limit); a resumed run continues."""
+    learning_rate: float = 1e-4
+    """Adam learning rate."""
+    gamma: float = 1.0
+    """Discount: 1, the objective is the undiscounted cumulative cost."""
+    gae_lambda: float = 0.95
+    """GAE lambda."""
+    num_minibatches: int = 4
+    """Minibatch size = live steps / this; each minibatch is drawn within one decision step."""
+    update_epochs: int = 3
+    """Epochs over each iteration's data."""
+    norm_adv: bool = True
+    """Normalize advantages per minibatch."""
+    clip_coef: float = 0.2
+    """PPO ratio clipping."""
+    clip_vloss: bool = False
+    """Clip the value loss as in CleanRL (off: returns are in seconds, not normalized, and the critic
+    does not share gradients with the actor)."""
+    failure_penalty: float = 2.0
+    """Extra reward penalty per task left undone when an episode dead-ends, on top of the paper's
+    c_p = n_undone / n (which the environment applies). In our units (reward = -seconds / 2, about
+    -0.7 per task) c_p alone makes a dead end cheaper than finishing the work; this makes it dearer."""
+    ent_coef: float = 0.01
+    """Entropy bonus of the joint-action distribution."""
+    vf_coef: float = 0.5
+    """Value-loss weight (actor and critic share the encoders)."""
+    max_grad_norm: float = 0.5
+    """Gradient clipping."""
+    target_kl: float | None = 0.05
+    """Stop the epochs of an iteration early when approx-KL exceeds this (None = never)."""
+    d_model: int = 64
+    """Node embedding width (the paper: 128; 64 fits the CPU budget of this project's training)."""
+    n_heads: int = 4
+    """Heads of the node attention layers."""
+    d_coop: int = 32
+    """Cell embedding width of the coop encoder."""
+    coop_encoder: str = "attention"
+    """'attention' or 'mlp' (Table II ablation)."""
+    action_generator: str = "attention"
+    """'attention' or 'mlp' (Table II ablation)."""
+    checkpoint_every: int = 5
+    """Iterations between checkpoints (and PNG curve refreshes)."""
+    eval_every: int = 10
+    """Iterations between greedy evaluations on the fixed held-out set."""
+    eval_instances: int = 128
+    """Size of the held-out evaluation set (seeds disjoint from training)."""
+
+    def __post_init__(self) -> None:
+        if self.num_envs > self.pool_size:
+            raise ValueError(f"num_envs ({self.num_envs}) must not exceed pool_size ({self.pool_size})")
+        if self.pool_size % self.num_envs:
+            raise ValueError(f"pool_size ({self.pool_size}) must be a multiple of num_envs ({self.num_envs})")
+        if self.pool_refresh % self.num_envs and self.pool_refresh:
+            raise ValueError(f"pool_refresh ({self.pool_refresh}) must be 0 or a multiple of num_envs")
+
+
+EVAL_SEED_OFFSET = 10_000_000  # evaluation instances use seeds from here: never seen in training
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    """Command line -> Args, one option per dataclass field (docstrings are the help text)."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    for f in dataclasses.fields(Args):
+        opt = "--" + f.name.replace("_", "-")
+        if f.type in ("bool", bool):
+            parser.add_argument(opt, type=lambda s: s.lower() in ("1", "true", "yes"), default=f.default)
+        elif f.name in ("predictor_path", "init_from"):
+            parser.add_argument(opt, type=str, default=f.default)
+        elif f.name == "target_kl":
+            parser.add_argument(opt, type=lambda s: None if s.lower() == "none" else float(s),
+                                default=f.default)
+        else:
+            parser.add_argument(opt, type=type(f.default), default=f.default)
+    return Args(**vars(parser.parse_args(argv)))
+
+
+def policy_config(args: Args, f_task: int, f_depot: int) -> PolicyConfig:
+    return PolicyConfig(f_task=f_task, f_depot=f_depot, d_model=args.d_model, n_heads=args.n_heads,
+                        d_coop=args.d_coop,
+                        coop_encoder=args.coop_encoder, action_generator=args.action_generator)
+
+
+# --------------------------------------------------------------------------------------------------
+# Instance pool: batched environments whose cost tables are built once
+# --------------------------------------------------------------------------------------------------
+class EnvPool:
+    """``pool_size / num_envs`` batched environments; ``refresh`` rebuilds the oldest ones."""
+
+    def __init__(self, source: InstanceSource, n: int, num_envs: int, pool_size: int, first_seed: int):
+        self.source, self.n, self.num_envs = source, n, num_envs
+        self.next_seed = first_seed
+        self.envs = [self._build() for _ in range(pool_size // num_envs)]
+        self.cursor = 0
+
+    def _build(self) -> BatchedRearrangementEnv:
+        pairs = [self.source(self.n, self.next_seed + k) for k in range(self.num_envs)]
+        self.next_seed += self.num_envs
+        return BatchedRearrangementEnv([p[0] for p in pairs], [p[1] for p in pairs])
+
+    def next_env(self) -> BatchedRearrangementEnv:
+        env = self.envs[self.cursor]
+        self.cursor = (self.cursor + 1) % len(self.envs)
+        return env
+
+    def refresh(self, count: int) -> None:
+        """Replace ``count`` instances (whole environments), oldest first."""
+        for _ in range(count // self.num_envs):
+            self.envs[self.cursor] = self._build()
+            self.cursor = (self.cursor + 1) % len(self.envs)
+
+
+POOL_CACHE = "pool.pt"
+
+
+def _load_or_build_pools(run_dir: Path, args: Args, source: InstanceSource, first_seed: int):
+    """The training pool and the evaluation environment, cached in the run directory: tabulating
+    predicted costs takes minutes, and a resumed run should not pay it again."""
+    key = {"costs": args.costs, "predictor_path": args.predictor_path, "n": args.n_tasks,
+           "num_envs": args.num_envs, "pool_size": args.pool_size, "eval_instances": args.eval_instances,
+           "seed": args.seed}
+    path = run_dir / POOL_CACHE
+    if path.exists():
+        blob = torch.load(str(path), weights_only=False)
+        if blob["key"] == key:
+            old = blob.get("pool")                     # the first format pickled the EnvPool itself
+            cached_next = blob["next_seed"] if old is None else old.next_seed
+            # a resumed run has drawn further seeds since the cache was written: never reuse them
+            pool = EnvPool(source, args.n_tasks, args.num_envs, 0, max(cached_next, first_seed))
+            pool.envs = blob["envs"] if old is None else old.envs
+            print(f"loaded the instance pool from {path}")
+            return pool, blob["eval_env"]
+    pool = EnvPool(source, args.n_tasks, args.num_envs, args.pool_size, first_seed)
+    eval_env = EnvPool(source, args.n_tasks, args.eval_instances, args.eval_instances,
+                       EVAL_SEED_OFFSET + args.seed * 1000).envs[0]
+    # plain environments only (EnvPool holds a closure, and may live in __main__ under python -m)
+    torch.save({"key": key, "envs": pool.envs, "next_seed": pool.next_seed, "eval_env": eval_env},
+               str(path))
+    return pool, eval_env
+
+
+# --------------------------------------------------------------------------------------------------
+# Rollout, GAE, update: the pieces of the loop, separately testable
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class Rollout:
+    """Preallocated buffers of one iteration: T = n steps max, B episodes."""
+
+    obs: list[PolicyInput]        # T entries, entry t holds the rows where alive[t], done tasks dropped
+    actions: torch.Tensor         # long [T, B], flat joint-action index in entry t's compact input
+    logprobs: torch.Tensor        # [T, B]
+    rewards: torch.Tensor         # [T, B]
+    values: torch.Tensor          # [T, B]
+    alive: torch.Tensor           # bool [T, B], the episode had not finished before step t
+    episode_cost_s: torch.Tensor  # [B]
+    success: torch.Tensor         # bool [B]
+    episode_return: torch.Tensor  # [B]
+
+
+@torch.no_grad()
+def collect_rollout(policy: AllocatorPolicy, env: BatchedRearrangementEnv, greedy: bool = False,
+                    generator: torch.Generator | None = None, failure_penalty: float = 0.0) -> Rollout:
+    """Run every episode of ``env`` to its end with the current policy.
+
+    ``failure_penalty`` (per undone task) is added to the reward of a step that dead-ends."""
+    t_max, b = env.n, env.batch_size
+    actions = torch.zeros(t_max, b, dtype=torch.long)
+    logprobs, rewards, values = (torch.zeros(t_max, b) for _ in range(3))
+    alive = torch.zeros(t_max, b, dtype=torch.bool)
+    obs_list: list[PolicyInput] = []
+    state = env.reset()
+    for t in range(t_max):
+        live = ~state.finished
+        if not bool(live.any()):
+            break
+        rows = live.nonzero().squeeze(1)
+        # finished episodes and done tasks cost no compute
+        obs, index = compact_observation(observation_from_state(state).index(rows))
+        out = policy(obs)
+        act_c, flat = select_actions(out.joint_logp, obs.mask, greedy=greedy, generator=generator)
+        act_live = expand_actions(act_c, index)
+        act = torch.full((b, 2), env.n, dtype=torch.long)  # finished episodes ignore their action
+        act[rows] = act_live
+        obs_list.append(obs)
+        actions[t, rows], values[t, rows] = flat, out.value
+        logprobs[t, rows] = out.joint_logp.gather(1, flat[:, None]).squeeze(1)
+        alive[t] = live
+        state, reward, finished = env.step(act)
+        failed = live & finished & ~state.success
+        undone = (~state.done).sum(1).float()
+        rewards[t] = (reward - failure_penalty * undone * failed) * live
+    if not bool(state.finished.all()):
+        raise RuntimeError(f"episodes still running after n = {t_max} steps: the env broke its contract")
+    steps = len(obs_list)
+    return Rollout(obs_list, actions[:steps], logprobs[:steps], rewards[:steps], values[:steps],
+                   alive[:steps], state.cost_s.clone(), state.success.clone(), rewards.sum(0))
+
+
+def compute_gae(rewards: torch.Tensor, values: torch.Tensor, alive: torch.Tensor, gamma: float,
+                gae_lambda: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Advantages and returns [T, B]; the value after an episode's last step is 0 (terminal)."""
+    t_max = rewards.shape[0]
+    adv = torch.zeros_like(rewards)
+    last = torch.zeros_like(rewards[0])
+    for t in reversed(range(t_max)):
+        next_alive = alive[t + 1].float() if t + 1 < t_max else torch.zeros_like(rewards[0])
+        next_value = values[t + 1] if t + 1 < t_max else torch.zeros_like(rewards[0])
+        delta = rewards[t] + gamma * next_value * next_alive - values[t]
+        last = delta + gamma * gae_lambda * next_alive * last
+        adv[t] = last * alive[t]
+    return adv, adv + values
+
+
+def ppo_update(policy: AllocatorPolicy, optimizer: torch.optim.Optimizer, rollout: Rollout,
+               args: Args, generator: torch.Generator | None = None) -> dict[str, float]:
+    """Clipped PPO epochs over the live steps of ``rollout``; returns CleanRL-named metrics."""
+    adv, returns = compute_gae(rollout.rewards, rollout.values, rollout.alive, args.gamma,
+                               args.gae_lambda)
+    live = rollout.alive
+    # Minibatches are drawn within one decision step: the inputs of a step share their compact size.
+    steps = [(rollout.obs[t], rollout.actions[t][live[t]], rollout.logprobs[t][live[t]], adv[t][live[t]],
+              returns[t][live[t]], rollout.values[t][live[t]]) for t in range(live.shape[0])]
+    size = int(live.sum())
+    mb_size = max(1, math.ceil(size / args.num_minibatches))
+    clipfracs, approx_kl, old_approx_kl = [], torch.tensor(0.0), torch.tensor(0.0)
+    pg_loss = v_loss = entropy_loss = torch.tensor(0.0)
+    epochs_run = 0
+    for _ in range(args.update_epochs):
+        epochs_run += 1
+        kls, entropies, pg_losses, v_losses = [], [], [], []
+        chunks = []
+        for t, step in enumerate(steps):
+            order = torch.randperm(step[1].shape[0], generator=generator)
+            chunks += [(t, order[k:k + mb_size]) for k in range(0, order.numel(), mb_size)]
+        for c in torch.randperm(len(chunks), generator=generator).tolist():
+            t, idx = chunks[c]
+            s_obs, s_actions, s_logprobs, s_adv, s_returns, s_values = steps[t]
+            out = policy(s_obs.index(idx))
+            new_logprob = out.joint_logp.gather(1, s_actions[idx, None]).squeeze(1)
+            p = out.joint_logp.exp()
+            entropy = -(p * out.joint_logp.clamp_min(-1e9)).sum(1)
+            logratio = new_logprob - s_logprobs[idx]
+            ratio = logratio.exp()
+            with torch.no_grad():
+                old_approx_kl = (-logratio).mean()
+                approx_kl = ((ratio - 1) - logratio).mean()
+                clipfracs.append(((ratio - 1.0).abs() > args.clip_coef).float().mean().item())
+            mb_adv = s_adv[idx]
+            if args.norm_adv and idx.numel() > 1:
+                mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
+            pg_loss = torch.max(-mb_adv * ratio,
+                                -mb_adv * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)).mean()
+            new_value = out.value
+            if args.clip_vloss:
+                v_unclipped = (new_value - s_returns[idx]) ** 2
+                v_clipped = s_values[idx] + (new_value - s_values[idx]).clamp(-args.clip_coef,
+                                                                              args.clip_coef)
+                v_loss = 0.5 * torch.max(v_unclipped, (v_clipped - s_returns[idx]) ** 2).mean()
+            else:
+                v_loss = 0.5 * ((new_value - s_returns[idx]) ** 2).mean()
+            entropy_loss = entropy.mean()
+            kls.append(approx_kl.item())
+            entropies.append(entropy_loss.item())
+            pg_losses.append(pg_loss.item())
+            v_losses.append(v_loss.item())
+            loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
+            optimizer.zero_grad()
+            loss.backward()
+            nn.utils.clip_grad_norm_(policy.parameters(), args.max_grad_norm)
+            optimizer.step()
+        if args.target_kl is not None and float(np.mean(kls)) > args.target_kl:
+            break
+    b_returns, b_values = returns[live], rollout.values[live]
+    var_y = b_returns.var()
+    explained_var = float("nan") if var_y == 0 else float(1 - (b_returns - b_values).var() / var_y)
+    # means over the minibatches of the last epoch (minibatches differ by decision step)
+    return {"losses/value_loss": float(np.mean(v_losses)), "losses/policy_loss": float(np.mean(pg_losses)),
+            "losses/entropy": float(np.mean(entropies)), "losses/old_approx_kl": old_approx_kl.item(),
+            "losses/approx_kl": float(np.mean(kls)), "losses/clipfrac": float(np.mean(clipfracs)),
+            "losses/explained_variance": explained_var, "losses/epochs": float(epochs_run),
+            "charts/transitions": float(size)}
+
+
+@torch.no_grad()
+def greedy_cell_costs(env: BatchedRearrangementEnv) -> torch.Tensor:
+    """Cost of the per-task greedy rule (the cheapest legal cell, a pair's cost divided by its two
+    tasks, as ``methods.greedy``) on every instance of ``env``, without step-back: a training-time
+    yardstick. Failed episodes count as inf."""
+    state = env.reset()
+    n, n1 = env.n, env.n + 1
+    tasks = torch.full((n1, n1), 2.0)
+    tasks[n, :] -= 1
+    tasks[:, n] -= 1
+    tasks[n, n] = 1.0
+    while not bool(state.finished.all()):
+        per_task = (state.transit_s + state.transfer_s) / tasks
+        flat = torch.where(state.mask, per_task, torch.inf).flatten(1).argmin(1)
+        act = torch.stack([flat // n1, flat % n1], 1)
+        act = torch.where(state.finished[:, None], torch.full_like(act, n), act)
+        state, _, _ = env.step(act)
+    return torch.where(state.success, state.cost_s, torch.full_like(state.cost_s, float("inf")))
+
+
+# --------------------------------------------------------------------------------------------------
+# Checkpoints, log, curve
+# --------------------------------------------------------------------------------------------------
+CHECKPOINT = "checkpoint.pt"
+LOG = "progress.csv"
+CURVE = "training_curve.png"
+
+
+def save_checkpoint(run_dir: Path, policy: AllocatorPolicy, optimizer, args: Args,
+                    counters: dict) -> None:
+    """Atomic write (tmp + rename) so an interrupted save never corrupts the resume point."""
+    blob = {"config": dataclasses.asdict(policy.config), "state_dict": policy.state_dict(),
+            "optimizer": optimizer.state_dict(), "args": dataclasses.asdict(args),
+            "meta": dict(counters), "rng": {"torch": torch.get_rng_state(),
+                                            "numpy": np.random.get_state(), "random": random.getstate()}}
+    tmp = run_dir / (CHECKPOINT + ".tmp")
+    torch.save(blob, str(tmp))
+    os.replace(tmp, run_dir / CHECKPOINT)
+
+
+def append_log(run_dir: Path, row: dict) -> None:
+    path = run_dir / LOG
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(row))
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
+
+
+def plot_curve(run_dir: Path) -> None:
+    """PNG of the training return and the held-out cost ratio to the per-task greedy rule."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = run_dir / LOG
+    if not path.exists():
+        return
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return
+    episodes = [float(r["charts/episodes"]) for r in rows]
+    ret = [float(r["charts/episodic_return"]) for r in rows]
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    ax1.plot(episodes, ret, lw=0.8)
+    ax1.set_xlabel("training episodes")
+    ax1.set_ylabel("mean episodic return")
+    ax1.set_title("training return (sampled actions)")
+    ev = [(float(r["charts/episodes"]), float(r["eval/ratio_to_greedy"])) for r in rows
+          if r.get("eval/ratio_to_greedy") not in (None, "", "nan")]
+    if ev:
+        ax2.plot(*zip(*ev), marker=".")
+    ax2.axhline(1.0, color="grey", ls="--", lw=0.8)
+    ax2.set_xlabel("training episodes")
+    ax2.set_ylabel("greedy-decoding cost / greedy rule")
+    ax2.set_title(f"held-out n = {rows[-1].get('n_tasks', '?')}")
+    fig.tight_layout()
+    fig.savefig(run_dir / CURVE, dpi=110)
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------------------------------
+# The loop
+# --------------------------------------------------------------------------------------------------
+def train(args: Args) -> Path:
+    """Run (or resume) PPO; returns the path of the checkpoint."""
+    torch.set_num_threads(args.threads)
+    run_dir = Path(args.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path = run_dir / CHECKPOINT
+    resume = torch.load(str(ckpt_path), weights_only=False) if ckpt_path.exists() else None
+    if resume is not None and resume["args"] != dataclasses.asdict(args):
+        changed = {k for k, v in dataclasses.asdict(args).items() if resume["args"].get(k) != v}
+        print(f"resuming with changed arguments: {sorted(changed)}")
+    (run_dir / "args.json").write_text(json.dumps(dataclasses.asdict(args), indent=2))
+    run_name = f"{args.exp_name}__{args.seed}__{int(time.time())}"
+
+    # seeding
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+
+    source = instance_source(args.costs, args.predictor_path)
+    counters = {"iteration": 0, "episodes": 0, "global_step": 0, "wall_s": 0.0,
+                "next_seed": args.seed * 1_000_000}
+    if resume is not None:
+        counters.update(resume["meta"])
+    pool, eval_env = _load_or_build_pools(run_dir, args, source, int(counters["next_seed"]))
+    greedy_eval = greedy_cell_costs(eval_env)
+    probe = eval_env.reset()
+    policy = AllocatorPolicy(policy_config(args, probe.task_features.shape[-1] + 1,
+                                           probe.depot_features.shape[-1]))
+    optimizer = torch.optim.Adam(policy.parameters(), lr=args.learning_rate, eps=1e-5)
+    if resume is not None:
+        policy.load_state_dict(resume["state_dict"])
+        optimizer.load_state_dict(resume["optimizer"])
+        torch.set_rng_state(resume["rng"]["torch"])
+        np.random.set_state(resume["rng"]["numpy"])
+        random.setstate(resume["rng"]["random"])
+        print(f"resumed {ckpt_path} at iteration {counters['iteration']}")
+    elif args.init_from:
+        init = torch.load(args.init_from, weights_only=False)
+        policy.load_state_dict(init["state_dict"])
+        print(f"initialized from {args.init_from}")
+
+    start = time.time()
+    wall0 = float(counters["wall_s"])
+    while counters["iteration"] < args.total_iterations:
+        if args.max_minutes and time.time() - start > args.max_minutes * 60:
+            break
+        it_start = time.time()
+        policy.eval()
+        rollout = collect_rollout(policy, pool.next_env(), failure_penalty=args.failure_penalty)
+        policy.train()
+        metrics = ppo_update(policy, optimizer, rollout, args)
+        if (counters["iteration"] + 1) % max(args.refresh_every, 1) == 0:
+            pool.refresh(args.pool_refresh)
+        counters["next_seed"] = pool.next_seed
+        counters["iteration"] += 1
+        counters["episodes"] += args.num_envs
+        counters["global_step"] += int(rollout.alive.sum())
+        counters["wall_s"] = wall0 + time.time() - start
+        row = {"run_name": run_name, "n_tasks": args.n_tasks, "iteration": counters["iteration"],
+               "charts/episodes": counters["episodes"], "global_step": counters["global_step"],
+               "wall_s": round(counters["wall_s"], 1),
+               "charts/SPS": round(int(rollout.alive.sum()) / (time.time() - it_start), 1),
+               "charts/episodic_return": rollout.episode_return.mean().item(),
+               "charts/episode_cost_s": rollout.episode_cost_s.mean().item(),
+               "charts/success_rate": rollout.success.float().mean().item(),
+               "charts/learning_rate": optimizer.param_groups[0]["lr"], **metrics,
+               "eval/cost_s": "", "eval/success_rate": "", "eval/ratio_to_greedy": ""}
+        if counters["iteration"] % args.eval_every == 0:
+            policy.eval()
+            ev = collect_rollout(policy, eval_env, greedy=True)
+            ok = ev.success & torch.isfinite(greedy_eval)
+            row["eval/cost_s"] = ev.episode_cost_s.mean().item()
+            row["eval/success_rate"] = ev.success.float().mean().item()
+            row["eval/ratio_to_greedy"] = (ev.episode_cost_s[ok].sum() / greedy_eval[ok].sum()).item()
+        append_log(run_dir, row)
+        print(f"it {counters['iteration']} ep {counters['episodes']} ret {row['charts/episodic_return']:.3f} "
+              f"cost {row['charts/episode_cost_s']:.2f} succ {row['charts/success_rate']:.2f} "
+              f"kl {metrics['losses/approx_kl']:.4f} ent {metrics['losses/entropy']:.2f} "
+              f"ev {row['eval/ratio_to_greedy']} SPS {row['charts/SPS']}", flush=True)
+        if counters["iteration"] % args.checkpoint_every == 0:
+            save_checkpoint(run_dir, policy, optimizer, args, counters)
+            plot_curve(run_dir)
+    save_checkpoint(run_dir, policy, optimizer, args, counters)
+    plot_curve(run_dir)
+    return ckpt_path
+
+
+def export_policy(run_dir: str | Path, out_path: str | Path, checkpoint: str | Path | None = None) -> dict:
+    """Write the run's current policy (or ``checkpoint``, a copy of one of its checkpoints, e.g. the
+    one with the best held-out evaluation) as a shippable checkpoint (weights + training record,
+    no optimizer state); returns the record stored as its metadata."""
+    source = Path(checkpoint) if checkpoint else Path(run_dir) / CHECKPOINT
+    blob = torch.load(str(source), weights_only=False)
+    policy = AllocatorPolicy(PolicyConfig(**blob["config"]))
+    policy.load_state_dict(blob["state_dict"])
+    args = blob["args"]
+    meta = {"run_dir": str(run_dir), "costs": args["costs"], "predictor_path": args["predictor_path"],
+            "init_from": args["init_from"], "n_tasks": args["n_tasks"], "seed": args["seed"],
+            "iterations": blob["meta"]["iteration"], "episodes": blob["meta"]["episodes"],
+            "transitions": blob["meta"]["global_step"], "train_wall_s": round(blob["meta"]["wall_s"], 1),
+            "checkpoint": str(source), "args": args}
+    save_policy(policy, out_path, meta)
+    return meta
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["export"]:
+        parser = argparse.ArgumentParser(prog="ppo export", description=export_policy.__doc__)
+        parser.add_argument("--run-dir", required=True)
+        parser.add_argument("--out", required=True)
+        parser.add_argument("--checkpoint", default=None,
+                            help="a saved checkpoint of the run to export instead of its latest")
+        ns = parser.parse_args(argv[1:])
+        print(json.dumps(export_policy(ns.run_dir, ns.out, ns.checkpoint), indent=1, default=str))
+        return
+    train(parse_args(argv))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,172 @@
+"""Exact search: dynamic programming over (done set, location_left, location_right).
+
+The cost of a joint action depends only on the two arms' locations and the action, and the legal
+actions only on the done set (plus the locations, through the model's feasibility). So the optimal
+cost-to-go V(done, l, r) satisfies
+
+    V(full, l, r) = c_rt(l, r)
+    V(D, l, r)    = min over legal (i, j) of  c(l, r, i, j) + V(D + {i, j}, l', r')
+
+with l' = i unless the left arm idles (likewise r'). The table has 2^n (n+1)^2 entries and each
+takes a min over (n+1)^2 actions: O(2^n n^4) work, done layer by layer (descending number of done
+tasks) with numpy over whole chunks of done sets at once. Only valid states are computed (an arm
+rests at home or at a done task) and only useful actions (free tasks or idle), which divides the
+work by about ten. The paper's exhaustive search needed more than 1000 s at n = 10; this takes
+0.03 s there (Euclidean costs, one core of this 2-core machine): n = 14 1.4 s, n = 16 5.8 s,
+n = 17 14 s, n = 18 36 s, so n = 18 (the `max_n` cap, ~1 GB of tables) is the largest within a
+minute (bench/bench_table1.py measures it).
+
+The whole cost-to-go table is kept, so re-planning from any state after a step-back is immediate.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from dual_arm_scheduler.core.costs import HOME, CostModel
+from dual_arm_scheduler.core.planning import PlanningConfig, Schedule, run_planning
+from dual_arm_scheduler.core.problem import RearrangementInstance, RearrangementState
+from dual_arm_scheduler.methods.common import PlanFollower
+
+
+@dataclass(frozen=True)
+class ExactConfig:
+    """max_n: refuse larger instances (time grows as 2^n n^4, memory as 2^n n^2: 10 bytes per
+    state, 1.1 GB at n = 18). chunk_elements: work-array size per numpy chunk (~40 bytes each)."""
+
+    max_n: int = 18
+    chunk_elements: int = 4_000_000
+
+
+class ExactValueTable:
+    """The optimal cost-to-go of every state of one instance under one cost model."""
+
+    def __init__(self, instance: RearrangementInstance, model: CostModel, config: ExactConfig = ExactConfig()) -> None:
+        n = instance.n
+        if n > config.max_n:
+            raise ValueError(f"exact search refuses n={n}: above ExactConfig.max_n={config.max_n} (2^n n^4 work)")
+        t0 = time.perf_counter()
+        self.n, self.instance = n, instance
+        L = A = n + 1  # locations: index n = home; actions: index n = idle
+        locs = np.array(list(range(n)) + [HOME])
+        ll, rr = np.meshgrid(locs, locs, indexing="ij")
+        t_s, t_ok, f_s, f_ok = model.step_costs_batch(ll.ravel(), rr.ravel())
+        legal = (np.asarray(t_ok, bool) & np.asarray(f_ok, bool)).reshape(L, L, A, A) & instance.static_mask[None, None]
+        self.cost = np.where(legal, (np.asarray(t_s) + np.asarray(f_s)).reshape(L, L, A, A), np.inf)  # [L, L, A, A]
+        home = np.array([model.return_home(int(a), int(b)) for a, b in zip(ll.ravel(), rr.ravel())], dtype=object)
+        home_s = np.array([c if ok else np.inf for c, ok in home], float).reshape(L, L)
+
+        full = (1 << n) - 1
+        self.value = np.full((1 << n, L, L), np.inf)
+        self.policy = np.zeros((1 << n, L, L), np.int16)                 # flat action index i * A + j (< 41^2)
+        self.value[full] = home_s
+        masks = np.arange(1 << n, dtype=np.int64)
+        popcount = ((masks[:, None] >> np.arange(n)) & 1).sum(axis=1)
+        for k in range(n - 1, -1, -1):
+            self._layer(masks[popcount == k], k, config.chunk_elements)
+        self.build_time_s = time.perf_counter() - t0
+
+    def _layer(self, layer: np.ndarray, k: int, chunk_elements: int) -> None:
+        """Fill V and the policy for every done set of `layer` (k tasks done each).
+
+        Only valid states and useful actions are computed: an arm rests at home or at a done task
+        (k + 1 locations), and takes a free task or idles (n - k + 1 choices), so a done set costs
+        (k+1)^2 (n-k+1)^2 work instead of (n+1)^4.
+        """
+        n = self.n
+        A = n + 1
+        f = n - k
+        per_mask = (k + 1) ** 2 * (f + 1) ** 2
+        chunk = max(1, chunk_elements // per_mask)
+        bit = np.array([1 << i for i in range(n)] + [0], np.int64)       # [A], idle adds nothing
+        for c0 in range(0, len(layer), chunk):
+            ms = layer[c0:c0 + chunk]                                     # [M]
+            m = len(ms)
+            bits = ((ms[:, None] >> np.arange(n)) & 1).astype(bool)       # [M, n]
+            done_idx = np.argsort(~bits, axis=1, kind="stable")[:, :k]    # [M, k] done tasks
+            free_idx = np.argsort(bits, axis=1, kind="stable")[:, :f]     # [M, f] free tasks
+            home = np.full((m, 1), n)
+            locs = np.concatenate([done_idx, home], axis=1)               # [M, k+1] (n = home)
+            acts = np.concatenate([free_idx, home], axis=1)               # [M, f+1] (n = idle)
+            cost = self.cost[locs[:, :, None, None, None], locs[:, None, :, None, None],
+                             acts[:, None, None, :, None], acts[:, None, None, None, :]]  # [M, k+1, k+1, f+1, f+1]
+            new = ms[:, None, None] | bit[acts][:, :, None] | bit[acts][:, None, :]      # [M, f+1, f+1]
+            idle = acts == n                                              # [M, f+1]
+            nxt = np.where(idle[:, None, :], locs[:, :, None], acts[:, None, :])         # [M, k+1, f+1]
+            v_next = self.value[new[:, None, None, :, :], nxt[:, :, None, :, None], nxt[:, None, :, None, :]]
+            q = (cost + v_next).reshape(m, k + 1, k + 1, (f + 1) ** 2)
+            best = q.argmin(axis=-1)                                      # [M, k+1, k+1]
+            bi, bj = np.divmod(best, f + 1)
+            rows = np.arange(m)[:, None, None]
+            flat = acts[rows, bi] * A + acts[rows, bj]
+            li, ri = locs[:, :, None], locs[:, None, :]
+            self.value[ms[:, None, None], li, ri] = np.take_along_axis(q, best[..., None], axis=-1)[..., 0]
+            self.policy[ms[:, None, None], li, ri] = flat
+
+    def _index(self, state: RearrangementState) -> tuple[int, int, int]:
+        n = self.n
+        mask = int(sum(1 << i for i in np.flatnonzero(state.done)))
+        return mask, (n if state.loc[0] == HOME else state.loc[0]), (n if state.loc[1] == HOME else state.loc[1])
+
+    def cost_to_go(self, state: RearrangementState) -> float:
+        """Optimal remaining cost (return home included) from `state`; inf when none exists."""
+        return float(self.value[self._index(state)])
+
+    def plan_from(self, state: RearrangementState, first_mask: np.ndarray | None = None) -> list[tuple[int, int]] | None:
+        """The optimal sequence from `state`; its first action restricted to `first_mask`."""
+        n, A = self.n, self.n + 1
+        mask, l, r = self._index(state)
+        full = (1 << n) - 1
+        actions: list[tuple[int, int]] = []
+        first = True
+        while mask != full:
+            if first and first_mask is not None:
+                i_idx, j_idx = np.meshgrid(np.arange(A), np.arange(A), indexing="ij")
+                bit_i = np.where(i_idx < n, 1 << np.minimum(i_idx, n - 1), 0)
+                bit_j = np.where(j_idx < n, 1 << np.minimum(j_idx, n - 1), 0)
+                free = ((mask & bit_i) == 0) & ((mask & bit_j) == 0)
+                new = mask | bit_i | bit_j
+                nl = np.where(i_idx == n, l, i_idx)
+                nr = np.where(j_idx == n, r, j_idx)
+                q = self.cost[l, r] + self.value[new, nl, nr]
+                q = np.where(first_mask & free, q, np.inf)
+                flat = int(q.argmin())
+                if not np.isfinite(q.flat[flat]):
+                    return None
+            else:
+                if not np.isfinite(self.value[mask, l, r]):
+                    return None
+                flat = int(self.policy[mask, l, r])
+            first = False
+            i, j = divmod(flat, A)
+            actions.append((i, j))
+            if i < n:
+                mask, l = mask | (1 << i), i
+            if j < n:
+                mask, r = mask | (1 << j), j
+        return actions
+
+
+class ExactSolver:
+    """`Solver` interface of the DP (see `common.Solver`)."""
+
+    name = "exact"
+
+    def __init__(self, config: ExactConfig = ExactConfig()) -> None:
+        self.config = config
+        self.table: ExactValueTable | None = None
+
+    def prepare(self, instance: RearrangementInstance, model: CostModel) -> None:
+        self.table = ExactValueTable(instance, model, self.config)
+
+    def solve(self, start: RearrangementState, first_mask: np.ndarray) -> list[tuple[int, int]] | None:
+        return self.table.plan_from(start, first_mask)
+
+
+def plan(instance: RearrangementInstance, model: CostModel, config: ExactConfig = ExactConfig(),
+         planning: PlanningConfig = PlanningConfig()) -> Schedule:
+    """The optimal schedule under `model` (run through the planning loop on the model)."""
+    return run_planning(instance, model, PlanFollower(ExactSolver(config)), config=planning)

@@ -1,0 +1,171 @@
+"""dual-arm-demo: the whole suite on a default scenario, driven as a cell controller would drive it.
+
+Brings the suite up (bringup, with the recorder), calls `dual_arm/rearrange`, prints the executed
+schedule, and writes into one folder: the rosbag2 (MCAP), summary.json, gantt.png and run.gif (both
+drawn from the bag). `make demo` runs it with the defaults below.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+from dual_arm_scheduler.paths import package_data_dir
+
+DEFAULT_OUT = 'runs/demo'
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog='dual-arm-demo', description=__doc__.splitlines()[0])
+    parser.add_argument('--method', default='portfolio+ls',
+                        help='scheduling method (portfolio+ls, rl+ls, rl, greedy, matching, exact, mtsp, ...)')
+    parser.add_argument('--n-tasks', type=int, default=10, help='boxes in the sampled scenario')
+    parser.add_argument('--seed', type=int, default=7, help='scenario seed')
+    parser.add_argument('--time-scale', type=float, default=2.0, help='cell seconds per wall second')
+    parser.add_argument('--out', default=DEFAULT_OUT, help='output folder (replaced)')
+    parser.add_argument('--predictor-model', default='', help="cost predictor checkpoint ('' = shipped)")
+    parser.add_argument('--allocator-model', default='', help="RL allocator checkpoint ('' = shipped)")
+    parser.add_argument('--no-gif', action='store_true', help='skip the animation')
+    args = parser.parse_args(argv)
+    if args.n_tasks < 1 or args.seed < 0 or args.time_scale <= 0:
+        parser.error('--n-tasks must be >= 1, --seed >= 0 and --time-scale > 0')
+    return args
+
+
+def write_params(args: argparse.Namespace, out: Path) -> Path:
+    """The suite's default parameters with the demo's scenario, method and speed."""
+    params = yaml.safe_load((package_data_dir('config') / 'suite.yaml').read_text())
+    params['/**']['ros__parameters']['time_scale'] = args.time_scale
+    params['/**/simulator']['ros__parameters'].update(n_tasks=args.n_tasks, seed=args.seed)
+    params['/**/scheduler']['ros__parameters'].update(method=args.method, allocator_model=args.allocator_model)
+    params['/**/cost_predictor']['ros__parameters']['model_path'] = args.predictor_model
+    path = out / 'params.yaml'
+    path.write_text(yaml.safe_dump(params, sort_keys=False))
+    return path
+
+
+def start_bringup(params: Path, out: Path) -> subprocess.Popen:
+    argv = [sys.executable, '-m', 'dual_arm_scheduler.ros.bringup', '--ros-args',
+            '-p', f'params_file:={params}', '-p', 'record:=true', '-p', f'output_dir:={out}']
+    log = open(out / 'bringup.log', 'wb')
+    return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def stop_bringup(bringup: subprocess.Popen, timeout_s: float = 30.0) -> int:
+    if bringup.poll() is None:
+        os.killpg(bringup.pid, signal.SIGINT)
+        try:
+            bringup.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            os.killpg(bringup.pid, signal.SIGKILL)
+            bringup.wait()
+    return bringup.returncode
+
+
+def drive(args: argparse.Namespace):
+    """Be the cell controller: rearrange everything, printing feedback as it comes."""
+    import rclpy
+
+    from dual_arm_scheduler.ros.cell_controller import CellController
+
+    rclpy.init(args=[])
+    controller = CellController('demo_cell_controller')
+    try:
+        controller.wait_for_suite(timeout_s=120.0)
+        print(f'[demo] suite up; rearranging {args.n_tasks} boxes with method {args.method!r}', flush=True)
+        return controller.rearrange(args.method, on_feedback=lambda f: print(
+            f'[demo]   step {f.step:2d}: {f.tasks_done:2d} tasks done, {f.cost_so_far:6.2f} s, '
+            f'{f.step_backs} step-backs', flush=True))
+    finally:
+        controller.destroy_node()
+        rclpy.try_shutdown()
+
+
+def print_schedule(result) -> None:
+    print(f'[demo] executed schedule ({result.executed.method}):')
+    for k, step in enumerate(result.executed.steps, start=1):
+        left = 'idle' if step.left_task < 0 else f'task {step.left_task}'
+        right = 'idle' if step.right_task < 0 else f'task {step.right_task}'
+        print(f'[demo]   {k:2d}. left {left:8s} right {right:8s} predicted '
+              f'{step.predicted_transit:5.2f} + {step.predicted_transfer:5.2f} s')
+    print(f'[demo] success={result.success} total cost {result.total_cost:.2f} s (measured, with return '
+          f'home), {result.step_backs} step-backs, planning time {result.executed.planning_time:.2f} s'
+          + (f': {result.message}' if result.message else ''))
+
+
+def write_outputs(args, out: Path, result, elapsed_s: float) -> dict:
+    from ament_index_python.packages import get_package_share_directory
+
+    from dual_arm_scheduler.tools.bag import make_typestore
+    from dual_arm_scheduler.tools.run_report import animation_gif, gantt_chart, read_recording
+    from dual_arm_sim.cell import load_cell_config
+    from dual_arm_sim.render import BoxView, Camera, CellRenderer
+
+    typestore = make_typestore([(get_package_share_directory('dual_arm_msgs'), 'dual_arm_msgs')])
+    recording = read_recording(out / 'bag', typestore, time_scale=args.time_scale)
+    steps = [(s.left_task, s.right_task) for s in result.executed.steps]
+    outputs = {'bag': str(out / 'bag'),
+               'gantt': str(gantt_chart(recording, steps, out / 'gantt.png',
+                                        f'{args.method}: n = {args.n_tasks}, seed {args.seed}, '
+                                        f'total {result.total_cost:.1f} s'))}
+    if not args.no_gif:
+        config = load_cell_config()
+        renderer = CellRenderer(config, Camera(width_px=320, height_px=240))
+        first = recording.workspace[0][1]
+        renderer.set_targets([BoxView((t.place_pose.position.x, t.place_pose.position.y, 0.0), 0.0,
+                                      (t.size.x, t.size.y, t.size.z)) for t in first.tasks])
+        cell_joint_order = [f'{arm.name}_{j}' for arm in config.arms for j in arm.joints]
+        outputs['gif'] = str(animation_gif(recording, renderer, out / 'run.gif', joint_order=cell_joint_order))
+        renderer.close()
+    summary = {
+        'method': args.method, 'n_tasks': args.n_tasks, 'seed': args.seed, 'time_scale': args.time_scale,
+        'success': bool(result.success), 'message': result.message,
+        'total_cost_s': float(result.total_cost), 'step_backs': int(result.step_backs),
+        'planning_time_s': float(result.executed.planning_time),
+        'predicted_cost_s': float(result.executed.predicted_cost),
+        'steps': [{'left_task': s.left_task, 'right_task': s.right_task,
+                   'predicted_transit_s': round(float(s.predicted_transit), 4),
+                   'predicted_transfer_s': round(float(s.predicted_transfer), 4)}
+                  for s in result.executed.steps],
+        'bag_message_counts': recording.topic_counts, 'wall_time_s': round(elapsed_s, 1),
+        'outputs': outputs,
+    }
+    (out / 'summary.json').write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    t0 = time.monotonic()
+    out = Path(args.out).resolve()
+    if out.exists():
+        subprocess.run(['rm', '-rf', str(out)], check=True)
+    out.mkdir(parents=True)
+    bringup = start_bringup(write_params(args, out), out)
+    print(f'[demo] bringing the suite up (logs: {out}/logs)', flush=True)
+    try:
+        outcome = drive(args)
+    except Exception as error:  # noqa: BLE001 - the demo reports any failure in one line
+        stop_bringup(bringup)
+        print(f'[demo] FAILED: {error} (see {out}/bringup.log and {out}/logs)', file=sys.stderr)
+        return 1
+    code = stop_bringup(bringup)
+    result = outcome.result
+    print_schedule(result)
+    if code != 0:
+        print(f'[demo] bringup exited with {code} (see {out}/bringup.log)', file=sys.stderr)
+    summary = write_outputs(args, out, result, time.monotonic() - t0)
+    print(f"[demo] outputs in {out}: bag/, summary.json, gantt.png{', run.gif' if 'gif' in summary['outputs'] else ''}"
+          f" ({time.monotonic() - t0:.0f} s)")
+    return 0 if result.success and code == 0 else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,218 @@
+"""recorder: every topic of the suite (and its actions' feedback/status) into a rosbag2 in MCAP.
+
+Discovers the wanted topics periodically; once a topic has publishers it subscribes with `raw=True`
+and the QoS those publishers offer (transient-local when they all are, so latched samples published
+before the recorder joined are captured), and writes the CDR bytes unchanged through
+`dual_arm_scheduler.tools.bag` (rosbags, metadata version 9, the publishers' offered QoS profiles and the
+dual_arm_msgs definitions registered). On SIGINT / SIGTERM it stops taking new work, drains what
+has already arrived, closes the bag and prints how many messages each topic got.
+"""
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+
+import rclpy
+from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
+                       ReliabilityPolicy)
+from rclpy.signals import SignalHandlerOptions
+
+from dual_arm_scheduler.tools.bag import (BagTypes, BagWriter, QosOffer, SubscriptionQos,
+                                    adapted_subscription_qos, matches_every_offer)
+
+# docs/ros_api.md: the suite's topics and actions (relative names)
+SUITE_TOPICS = ('joint_states', 'workspace/state', 'workspace/markers',
+                'arm_controller/joint_trajectory', 'arm_controller/status',
+                'scheduler/schedule', 'scheduler/status')
+SUITE_ACTIONS = ('executor/execute_joint_action', 'dual_arm/rearrange')
+INTERFACE_PACKAGES = ('dual_arm_msgs',)
+DRAIN_QUIET_S = 0.3       # at shutdown: stop once nothing arrived for this long
+DRAIN_MAX_S = 3.0
+
+
+def suite_topics() -> list[str]:
+    """Relative names of everything the recorder records by default."""
+    return list(SUITE_TOPICS) + [f'{a}/_action/{t}' for a in SUITE_ACTIONS for t in ('feedback', 'status')]
+
+
+def message_class(type_name: str):
+    """'pkg/msg/Type', 'pkg/action/Name_FeedbackMessage', 'pkg/srv/Name_Event'... -> its class.
+
+    Types derived from an action or a service are not exported by `pkg.action` / `pkg.srv`;
+    they sit in the generated module of their interface (`Name.Impl.FeedbackMessage` is the same
+    class), so they are looked up there.
+    """
+    package, kind, name = type_name.split('/')
+    module = importlib.import_module(f'{package}.{kind}')
+    if hasattr(module, name):
+        return getattr(module, name)
+    interface = getattr(module, name.split('_')[0])
+    return getattr(sys.modules[interface.__module__], name)
+
+
+def qos_offer(profile: QoSProfile) -> QosOffer:
+    """rclpy's view of a publisher's QoS -> the plain record the bag stores."""
+    return QosOffer(
+        reliability='reliable' if profile.reliability == ReliabilityPolicy.RELIABLE else 'best_effort',
+        durability=('transient_local' if profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                    else 'volatile'),
+        history='keep_all' if profile.history == HistoryPolicy.KEEP_ALL else 'keep_last',
+        depth=int(profile.depth),
+        deadline_ns=profile.deadline.nanoseconds, lifespan_ns=profile.lifespan.nanoseconds,
+        liveliness=('manual_by_topic' if profile.liveliness == LivelinessPolicy.MANUAL_BY_TOPIC
+                    else 'automatic'),
+        liveliness_lease_duration_ns=profile.liveliness_lease_duration.nanoseconds)
+
+
+def default_bag_path() -> Path:
+    return Path(datetime.now().strftime('rosbag2_%Y_%m_%d-%H_%M_%S'))
+
+
+@dataclass
+class _Recorded:
+    subscription: object
+    type_name: str
+    asked: SubscriptionQos
+
+
+class Recorder(Node):
+    """Subscribes to each wanted topic as it appears and writes it to one bag."""
+
+    def __init__(self) -> None:
+        super().__init__('recorder')
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.declare_parameter('output_dir', '', ParameterDescriptor(
+            description="the bag directory to create (must not exist); '' = rosbag2_<date-time>"))
+        self.declare_parameter('topics', Parameter.Type.STRING_ARRAY, ParameterDescriptor(
+            description='topics to record (relative names resolve in the namespace); unset or '
+                        "empty = the suite's topics and action feedback/status"))
+        self.declare_parameter('discovery_period_s', 0.5, ParameterDescriptor(
+            description='how often the ROS graph is searched for the topics [s], > 0'))
+        given = self.get_parameter_or('topics', Parameter('topics', Parameter.Type.STRING_ARRAY, []))
+        wanted = [t for t in (given.value or []) if t] or suite_topics()
+        self.wanted = sorted({self.resolve_topic_name(t) for t in wanted})
+        path = Path(self.get_parameter('output_dir').value or default_bag_path())
+        types = BagTypes([(get_package_share_directory(p), p) for p in INTERFACE_PACKAGES])
+        self.bag = BagWriter(path, types)
+        self.last_message_s = time.monotonic()
+        self._recorded = {}
+        self.create_timer(float(self.get_parameter('discovery_period_s').value), self.discover)
+        self.discover()
+        self.get_logger().info(f'recording {len(self.wanted)} topics into {path}')
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        for p in params:
+            if p.name == 'discovery_period_s' and not (isinstance(p.value, float) and p.value > 0):
+                return SetParametersResult(successful=False,
+                                           reason=f'discovery_period_s must be > 0, got {p.value!r}')
+        return SetParametersResult(successful=True)
+
+    def discover(self) -> None:
+        """Subscribe to every wanted topic that has publishers; re-subscribe when a new publisher's
+        offer would not match the current subscription (e.g. a volatile one on a latched topic)."""
+        types = dict(self.get_topic_names_and_types())
+        for topic in self.wanted:
+            if topic not in types or (topic in self._recorded and self._recorded[topic] is None):
+                continue
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue          # only subscribers so far: wait to see what is offered
+            if topic in self._recorded:
+                self._adapt(topic, [qos_offer(p.qos_profile) for p in publishers])
+                continue
+            type_name = types[topic][0]
+            if len(types[topic]) > 1:
+                self.get_logger().warning(f'{topic} has several types {types[topic]}; recording {type_name}')
+            try:
+                if type_name not in self.bag.types:
+                    raise ValueError(f'type {type_name} has no definition')
+                self._subscribe(topic, type_name, [qos_offer(p.qos_profile) for p in publishers])
+            except (ValueError, AttributeError, ImportError) as error:
+                self.get_logger().error(f'{topic} is not recorded: {error}')
+                self._recorded[topic] = None
+
+    def _subscribe(self, topic: str, type_name: str, offers: list[QosOffer]) -> None:
+        asked = adapted_subscription_qos(offers)
+        qos = QoSProfile(depth=asked.depth, reliability=(
+            ReliabilityPolicy.RELIABLE if asked.reliability == 'reliable' else ReliabilityPolicy.BEST_EFFORT),
+            durability=(DurabilityPolicy.TRANSIENT_LOCAL if asked.durability == 'transient_local'
+                        else DurabilityPolicy.VOLATILE))
+        self.bag.add_topic(topic, type_name, offers)
+        subscription = self.create_subscription(
+            message_class(type_name), topic, lambda data, topic=topic: self._on_message(topic, data),
+            qos, raw=True)
+        self._recorded[topic] = _Recorded(subscription, type_name, asked)
+        self.get_logger().info(f'recording {topic} [{type_name}] ({asked.reliability}, {asked.durability})')
+
+    def _adapt(self, topic: str, offers: list[QosOffer]) -> None:
+        recorded = self._recorded[topic]
+        if matches_every_offer(recorded.asked, offers):
+            return
+        # the new subscription is made before the old one goes, so publishing never meets a gap
+        # (what the old one had queued but not yet handed over is dropped with it)
+        old = recorded.subscription
+        self.get_logger().warning(f'{topic}: a publisher offers QoS the subscription does not match; '
+                                  're-subscribing')
+        self._subscribe(topic, recorded.type_name, offers)
+        self.destroy_subscription(old)
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        self.bag.write(topic, self.get_clock().now().nanoseconds, data)
+        self.last_message_s = time.monotonic()
+
+    def summary(self) -> str:
+        counts = ', '.join(f'{t}: {n}' for t, n in sorted(self.bag.counts.items()))
+        return f'recorder: wrote {sum(self.bag.counts.values())} messages to {self.bag.path} ({counts})'
+
+
+def _drain(executor: SingleThreadedExecutor, node: Recorder) -> None:
+    """Write what already arrived: spin until the topics were quiet for DRAIN_QUIET_S."""
+    deadline = time.monotonic() + DRAIN_MAX_S
+    node.last_message_s = time.monotonic()
+    while time.monotonic() < deadline and time.monotonic() - node.last_message_s < DRAIN_QUIET_S:
+        executor.spin_once(timeout_sec=0.05)
+
+
+def main(args=None) -> int:
+    # the recorder handles SIGINT/SIGTERM itself: rclpy's handler would shut the context down
+    # before the last messages are taken and the bag is closed
+    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    stop = []
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.append(True))
+    try:
+        node = Recorder()
+    except (ValueError, PackageNotFoundError) as error:
+        print(f'recorder: {error}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+        if rclpy.ok():
+            _drain(executor, node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.bag.close()
+        print(node.summary(), flush=True)
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,411 @@
+"""scheduler: decides, step by step, which box each arm takes, and has the executor move them.
+
+For a cell controller: service `dual_arm/plan` (a whole schedule, nothing moves) and action
+`dual_arm/rearrange` (execute, with feedback and cancel). It follows `workspace/state`, asks
+`cost_predictor/predict_costs` for the cooperative cost matrices, runs the allocator of the chosen
+method, and sends each joint action to `executor/execute_joint_action`; a joint action the
+executor could not plan is masked at the state where it failed and the method re-decides there
+(`online.run_online`). The algorithms live in the cores; this file translates and waits.
+"""
+from __future__ import annotations
+
+import sys
+import threading
+import time
+
+import numpy as np
+from action_msgs.msg import GoalStatus
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.node import Node
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from dual_arm_sim.ros.main import run_node
+from dual_arm_msgs.action import ExecuteJointAction, Rearrange
+from dual_arm_msgs.msg import JointAction, ObjectTask, Schedule, WorkspaceState
+from dual_arm_msgs.srv import PlanSchedule, PredictCosts
+from dual_arm_scheduler.methods import check_method, make_allocator, method_names
+from dual_arm_scheduler.ros.action_client import RaceFreeActionClient
+from dual_arm_scheduler.ros.conversions import snapshot_from_workspace_state
+from dual_arm_scheduler.core.online import (ExecutionAborted, OnlineConfig, OnlineResult, StopRequested,
+                                       run_online)
+from dual_arm_scheduler.core.planning import PlanningConfig, StepOutcome, run_planning
+from dual_arm_scheduler.core.problem import RearrangementInstance, RearrangementState, cell_to_task
+from dual_arm_scheduler.core.remote_costs import RemoteCostModel, RemoteMatrices
+from dual_arm_sim.cell import Cell, load_cell_config
+from dual_arm_sim.motion import IDLE, MotionOracle
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+NOTHING_MOVED = (ExecuteJointAction.Result.PLANNING_FAILED, ExecuteJointAction.Result.INVALID_GOAL)
+EXECUTOR_PARAMS_WAIT_S = 2.0  # how long confirm_executor looks for the executor's parameter services
+
+
+class GoalRejected(ValueError):
+    """A plan request or rearrange goal that cannot be served; the message says why."""
+
+
+def wait_future(future, timeout_s: float, what: str, should_stop=None):
+    """Block this (worker) thread until `future` is done; GoalRejected naming `what` on timeout."""
+    done = threading.Event()
+    future.add_done_callback(lambda _: done.set())
+    deadline = time.monotonic() + timeout_s
+    while not done.wait(timeout=0.05):
+        if should_stop is not None and should_stop():
+            raise StopRequested()
+        if time.monotonic() > deadline:
+            raise GoalRejected(f'{what} did not answer within {timeout_s:.1f} s')
+    return future.result()
+
+
+class RearrangementContext:
+    """What one planning run needs of a workspace state: instance, start state, id <-> index."""
+
+    def __init__(self, node: 'SchedulerNode', state: WorkspaceState, task_ids: list[int]):
+        self.state_msg = state
+        self.snapshot = snapshot_from_workspace_state(state)
+        self.oracle = node.oracle_for(self.snapshot)
+        self.instance = RearrangementInstance.from_scenario(self.oracle.scenario, node.cell, self.oracle)
+        self.start = self._start_state(task_ids)
+
+    def _start_state(self, task_ids: list[int]) -> RearrangementState:
+        known = self.snapshot.task_ids
+        unknown = sorted(set(task_ids) - set(known))
+        if unknown:
+            raise GoalRejected(f'unknown task ids {unknown} (known: {known})')
+        status = dict(zip(known, self.snapshot.status))
+        done_already = sorted(t for t in task_ids if status[t] == ObjectTask.DONE)
+        if done_already:
+            raise GoalRejected(f'task ids {done_already} are already DONE')
+        wanted = set(task_ids) if task_ids else set(known)
+        todo = [t for t in known if t in wanted and status[t] == ObjectTask.PENDING]
+        if not todo:
+            raise GoalRejected('nothing to do: no PENDING task among those asked for')
+        unreachable = [t for t in todo if not self.instance.reachable[:, known.index(t)].any()]
+        if unreachable:
+            raise GoalRejected(f'task ids {unreachable} are out of reach of both arms')
+        done = np.array([t not in todo for t in known], bool)
+        return RearrangementState(done, self.snapshot.location_indices(), 0.0)
+
+    def task_id(self, index: int) -> int:
+        return IDLE if index == IDLE else int(self.snapshot.task_ids[index])
+
+    def hypothetical_state(self, loc_left: int, loc_right: int) -> WorkspaceState:
+        """The workspace with both arms resting at these locations and every task PENDING."""
+        msg = WorkspaceState(header=self.state_msg.header)
+        for task in self.state_msg.tasks:
+            copy = ObjectTask(id=task.id, pick_pose=task.pick_pose, place_pose=task.place_pose,
+                              size=task.size, status=ObjectTask.PENDING)
+            msg.tasks.append(copy)
+        for arm_index, (arm, loc) in enumerate(zip(self.state_msg.arms, (loc_left, loc_right))):
+            q = self.oracle.location_q(arm_index, loc)
+            arm_msg = type(arm)(name=arm.name, joint_names=list(arm.joint_names),
+                                holding=-1, location=self.task_id(loc))
+            arm_msg.positions = np.asarray(q, dtype=np.float64)
+            msg.arms.append(arm_msg)
+        return msg
+
+
+class RosJointActionExecutor:
+    """`planning.Executor` over the executor action: every joint action really moves the cell."""
+
+    def __init__(self, node: 'SchedulerNode', context: RearrangementContext, should_stop):
+        self.node, self.context, self.should_stop = node, context, should_stop
+        self.calls = 0
+
+    def execute(self, state: RearrangementState, action: tuple[int, int]) -> StepOutcome:
+        n = self.context.instance.n
+        left, right = (cell_to_task(c, n) for c in action)
+        return self._run(JointAction(left_task=self.context.task_id(left),
+                                     right_task=self.context.task_id(right)))
+
+    def return_home(self, state: RearrangementState) -> StepOutcome:
+        return self._run(JointAction(left_task=IDLE, right_task=IDLE))
+
+    def _run(self, action: JointAction) -> StepOutcome:
+        self.calls += 1
+        node = self.node
+        goal = ExecuteJointAction.Goal(action=action)
+        handle = wait_future(node.execute_client.send_goal_async(goal), node.server_wait_s,
+                             'the executor', self.should_stop)
+        if not handle.accepted:
+            raise ExecutionAborted('the executor rejected the joint action')
+        try:
+            outcome = wait_future(handle.get_result_async(), node.executor_timeout_s,
+                                  'the executor', self.should_stop)
+        except StopRequested:
+            wait_future(handle.cancel_goal_async(), node.server_wait_s, 'the executor (cancel)')
+            wait_future(handle.get_result_async(), node.executor_timeout_s, 'the executor (cancel)')
+            raise
+        result = outcome.result
+        if outcome.status == GoalStatus.STATUS_SUCCEEDED and result.success:
+            return StepOutcome(True, float(result.duration))
+        if result.error_code in NOTHING_MOVED:
+            node.get_logger().warning(f'joint action ({action.left_task}, {action.right_task}) '
+                                      f'failed, stepping back: {result.message}')
+            return StepOutcome(False, float('nan'), result.message or 'planning failed')
+        raise ExecutionAborted(f'executor error {result.error_code}: {result.message}')
+
+
+class SchedulerNode(Node):
+    def __init__(self):
+        super().__init__('scheduler')
+        self.declare_parameter('method', 'greedy', ParameterDescriptor(
+            description=f"default method: {', '.join(method_names())}"))
+        self.declare_parameter('allocator_model', '', ParameterDescriptor(
+            description="RL allocator checkpoint ('' = the shipped models/allocator.pt)"))
+        self.declare_parameter('cell_config', '', ParameterDescriptor(
+            description="cell YAML ('' = dual_arm_sim's config/cell.yaml)", read_only=True))
+        self.declare_parameter('server_wait_s', 5.0, ParameterDescriptor(
+            description='how long to wait for the predictor / executor to be available [s]'))
+        self.declare_parameter('predictor_timeout_s', 10.0, ParameterDescriptor(
+            description='how long one cost-matrix request may take [s]'))
+        self.declare_parameter('executor_timeout_s', 120.0, ParameterDescriptor(
+            description='how long one joint action may take, wall clock [s]'))
+        self.declare_parameter('max_step_backs', 20, ParameterDescriptor(
+            description='failed joint actions tolerated in one rearrangement'))
+        self.declare_parameter('planning_time_limit_s', 60.0, ParameterDescriptor(
+            description='time limit of one whole-schedule plan [s]'))
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.method = check_method(self.get_parameter('method').value)
+        self.read_limits()
+        self.cell = Cell(load_cell_config(self.get_parameter('cell_config').value or None))
+        self._oracles: dict[tuple, MotionOracle] = {}
+        self._state_lock = threading.Lock()
+        self._latest_state: WorkspaceState | None = None
+        self._busy = threading.Lock()
+
+        clients = ReentrantCallbackGroup()
+        servers = ReentrantCallbackGroup()
+        self.create_subscription(WorkspaceState, 'workspace/state', self.on_workspace_state, LATCHED,
+                                 callback_group=clients)
+        self.predict_client = self.create_client(PredictCosts, 'cost_predictor/predict_costs',
+                                                 callback_group=clients)
+        self.execute_client = RaceFreeActionClient(self, ExecuteJointAction, 'executor/execute_joint_action',
+                                                   callback_group=clients)
+        # created after the action client, for confirm_executor
+        self.executor_params = AsyncParameterClient(self, 'executor', callback_group=clients)
+        self.schedule_pub = self.create_publisher(Schedule, 'scheduler/schedule', LATCHED)
+        self.status_pub = self.create_publisher(DiagnosticStatus, 'scheduler/status', 10)
+        self.plan_service = self.create_service(PlanSchedule, 'dual_arm/plan', self.on_plan,
+                                                callback_group=servers)
+        self.rearrange_server = ActionServer(
+            self, Rearrange, 'dual_arm/rearrange', execute_callback=self.execute_rearrange,
+            goal_callback=lambda goal: GoalResponse.ACCEPT,
+            cancel_callback=lambda goal_handle: CancelResponse.ACCEPT, callback_group=servers)
+        self.publish_status(DiagnosticStatus.OK, 'idle')
+        self.get_logger().info(f'ready (method {self.method})')
+
+    def confirm_executor(self) -> None:
+        """One service round trip with the executor node before the first joint action.
+
+        wait_for_server shows that this node sees the executor's request readers, not that the
+        executor has matched this node's response readers yet: a goal sent in between is executed,
+        but its acceptance can be dropped ("failed to send response (timeout)"), and the scheduler
+        would give up on a goal that moves the cell. A reply from the executor's parameter services,
+        whose client this node created after the action client, shows that discovery has come back
+        this way. An executor without them (another implementation of the action, a remapped name)
+        is not refused: the check is skipped with a warning.
+        """
+        if not self.executor_params.wait_for_services(timeout_sec=min(self.server_wait_s, EXECUTOR_PARAMS_WAIT_S)):
+            self.get_logger().warning('no parameter services of node "executor": sending goals without '
+                                      'the discovery round trip', once=True)
+            return
+        wait_future(self.executor_params.get_parameters(['use_sim_time']), self.server_wait_s,
+                    'the executor (parameter round trip)')
+
+    # ------------------------------------------------------------------ parameters and state
+    def read_limits(self) -> None:
+        get = self.get_parameter
+        self.server_wait_s = float(get('server_wait_s').value)
+        self.predictor_timeout_s = float(get('predictor_timeout_s').value)
+        self.executor_timeout_s = float(get('executor_timeout_s').value)
+        self.max_step_backs = int(get('max_step_backs').value)
+        self.planning_time_limit_s = float(get('planning_time_limit_s').value)
+
+    def on_set_parameters(self, params) -> SetParametersResult:
+        for param in params:
+            if param.name == 'method':
+                try:
+                    check_method(param.value)
+                except ValueError as error:
+                    return SetParametersResult(successful=False, reason=str(error))
+                self.method = param.value
+            elif param.name.endswith('_s') and float(param.value) <= 0:
+                return SetParametersResult(successful=False, reason=f'{param.name} must be > 0')
+            elif param.name == 'max_step_backs' and int(param.value) < 0:
+                return SetParametersResult(successful=False, reason='max_step_backs must be >= 0')
+        return SetParametersResult(successful=True)
+
+    def on_workspace_state(self, msg: WorkspaceState) -> None:
+        with self._state_lock:
+            self._latest_state = msg
+
+    def live_state(self) -> WorkspaceState:
+        deadline = time.monotonic() + self.server_wait_s
+        while time.monotonic() < deadline:
+            with self._state_lock:
+                if self._latest_state is not None:
+                    return self._latest_state
+            time.sleep(0.05)
+        raise GoalRejected('no workspace state received on workspace/state (is the simulator or '
+                           'the cell driver running?)')
+
+    def oracle_for(self, snapshot) -> MotionOracle:
+        """IK of a scenario's tasks, once per scenario geometry."""
+        key = tuple((t.id, t.pick, t.place, t.size_m) for t in snapshot.tasks)
+        if key not in self._oracles:
+            self._oracles = {key: MotionOracle(self.cell, snapshot.scenario(self.cell.config.config_hash()))}
+        return self._oracles[key]
+
+    def publish_status(self, level: bytes, message: str, **values) -> None:
+        status = DiagnosticStatus(level=level, name='scheduler', message=message,
+                                  hardware_id=self.get_fully_qualified_name())
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        self.status_pub.publish(status)
+
+    # ------------------------------------------------------------------ the cost model
+    def cost_model(self, context: RearrangementContext, should_stop=None) -> RemoteCostModel:
+        if not self.predict_client.wait_for_service(timeout_sec=self.server_wait_s):
+            raise GoalRejected(f'cost predictor unavailable: no cost_predictor/predict_costs '
+                               f'service within {self.server_wait_s:.1f} s')
+
+        def query(loc_left: int, loc_right: int) -> RemoteMatrices:
+            request = PredictCosts.Request(state=context.hypothetical_state(loc_left, loc_right))
+            response = wait_future(self.predict_client.call_async(request), self.predictor_timeout_s,
+                                   'the cost predictor', should_stop)
+            if not response.success:
+                raise GoalRejected(f'cost predictor: {response.message}')
+            m = response.matrix
+            shape = (m.size, m.size)
+            return RemoteMatrices(np.asarray(m.transit, float).reshape(shape),
+                                  np.asarray(m.transfer, float).reshape(shape),
+                                  np.asarray(m.feasible, bool).reshape(shape),
+                                  float(m.return_home), bool(m.return_home_feasible))
+        return RemoteCostModel(context.instance.n, query)
+
+    # ------------------------------------------------------------------ dual_arm/plan
+    def on_plan(self, request: PlanSchedule.Request, response: PlanSchedule.Response):
+        try:
+            method = check_method(request.method or self.method)
+            state = request.state if (request.state.tasks or request.state.arms) else self.live_state()
+            context = RearrangementContext(self, state, [])
+            model = self.cost_model(context)
+            plan = run_planning(context.instance, model, make_allocator(method, self.allocator_model),
+                                config=PlanningConfig(time_limit_s=self.planning_time_limit_s),
+                                start=context.start)
+        except (GoalRejected, ValueError, KeyError) as error:
+            response.success, response.message = False, str(error)
+            return response
+        response.success = plan.success
+        response.message = plan.reason
+        response.schedule = self.schedule_msg(context, method, plan.planning_time_s, plan.predicted_cost_s,
+                                              [(l, r, None) for l, r in plan.steps], model)
+        return response
+
+    @property
+    def allocator_model(self) -> str:
+        return self.get_parameter('allocator_model').value
+
+    def schedule_msg(self, context, method, planning_time_s, predicted_cost_s, steps, model) -> Schedule:
+        """steps: (left index, right index, (transit_s, transfer_s) or None = look up in the model)."""
+        msg = Schedule(method=method, planning_time=float(planning_time_s),
+                       predicted_cost=float(predicted_cost_s))
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = context.state_msg.header.frame_id
+        state = context.start
+        n = context.instance.n
+        for left, right, predicted in steps:
+            if predicted is None:
+                cells = (n if left == IDLE else left, n if right == IDLE else right)
+                transit, _ = model.transit(*state.loc)
+                transfer, _ = model.transfer(*state.loc)
+                predicted = (transit[cells], transfer[cells])
+                state = RearrangementState(state.done, (left if left != IDLE else state.loc[0],
+                                                        right if right != IDLE else state.loc[1]))
+            msg.steps.append(JointAction(left_task=context.task_id(left), right_task=context.task_id(right),
+                                         predicted_transit=float(predicted[0]),
+                                         predicted_transfer=float(predicted[1])))
+        return msg
+
+    # ------------------------------------------------------------------ dual_arm/rearrange
+    def execute_rearrange(self, goal_handle):
+        if not self._busy.acquire(blocking=False):
+            return self.abort(goal_handle, 'another rearrangement is running: wait for it or cancel it')
+        try:
+            return self.rearrange(goal_handle)
+        finally:
+            self._busy.release()
+
+    def rearrange(self, goal_handle):
+        goal = goal_handle.request
+        should_stop = lambda: goal_handle.is_cancel_requested  # noqa: E731
+        try:
+            method = check_method(goal.method or self.method)
+            context = RearrangementContext(self, self.live_state(), [int(t) for t in goal.task_ids])
+            model = self.cost_model(context, should_stop)
+            if not self.execute_client.wait_for_server(timeout_sec=self.server_wait_s):
+                raise GoalRejected(f'executor unavailable: no executor/execute_joint_action action '
+                                   f'server within {self.server_wait_s:.1f} s')
+            self.confirm_executor()
+            allocator = make_allocator(method, self.allocator_model)
+        except (GoalRejected, ValueError, KeyError) as error:
+            return self.abort(goal_handle, str(error))
+        self.publish_status(DiagnosticStatus.OK, 'running', method=method)
+        executor = RosJointActionExecutor(self, context, should_stop)
+        t0 = time.perf_counter()
+        try:
+            result = run_online(context.instance, model, allocator, executor,
+                                OnlineConfig(max_step_backs=self.max_step_backs,
+                                             lookahead=PlanningConfig(time_limit_s=self.planning_time_limit_s)),
+                                start=context.start,
+                                on_step=lambda r: self.publish_feedback(goal_handle, r),
+                                should_stop=should_stop)
+        except GoalRejected as error:  # the predictor vanished mid-run
+            return self.abort(goal_handle, str(error))
+        self.get_logger().info(f'rearrangement {"done" if result.success else "ended"} in '
+                               f'{time.perf_counter() - t0:.1f} s: {result.reason or "ok"}')
+        return self.finish(goal_handle, context, method, result, model)
+
+    def publish_feedback(self, goal_handle, result: OnlineResult) -> None:
+        feedback = Rearrange.Feedback(step=len(result.steps), step_backs=result.step_backs,
+                                      cost_so_far=float(sum(s.cost_s for s in result.steps)))
+        feedback.tasks_done = sum((s.left_task >= 0) + (s.right_task >= 0) for s in result.steps)
+        goal_handle.publish_feedback(feedback)
+
+    def finish(self, goal_handle, context, method: str, result: OnlineResult, model):
+        steps = [(s.left_task, s.right_task, (s.predicted_transit_s, s.predicted_transfer_s))
+                 for s in result.steps]
+        schedule = self.schedule_msg(context, method, result.planning_time_s, result.predicted_cost_s,
+                                     steps, model)
+        self.schedule_pub.publish(schedule)
+        out = Rearrange.Result(success=result.success, message=result.reason, executed=schedule,
+                               total_cost=float(result.total_cost_s), step_backs=result.step_backs)
+        if result.success:
+            goal_handle.succeed()
+            self.publish_status(DiagnosticStatus.OK, 'done', total_cost_s=f'{result.total_cost_s:.2f}',
+                                step_backs=result.step_backs)
+        elif result.reason == 'canceled':
+            goal_handle.canceled()
+            self.publish_status(DiagnosticStatus.WARN, 'canceled')
+        else:
+            goal_handle.abort()
+            self.publish_status(DiagnosticStatus.ERROR, f'failed: {result.reason}')
+        return out
+
+    def abort(self, goal_handle, message: str):
+        self.get_logger().warning(f'rearrange goal aborted: {message}')
+        self.publish_status(DiagnosticStatus.ERROR, message)
+        goal_handle.abort()
+        return Rearrange.Result(success=False, message=message)
+
+
+def main(args=None) -> int:
+    return run_node(SchedulerNode, 'scheduler', args, threads=4)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

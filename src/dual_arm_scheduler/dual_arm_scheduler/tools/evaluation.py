@@ -1,0 +1,704 @@
+"""The benchmark (the paper's Table I on our cell): fixed instance sets, every method, a generated report.
+
+Protocol (docs: DESIGN.md section 6):
+
+- Benchmark sets: 100 scenarios for each n in 6, 10, 20, 30, 40, sampled by `dual_arm_sim.scenario`
+  from recorded seeds (`benchmark_seed`) and saved as JSON in the package (`benchmarks/`). A set
+  records the cell's config hash; a set made for another cell is refused (`dual-arm-eval make-sets`
+  rebuilds it from the same seeds).
+- Each method plans on a cost model (`--cost-model`: the learned predictor, the Euclidean ablation
+  or the oracle itself) inside the planning loop, and every joint action it proposes is planned by
+  the motion-planning oracle (`planning.OracleExecutor`), with step-back where the method repairs.
+  Success = the whole rearrangement completed in one planning run. Cost = the oracle's cumulative
+  duration (eq. 1). Planning time = the method's own compute (allocator time); the time spent in
+  the oracle is reported separately.
+- The report: success rate, mean oracle cost, mean ratio to the best method on the same instance,
+  mean planning time, per method and n; the cost lost by planning on the model instead of on oracle
+  costs (same method, n = 10 set); a PNG of cost and planning time against n. Generated, never
+  hand-written: `dual-arm-eval run --out DIR` writes `DIR/report.md`, `DIR/table1.png` and the raw
+  per-instance records `DIR/results.jsonl` (resumable: finished instances are not re-run).
+
+Parallel over instances: a process pool (`--workers`, default 2) or a Ray cluster (`--ray-address`),
+the same worker function either way.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+SET_SIZES = (6, 10, 20, 30, 40)
+SET_COUNT = 100
+SEED_BASE = 90_000_000  # disjoint from training (allocator) and label-generation seeds
+SET_SCHEMA_VERSION = 1
+SET_NAME = "table1"
+DEFAULT_METHODS = ("exact", "matching", "mtsp", "greedy", "greedy+ls", "matching+ls", "rl", "rl+ls", "portfolio+ls")
+COST_MODELS = ("predicted", "euclidean", "oracle")
+
+
+class BenchmarkError(ValueError):
+    """A bad benchmark set or argument; the message names what is wrong."""
+
+
+def benchmark_seed(n: int, index: int) -> int:
+    """The recorded seed of scenario `index` of the n-task set."""
+    return SEED_BASE + 1000 * int(n) + int(index)
+
+
+def default_sets_dir() -> Path:
+    """The package's `benchmarks/` directory (source tree or install)."""
+    from dual_arm_scheduler.paths import package_data_dir
+
+    return package_data_dir("benchmarks")
+
+
+def set_path(sets_dir: Path, n: int) -> Path:
+    return Path(sets_dir) / f"{SET_NAME}_n{n:02d}.json"
+
+
+# ---------------------------------------------------------------------------------------------
+# Benchmark sets
+# ---------------------------------------------------------------------------------------------
+def make_set(n: int, count: int = SET_COUNT, cell=None, progress: bool = True) -> dict:
+    """Sample the n-task set from its recorded seeds (as a JSON-ready dict)."""
+    from dual_arm_sim.cell import Cell
+    from dual_arm_sim.scenario import sample_scenario, scenario_to_dict
+
+    cell = cell or Cell()
+    scenarios = []
+    iterator: Iterable[int] = range(count)
+    if progress:
+        from tqdm import tqdm
+
+        iterator = tqdm(iterator, desc=f"set n={n}", unit="scenario")
+    for k in iterator:
+        scenarios.append(scenario_to_dict(sample_scenario(cell, n, benchmark_seed(n, k))))
+    return {
+        "schema_version": SET_SCHEMA_VERSION, "name": SET_NAME, "n": n,
+        "cell_hash": cell.config.config_hash(),
+        "seeds": [benchmark_seed(n, k) for k in range(count)],
+        "scenarios": scenarios,
+    }
+
+
+def save_set(data: dict, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, separators=(",", ":")))
+    os.replace(tmp, path)
+
+
+def load_set(path: Path, cell_hash: str | None = None) -> list[dict]:
+    """The scenario dicts of a saved set; BenchmarkError when it is malformed or made for another
+    cell (`cell_hash` given)."""
+    path = Path(path)
+    if not path.is_file():
+        raise BenchmarkError(f"benchmark set {path} does not exist (run `dual-arm-eval make-sets`)")
+    data = json.loads(path.read_text())
+    if data.get("schema_version") != SET_SCHEMA_VERSION or "scenarios" not in data:
+        raise BenchmarkError(f"benchmark set {path}: unknown schema {data.get('schema_version')!r}")
+    if cell_hash is not None and data.get("cell_hash") != cell_hash:
+        raise BenchmarkError(
+            f"benchmark set {path} was made for cell {data.get('cell_hash')}, this cell is {cell_hash}: "
+            "rebuild it from its seeds with `dual-arm-eval make-sets`")
+    if len(data["seeds"]) != len(data["scenarios"]):
+        raise BenchmarkError(f"benchmark set {path}: {len(data['seeds'])} seeds for {len(data['scenarios'])} scenarios")
+    return data["scenarios"]
+
+
+def cmd_make_sets(args: argparse.Namespace) -> int:
+    from dual_arm_sim.cell import Cell
+
+    cell = Cell()
+    for n in args.n:
+        path = set_path(Path(args.sets_dir), n)
+        if path.exists() and not args.force:
+            try:
+                load_set(path, cell.config.config_hash())
+                print(f"{path}: up to date, kept (use --force to rebuild)")
+                continue
+            except BenchmarkError as exc:
+                print(f"{path}: {exc}; rebuilding")
+        save_set(make_set(n, args.count, cell), path)
+        print(f"{path}: {args.count} scenarios written")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# Running one instance (the worker function: module-level so it pickles for pools and Ray)
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class EvalConfig:
+    """What one evaluation run does on every instance."""
+
+    methods: tuple[str, ...] = DEFAULT_METHODS
+    cost_model: str = "predicted"
+    predictor_path: str = ""          # '' = the shipped model
+    allocator_path: str = ""          # '' = the shipped RL allocator
+    loss_n: int = 10                  # set on which planning on oracle costs is compared
+    loss_method: str = "greedy"
+    loss_instances: int = 100         # only the first K instances of that set (it is expensive)
+    exact_max_n: int = 16             # exact search only up to this n (exponential; < 1 min at 16)
+    time_limit_s: float = 120.0       # per planning run
+    max_step_backs: int = 200
+    oracle_planning_time_s: float = 1.0
+
+
+@dataclass
+class InstanceJob:
+    n: int
+    index: int
+    scenario: dict
+    config: EvalConfig
+
+
+_WORKER_CACHE: dict[str, Any] = {}
+
+
+def _cell():
+    if "cell" not in _WORKER_CACHE:
+        from dual_arm_sim.cell import Cell
+
+        _WORKER_CACHE["cell"] = Cell()
+    return _WORKER_CACHE["cell"]
+
+
+def _predictor(path: str):
+    key = f"predictor:{path}"
+    if key not in _WORKER_CACHE:
+        from dual_arm_scheduler.paths import shipped_model
+        from dual_arm_scheduler.learning.predictor.inference import CostPredictor
+
+        _WORKER_CACHE[key] = CostPredictor.load(path or shipped_model("cost_predictor.pt"), threads=1)
+    return _WORKER_CACHE[key]
+
+
+def make_cost_model(kind: str, oracle, cell, predictor_path: str = ""):
+    """The cost model a method plans on: 'predicted', 'euclidean' (joint space, URDF limits) or
+    'oracle' (motion-planning every cell, cached)."""
+    from dual_arm_scheduler.core.costs import EuclideanCostModel, OracleCostModel
+
+    if kind == "predicted":
+        from dual_arm_scheduler.learning.predictor.inference import PredictedCostModel
+
+        return PredictedCostModel.from_oracle(_predictor(predictor_path), oracle)
+    if kind == "euclidean":
+        return EuclideanCostModel.from_oracle(oracle, cell)
+    if kind == "oracle":
+        return OracleCostModel(oracle)
+    raise BenchmarkError(f"unknown cost model {kind!r}: expected one of {COST_MODELS}")
+
+
+def _make_allocator(method: str, config: EvalConfig):
+    from dual_arm_scheduler.methods import make_allocator
+
+    return make_allocator(method, config.allocator_path)
+
+
+def _run_method(method: str, instance, model, oracle, config: EvalConfig) -> dict:
+    from dual_arm_scheduler.core.planning import OracleExecutor, PlanningConfig, run_planning
+
+    rec: dict[str, Any] = {"method": method}
+    base = method.partition("+")[0]
+    if base == "exact" and instance.n > config.exact_max_n:
+        rec.update(status="skipped", reason=f"n > {config.exact_max_n}")
+        return rec
+    try:
+        alloc = _make_allocator(method, config)
+    except Exception as exc:  # e.g. no trained RL allocator shipped yet: say so in the report
+        rec.update(status="unavailable", reason=f"{type(exc).__name__}: {exc}")
+        return rec
+    from dual_arm_scheduler.core.costs import OracleCostModel
+
+    # planning on oracle costs: execute exactly the motions those costs came from
+    executor = OracleExecutor(instance, oracle, model if isinstance(model, OracleCostModel) else None)
+    try:
+        sched = run_planning(instance, model, alloc, executor,
+                             PlanningConfig(max_step_backs=config.max_step_backs, time_limit_s=config.time_limit_s))
+    except Exception as exc:  # a method's bug must not take the other methods' results with it
+        rec.update(status="error", reason=f"{type(exc).__name__}: {exc}")
+        return rec
+    rec.update(
+        status="ok", success=bool(sched.success), reason=sched.reason,
+        cost_s=float(sched.cost_s) if sched.success else None,
+        predicted_cost_s=float(sched.predicted_cost_s), planning_time_s=float(sched.allocator_time_s),
+        total_time_s=float(sched.planning_time_s), step_backs=int(sched.step_backs),
+        planner_calls=int(sched.planner_calls), rejected_actions=int(sched.rejected_actions),
+        steps=[list(s) for s in sched.steps],
+    )
+    return rec
+
+
+def evaluate_instance(job: InstanceJob) -> dict:
+    """Every method on one scenario, executed by the oracle. Returns a JSON-ready record."""
+    from dual_arm_sim.motion import MotionOracle, OracleConfig
+    from dual_arm_sim.scenario import scenario_from_dict
+
+    from dual_arm_scheduler.core.problem import RearrangementInstance
+
+    t0 = time.perf_counter()
+    cell = _cell()
+    scenario = scenario_from_dict(job.scenario)
+    oracle = MotionOracle(cell, scenario, OracleConfig(build_trajectories=False,
+                                                       planning_time_s=job.config.oracle_planning_time_s))
+    instance = RearrangementInstance.from_scenario(scenario, cell, oracle)
+    # A fresh cost model per method: a model caches the matrices it has predicted, and a method
+    # must not be timed on matrices an earlier method paid for (IK stays cached in the oracle).
+    results = [
+        _run_method(m, instance, make_cost_model(job.config.cost_model, oracle, cell, job.config.predictor_path),
+                    oracle, job.config)
+        for m in job.config.methods
+    ]
+    record: dict[str, Any] = {"n": job.n, "index": job.index, "seed": scenario.seed, "results": results}
+    if job.n == job.config.loss_n and job.index < job.config.loss_instances and job.config.cost_model != "oracle":
+        oracle_model = make_cost_model("oracle", oracle, cell)
+        loss = _run_method(job.config.loss_method, instance, oracle_model, oracle, job.config)
+        loss["method"] = f"{job.config.loss_method}@oracle-costs"
+        record["oracle_costs"] = loss
+    record["wall_s"] = time.perf_counter() - t0
+    return record
+
+
+# ---------------------------------------------------------------------------------------------
+# Running many (process pool or Ray), resumable
+# ---------------------------------------------------------------------------------------------
+def _done_keys(path: Path) -> set[tuple[int, int]]:
+    if not path.exists():
+        return set()
+    keys = set()
+    for line in path.read_text().splitlines():
+        if line.strip():
+            r = json.loads(line)
+            keys.add((r["n"], r["index"]))
+    return keys
+
+
+def run_jobs(jobs: list[InstanceJob], out_jsonl: Path, workers: int = 2, ray_address: str = "",
+             progress: bool = True) -> None:
+    """Evaluate `jobs`, appending one JSON line per finished instance to `out_jsonl`."""
+    from tqdm import tqdm
+
+    done = _done_keys(out_jsonl)
+    todo = [j for j in jobs if (j.n, j.index) not in done]
+    bar = tqdm(total=len(todo), desc="instances", unit="inst", disable=not progress)
+    out_jsonl.parent.mkdir(parents=True, exist_ok=True)
+    with open(out_jsonl, "a") as fh:
+        def write(rec: dict) -> None:
+            fh.write(json.dumps(rec) + "\n")
+            fh.flush()
+            bar.update(1)
+
+        if ray_address:
+            import ray
+
+            ray.init(address=ray_address, ignore_reinit_error=True)
+            remote = ray.remote(evaluate_instance)
+            pending = [remote.remote(j) for j in todo]
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1)
+                write(ray.get(ready[0]))
+        elif workers <= 1:
+            for j in todo:
+                write(evaluate_instance(j))
+        else:
+            import multiprocessing as mp
+
+            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+                futures = [pool.submit(evaluate_instance, j) for j in todo]
+                for f in as_completed(futures):
+                    write(f.result())
+    bar.close()
+
+
+def load_records(path: Path) -> list[dict]:
+    return [json.loads(l) for l in Path(path).read_text().splitlines() if l.strip()]
+
+
+# ---------------------------------------------------------------------------------------------
+# Report
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class TableCell:
+    """One (method, n) entry of Table I, accumulated over instances."""
+
+    attempted: int = 0
+    successes: int = 0
+    costs: list[float] = field(default_factory=list)
+    ratios: list[float] = field(default_factory=list)
+    times: list[float] = field(default_factory=list)
+    oracle_times: list[float] = field(default_factory=list)
+    step_backs: list[int] = field(default_factory=list)
+    note: str = ""
+
+
+def _mean(xs: Sequence[float]) -> float:
+    return float(sum(xs) / len(xs)) if xs else float("nan")
+
+
+def summarize(records: list[dict]) -> tuple[dict[tuple[str, int], TableCell], list[str], list[int]]:
+    """Table I cells keyed by (method, n); ratios against the best successful method per instance."""
+    cells: dict[tuple[str, int], TableCell] = {}
+    methods: list[str] = []
+    sizes = sorted({r["n"] for r in records})
+    for rec in records:
+        ok_costs = [r["cost_s"] for r in rec["results"] if r.get("status") == "ok" and r.get("success")]
+        best = min(ok_costs) if ok_costs else None
+        for r in rec["results"]:
+            m = r["method"]
+            if m not in methods:
+                methods.append(m)
+            c = cells.setdefault((m, rec["n"]), TableCell())
+            if r.get("status") != "ok":
+                c.note = f"{r.get('status')}: {r.get('reason', '')}"
+                continue
+            c.attempted += 1
+            c.times.append(r["planning_time_s"])
+            c.oracle_times.append(r["total_time_s"] - r["planning_time_s"])
+            c.step_backs.append(r["step_backs"])
+            if r["success"]:
+                c.successes += 1
+                c.costs.append(r["cost_s"])
+                c.ratios.append(r["cost_s"] / best)
+    return cells, methods, sizes
+
+
+def _fmt(x: float, digits: int = 2) -> str:
+    return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
+
+
+def loss_section(records: list[dict], cost_model: str) -> str:
+    """Predicted-vs-oracle-costs loss: the same method planned on both, on the same instances."""
+    pairs = []
+    for rec in records:
+        o = rec.get("oracle_costs")
+        if not o or o.get("status") != "ok":
+            continue
+        base_name = o["method"].split("@")[0]
+        b = next((r for r in rec["results"] if r["method"] == base_name and r.get("status") == "ok"), None)
+        if b is None:
+            continue
+        pairs.append((b, o))
+    if not pairs:
+        return "_No instance of the loss set was evaluated on oracle costs in this run._\n"
+    method = pairs[0][1]["method"].split("@")[0]
+    both = [(b["cost_s"], o["cost_s"]) for b, o in pairs if b["success"] and o["success"]]
+    lines = [
+        f"Method `{method}` on the n = {next(r['n'] for r in records if r.get('oracle_costs'))} set, "
+        f"{len(pairs)} instances, planned once on `{cost_model}` costs and once on oracle costs "
+        "(every cell motion-planned); both executed by the oracle.", "",
+        "| planned on | success | mean oracle cost (s) | mean planning time (s) |",
+        "|---|---|---|---|",
+    ]
+    for label, idx in ((cost_model, 0), ("oracle", 1)):
+        rs = [p[idx] for p in pairs]
+        succ = sum(r["success"] for r in rs)
+        lines.append(f"| {label} | {succ}/{len(rs)} | {_fmt(_mean([r['cost_s'] for r in rs if r['success']]))} "
+                     f"| {_fmt(_mean([r['planning_time_s'] for r in rs]), 3)} |")
+    if both:
+        m_pred, m_orc = _mean([b for b, _ in both]), _mean([o for _, o in both])
+        lines += ["", f"On the {len(both)} instances both succeeded: {_fmt(m_pred)} s vs {_fmt(m_orc)} s, "
+                  f"i.e. planning on `{cost_model}` costs loses {_fmt(100 * (m_pred / m_orc - 1), 1)} % "
+                  "of cumulative cost against planning on oracle costs."]
+    return "\n".join(lines) + "\n"
+
+
+def write_plot(cells: dict, methods: list[str], sizes: list[int], path: Path) -> None:
+    """2 x 2 panels against n: mean oracle cost, mean cost ratio to the best, success rate,
+    planning time (log scale)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [
+        ("mean oracle cost (s, successful runs)", "Cumulative cost", lambda c: _mean(c.costs), "linear"),
+        ("mean cost / best on the instance", "Cost ratio to the best method", lambda c: _mean(c.ratios), "linear"),
+        ("success rate (%)", "Single-shot success", lambda c: 100.0 * c.successes / c.attempted, "linear"),
+        ("mean planning time (s)", "Planning time", lambda c: _mean(c.times), "log"),
+    ]
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+    for ax, (ylabel, title, value, scale) in zip(axes.ravel(), panels):
+        for m in methods:
+            pts = [(n, value(cells[(m, n)])) for n in sizes if (m, n) in cells and cells[(m, n)].attempted]
+            pts = [(n, v) for n, v in pts if not math.isnan(v)]
+            if pts:
+                ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", label=m)
+        ax.set(xlabel="number of tasks n", ylabel=ylabel, title=title, yscale=scale)
+        ax.grid(True, alpha=0.3)
+    axes[0, 1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_report(records: list[dict], out_dir: Path, meta: dict) -> Path:
+    """Generate `report.md` and `table1.png` in `out_dir` from the per-instance records."""
+    out_dir = Path(out_dir)
+    cells, methods, sizes = summarize(records)
+    counts = {n: sum(1 for r in records if r["n"] == n) for n in sizes}
+    reduced = any(c < SET_COUNT for c in counts.values())
+    lines = ["# Table I on our cell: scheduling methods on the benchmark sets", ""]
+    if reduced:
+        lines += ["**Reduced run, not the full benchmark: "
+                  + "; ".join(f"n = {n}: {counts[n]} of {SET_COUNT} instances" for n in sizes) + ".**", ""]
+    lines += [
+        f"Generated {meta['date']} by `{meta['command']}` on {meta['machine']}.",
+        *([meta["replaced"]] if meta.get("replaced") else []),
+        f"Cost model the methods plan on: `{meta['cost_model']}`; every joint action is planned by the "
+        "motion-planning oracle (OMPL + time parameterization), with step-back where the method repairs.",
+        f"Cell config hash `{meta.get('cell_hash', '?')}`; sets from recorded seeds in `benchmarks/`.",
+        *([f"Models: {meta['models']}."] if meta.get("models") else []), "",
+        "Success: the whole rearrangement completed in one planning run. Cost: mean oracle-measured cumulative "
+        "duration (eq. 1, s) over successful runs. Ratio: mean of cost / best successful method's cost on the "
+        "same instance. Planning time: the method's own compute including cost-model queries (s); the "
+        "oracle's time is in the second table. Costs and ratios average over a method's successful runs "
+        "only, so a method that fails on the hard instances looks cheaper than it is: read them with "
+        "the success rate.", "",
+    ]
+    header = "| method | " + " | ".join(f"n={n} success | cost (s) | ratio | plan time (s)" for n in sizes) + " |"
+    lines += [header, "|---|" + "---|---|---|---|" * len(sizes)]
+    for m in methods:
+        row = [f"`{m}`"]
+        for n in sizes:
+            c = cells.get((m, n))
+            if c is None or c.attempted == 0:
+                note = c.note.split(":")[0] if c else "–"
+                row += [note, "–", "–", "–"]
+                continue
+            row += [f"{100 * c.successes / c.attempted:.0f} %", _fmt(_mean(c.costs)), _fmt(_mean(c.ratios), 3),
+                    _fmt(_mean(c.times), 3)]
+        lines.append("| " + " | ".join(row) + " |")
+    lines += ["", "Mean step-backs and oracle time per planning run:", "",
+              "| method | " + " | ".join(f"n={n} step-backs | oracle time (s)" for n in sizes) + " |",
+              "|---|" + "---|---|" * len(sizes)]
+    for m in methods:
+        row = [f"`{m}`"]
+        for n in sizes:
+            c = cells.get((m, n))
+            row += ([_fmt(_mean(c.step_backs), 1), _fmt(_mean(c.oracle_times))] if c and c.attempted else ["–", "–"])
+        lines.append("| " + " | ".join(row) + " |")
+    notes = sorted({f"`{m}` at n={n}: {c.note}" for (m, n), c in cells.items() if c.note})
+    if notes:
+        lines += ["", "Not run:", ""] + [f"- {x}" for x in notes]
+    lines += ["", "## Planning on predicted vs oracle costs", "",
+              loss_section([r for r in records if r.get("oracle_costs")], meta["cost_model"])]
+    lines += ["![cost and planning time against n](table1.png)", "",
+              f"Raw per-instance records: `results.jsonl` ({len(records)} instances).", ""]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_plot(cells, methods, sizes, out_dir / "table1.png")
+    path = out_dir / "report.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+# ---------------------------------------------------------------------------------------------
+# Command line
+# ---------------------------------------------------------------------------------------------
+def models_line(config: EvalConfig) -> str:
+    """Which checkpoints a run used (path and sha256 prefix) and the predictor's inference precision:
+    a committed report stays readable after a model is replaced."""
+    import hashlib
+
+    from dual_arm_scheduler.paths import shipped_model
+    from dual_arm_scheduler.learning.predictor.inference import resolve_precision
+
+    parts = []
+    for role, path, default in (("cost predictor", config.predictor_path, "cost_predictor.pt"),
+                                ("RL allocator", config.allocator_path, "allocator.pt")):
+        file = Path(path) if path else shipped_model(default)
+        digest = hashlib.sha256(file.read_bytes()).hexdigest()[:12] if file.is_file() else "missing"
+        parts.append(f"{role} `{file.name if not path else path}` (sha256 {digest})")
+    parts.append(f"predictor inference in {resolve_precision('auto')}")
+    return ", ".join(parts)
+
+
+def _check_resumable(out: Path, config: EvalConfig) -> None:
+    """A run resumes the records in ``out`` only when they were made with the same settings: the
+    records are keyed by instance alone, so another method list or cost model would silently
+    keep the old records (and leave the new methods out of the report)."""
+    old_path = out / "config.json"
+    if not (out / "results.jsonl").is_file() or not old_path.is_file():
+        return
+    old = json.loads(old_path.read_text()).get("config", {})
+    new = json.loads(json.dumps(asdict(config)))
+    changed = sorted(k for k in new if old.get(k) != new[k])
+    if changed:
+        raise BenchmarkError(f"{out} holds a run with other settings ({', '.join(changed)}): resume it with "
+                             "the same arguments, or choose another --out")
+
+
+def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    from dual_arm_sim.cell import Cell
+
+    if args.cost_model not in COST_MODELS:
+        raise BenchmarkError(f"--cost-model must be one of {COST_MODELS}, got {args.cost_model!r}")
+    cell_hash = Cell().config.config_hash() if not args.skip_cell_check else None
+    config = EvalConfig(
+        methods=tuple(args.methods), cost_model=args.cost_model, predictor_path=args.predictor,
+        allocator_path=args.allocator, loss_n=args.loss_n, loss_method=args.loss_method,
+        loss_instances=args.loss_instances,
+        exact_max_n=args.exact_max_n, time_limit_s=args.time_limit_s,
+        oracle_planning_time_s=args.oracle_planning_time_s,
+    )
+    jobs = []
+    for n in args.n:
+        scenarios = load_set(set_path(Path(args.sets_dir), n), cell_hash)
+        k = len(scenarios) if args.instances is None else min(args.instances, len(scenarios))
+        jobs += [InstanceJob(n, i, scenarios[i], config) for i in range(k)]
+    # interleave the sets (instance 0 of every n, then instance 1, ...): a run stopped early still
+    # covers every set evenly, and `dual-arm-eval report` turns it into an honest reduced table
+    jobs.sort(key=lambda j: (j.index, j.n))
+    out = Path(args.out)
+    _check_resumable(out, config)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps({"config": asdict(config), "argv": list(argv)}, indent=2))
+    meta = {
+        "command": "dual-arm-eval " + " ".join(argv),
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {args.workers if not args.ray_address else 'Ray'} workers",
+        "cost_model": args.cost_model, "cell_hash": cell_hash,
+    }
+    meta["models"] = models_line(config)
+    (out / "meta.json").write_text(json.dumps(meta, indent=2))
+    run_jobs(jobs, out / "results.jsonl", args.workers, args.ray_address, progress=not args.quiet)
+    wanted = {(j.n, j.index) for j in jobs}
+    records = [r for r in load_records(out / "results.jsonl") if (r["n"], r["index"]) in wanted]
+    records.sort(key=lambda r: (r["n"], r["index"]))
+    meta["date"] = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    path = write_report(records, out, meta)
+    print(f"report: {path}")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    """Regenerate the report from the records a (possibly unfinished) run left in --out."""
+    out = Path(args.out)
+    if not (out / "results.jsonl").is_file() or not (out / "meta.json").is_file():
+        raise BenchmarkError(f"{out} holds no run (results.jsonl and meta.json are written by `dual-arm-eval run`)")
+    meta = json.loads((out / "meta.json").read_text())
+    meta["date"] = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC") + " (report regenerated from the records)"
+    records = sorted(load_records(out / "results.jsonl"), key=lambda r: (r["n"], r["index"]))
+    print(f"report: {write_report(records, out, meta)}")
+    return 0
+
+
+def merge_records(base: list[dict], update: list[dict]) -> tuple[list[dict], list[str]]:
+    """``base``'s records with every method that ``update`` ran replaced by ``update``'s results on
+    the same instances (a model changed: re-run its methods only, keep the rest of the table).
+    Returns the merged records and the replaced methods; BenchmarkError when ``update`` does not
+    cover every instance of ``base`` or ran them on other scenarios."""
+    by_key = {(r["n"], r["index"]): r for r in update}
+    methods = sorted({x["method"] for r in update for x in r["results"]})
+    merged = []
+    for rec in base:
+        new = by_key.get((rec["n"], rec["index"]))
+        if new is None:
+            raise BenchmarkError(f"the update lacks n = {rec['n']} instance {rec['index']}: run it on the same sets")
+        if new["seed"] != rec["seed"]:
+            raise BenchmarkError(f"n = {rec['n']} instance {rec['index']}: seed {new['seed']} in the update, "
+                                 f"{rec['seed']} in the base (other sets)")
+        kept = [x for x in rec["results"] if x["method"] not in methods]
+        out = {**rec, "results": kept + [x for x in new["results"] if x["method"] in methods]}
+        out["wall_s"] = rec["wall_s"] + new["wall_s"]
+        merged.append(out)
+    return merged, methods
+
+
+def cmd_merge(args: argparse.Namespace) -> int:
+    """Write a report of ``--base`` with the methods of ``--update`` replaced (``merge_records``)."""
+    metas, records = [], []
+    for d in (Path(args.base), Path(args.update)):
+        if not (d / "results.jsonl").is_file() or not (d / "meta.json").is_file():
+            raise BenchmarkError(f"{d} holds no run (results.jsonl and meta.json are written by `dual-arm-eval run`)")
+        metas.append(json.loads((d / "meta.json").read_text()))
+        records.append(load_records(d / "results.jsonl"))
+    base_meta, update_meta = metas
+    for key in ("cost_model", "cell_hash"):
+        if base_meta.get(key) != update_meta.get(key):
+            raise BenchmarkError(f"the runs differ in {key}: {base_meta.get(key)!r} vs {update_meta.get(key)!r}")
+    merged, methods = merge_records(records[0], records[1])
+    merged.sort(key=lambda r: (r["n"], r["index"]))
+    named = ", ".join(f"`{m}`" for m in methods)
+    # a base that is itself a merge keeps its own note: the notes then read in the order of the runs
+    earlier = base_meta.get("replaced", "")
+    meta = {**base_meta,
+            "replaced": (f"{earlier} " if earlier else "")
+                        + f"Methods {named} replaced by those of `{update_meta['command']}`, run later on the "
+                          "same instances.",
+            "machine": base_meta["machine"] + (f"; the update on {update_meta['machine']}"
+                                               if update_meta["machine"] != base_meta["machine"] else ""),
+            "models": f"{base_meta.get('models', '?')}; methods {named}: {update_meta.get('models', '?')}",
+            "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC") + " (merged)"}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "results.jsonl", "w") as fh:
+        fh.writelines(json.dumps(r) + "\n" for r in merged)
+    (out / "meta.json").write_text(json.dumps({k: v for k, v in meta.items() if k != "date"}, indent=2))
+    print(f"report: {write_report(merged, out, meta)}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="dual-arm-eval", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="evaluate methods on the benchmark sets and write the report")
+    r.add_argument("--n", type=int, nargs="+", default=list(SET_SIZES), help="set sizes to run")
+    r.add_argument("--instances", type=int, default=None, help="first K instances per set (a reduced run)")
+    r.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS))
+    r.add_argument("--cost-model", default="predicted", help=f"one of {COST_MODELS}")
+    r.add_argument("--predictor", default="", help="predictor checkpoint ('' = shipped)")
+    r.add_argument("--allocator", default="", help="RL allocator checkpoint ('' = shipped)")
+    r.add_argument("--loss-n", type=int, default=10, help="set on which planning on oracle costs is compared")
+    r.add_argument("--loss-method", default="greedy")
+    r.add_argument("--loss-instances", type=int, default=100, help="first K instances of the loss set")
+    r.add_argument("--exact-max-n", type=int, default=16)
+    r.add_argument("--time-limit-s", type=float, default=120.0, help="per planning run")
+    r.add_argument("--oracle-planning-time-s", type=float, default=1.0, help="OMPL budget per motion")
+    r.add_argument("--workers", type=int, default=2)
+    r.add_argument("--ray-address", default="", help="run on this Ray cluster instead of a local pool")
+    r.add_argument("--sets-dir", default=str(default_sets_dir()))
+    r.add_argument("--out", default="out/table1")
+    r.add_argument("--skip-cell-check", action="store_true", help="accept sets made for another cell hash")
+    r.add_argument("--quiet", action="store_true")
+    g = sub.add_parser("report", help="regenerate report.md and table1.png from a run's records")
+    g.add_argument("--out", default="out/table1")
+    j = sub.add_parser("merge", help="a run's report with some methods replaced by another run's (same sets)")
+    j.add_argument("--base", required=True, help="the full run")
+    j.add_argument("--update", required=True, help="a run of some methods on the same instances")
+    j.add_argument("--out", required=True)
+    m = sub.add_parser("make-sets", help="(re)build the benchmark sets from their recorded seeds")
+    m.add_argument("--n", type=int, nargs="+", default=list(SET_SIZES))
+    m.add_argument("--count", type=int, default=SET_COUNT)
+    m.add_argument("--sets-dir", default=str(default_sets_dir()))
+    m.add_argument("--force", action="store_true")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of `dual-arm-eval`."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "make-sets":
+            return cmd_make_sets(args)
+        if args.command == "report":
+            return cmd_report(args)
+        if args.command == "merge":
+            return cmd_merge(args)
+        return cmd_run(args, argv)
+    except BenchmarkError as exc:
+        print(f"dual-arm-eval: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

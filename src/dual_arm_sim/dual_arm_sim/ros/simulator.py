@@ -1,0 +1,410 @@
+"""simulator: the simulated dual-arm cell on ROS 2, as a pair of real arm drivers would present it.
+
+Publishes `joint_states` (all 12 joints, positions + velocities, `publish_rate_hz`),
+`workspace/state` (latched, republished on every change: tasks, holding, location, fingertip poses)
+and `workspace/markers` (boxes and place targets for RViz). Follows `arm_controller/joint_trajectory`
+as a joint_trajectory_controller would, at `time_scale` x real time, and reports each trajectory on
+`arm_controller/status`. Serves `gripper/{left,right}/command` (std_srvs/SetBool),
+`simulator/load_scenario` and `simulator/reset`. The logic lives in ROS-free cores:
+`trajectory_follower` (validation, interpolation), `world` (boxes), `cell` (FK), `scenario`.
+Topic names are relative (see docs/ros_api.md); all callbacks run on one thread, in order.
+"""
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Pose
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.duration import Duration
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool, Trigger
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import Marker, MarkerArray
+
+from dual_arm_sim.ros.main import run_node
+from dual_arm_msgs.msg import ArmState, ObjectTask, WorkspaceState
+from dual_arm_msgs.srv import LoadScenario
+from dual_arm_sim.cell import LEFT, RIGHT, Cell, load_cell_config
+from dual_arm_sim.scenario import BoxPose, Scenario, ScenarioError, load_scenario, sample_scenario, \
+    validate_scenario
+from dual_arm_sim.trajectory_follower import (JointLimits, TrajectoryFollower, TrajectoryPoint,
+                                              TrajectoryRejected, validate_trajectory)
+from dual_arm_sim.world import ACTIVE, DONE, GripperRefused, World, WorldConfig, box_quat
+
+ARM_NAMES = ('left', 'right')
+HOME_TOLERANCE_RAD = 0.01
+MARKER_PERIOD_S = 0.1          # held boxes move: markers at most this often meanwhile
+_COLOURS = {0: (0.85, 0.45, 0.1, 1.0), ACTIVE: (0.95, 0.85, 0.1, 1.0), DONE: (0.2, 0.7, 0.25, 1.0)}
+
+# name: (default, description, runtime changeable)
+PARAMETERS = {
+    'scenario_file': ('', "scenario JSON (dual_arm_sim.scenario schema); '' = sample n_tasks with seed",
+                      False),
+    'n_tasks': (10, 'boxes to sample when scenario_file is empty (>= 1)', False),
+    'seed': (0, 'sampling seed when scenario_file is empty (>= 0)', False),
+    'cell_config': ('', "cell YAML; '' = the package's config/cell.yaml", False),
+    'publish_rate_hz': (100.0, 'joint_states rate [Hz], (0, 1000]', False),
+    'time_scale': (1.0, 'cell seconds per real second, (0, 100]', True),
+    'grasp_reach_m': (0.07, 'largest fingertip height above a box top that still grasps it [m], > 0',
+                      True),
+    'place_tolerance_m': (0.01, 'a box released this close to its place pose is DONE [m], > 0', True),
+    'start_tolerance_rad': (0.05, 'largest jump from the current state to a first point at t = 0 '
+                                  '[rad], > 0', True),
+    'gui': (False, 'show the cell in a PyBullet GUI window (needs a display)', False),
+    'check_collisions': (True, 'log a warning when a followed trajectory makes the arms (or a held '
+                               'box) collide; the motion goes on, as commanded', True),
+}
+_POSITIVE = {'time_scale': 100.0, 'publish_rate_hz': 1000.0, 'grasp_reach_m': math.inf,
+             'place_tolerance_m': math.inf, 'start_tolerance_rad': math.inf}
+
+
+def _latched_qos() -> QoSProfile:
+    return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def _pose_msg(xyz, quat) -> Pose:
+    pose = Pose()
+    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in xyz)
+    (pose.orientation.x, pose.orientation.y, pose.orientation.z,
+     pose.orientation.w) = (float(v) for v in quat)
+    return pose
+
+
+def _box_pose_msg(box: BoxPose) -> Pose:
+    return _pose_msg(box.xyz(), box_quat(box))
+
+
+def check_parameter(name: str, value) -> str:
+    """'' when a parameter value is acceptable, else why not (shared by start-up and run time)."""
+    if name in _POSITIVE:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            return f'{name} must be a finite number, got {value!r}'
+        if not 0.0 < value <= _POSITIVE[name]:
+            return f'{name} must be in (0, {_POSITIVE[name]}], got {value}'
+    elif name == 'n_tasks' and value < 1:
+        return f'n_tasks must be >= 1, got {value}'
+    elif name == 'seed' and value < 0:
+        return f'seed must be >= 0, got {value}'
+    return ''
+
+
+def workspace_state_msg(world: World, cell: Cell, q: np.ndarray, tips, stamp) -> WorkspaceState:
+    """The latched state: every task (current pick pose, status), both arms (q, fingertip, holding)."""
+    msg = WorkspaceState()
+    msg.header.stamp = stamp
+    msg.header.frame_id = 'world'
+    for k, task in enumerate(world.scenario.tasks):
+        item = ObjectTask(id=int(task.id), status=int(world.status[k]))
+        item.pick_pose = _box_pose_msg(world.picks[k])
+        item.place_pose = _box_pose_msg(task.place)
+        item.size.x, item.size.y, item.size.z = (float(s) for s in task.size_m)
+        msg.tasks.append(item)
+    n = cell.n_joints
+    for arm in (LEFT, RIGHT):
+        held = world.holding(arm)
+        msg.arms.append(ArmState(
+            name=ARM_NAMES[arm], joint_names=cell.joint_names(arm),
+            positions=q[arm * n:(arm + 1) * n].copy(), ee_pose=_pose_msg(*tips[arm]),
+            holding=-1 if held is None else int(world.scenario.tasks[held].id),
+            location=int(world.location[arm])))
+    return msg
+
+
+def marker_array_msg(world: World, tips, table_top_z_m: float, stamp) -> MarkerArray:
+    """RViz markers: DELETEALL, then each box where it is (coloured by status) and its place target."""
+    markers = [Marker(action=Marker.DELETEALL)]
+    for k, task in enumerate(world.scenario.tasks):
+        box = Marker(ns='boxes', id=int(task.id), type=Marker.CUBE, action=Marker.ADD)
+        box.pose = _pose_msg(*world.box_pose(k, tips))
+        box.scale.x, box.scale.y, box.scale.z = (float(s) for s in task.size_m)
+        box.color.r, box.color.g, box.color.b, box.color.a = _COLOURS[world.status[k]]
+        target = Marker(ns='targets', id=int(task.id), type=Marker.CUBE, action=Marker.ADD)
+        target.pose = _box_pose_msg(task.place)
+        target.pose.position.z = table_top_z_m + 0.001
+        target.scale.x, target.scale.y, target.scale.z = float(task.size_m[0]), float(task.size_m[1]), 0.002
+        target.color.r, target.color.g, target.color.b, target.color.a = 0.3, 0.3, 0.9, 0.4
+        for marker in (box, target):
+            marker.header.frame_id, marker.header.stamp = 'world', stamp
+            markers.append(marker)
+    return MarkerArray(markers=markers)
+
+
+class SimulatorNode(Node):
+    """The simulated cell; see the module docstring."""
+
+    def __init__(self) -> None:
+        super().__init__('simulator')
+        self._started = False
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._rejection = ''
+        try:
+            for name, (default, description, _) in PARAMETERS.items():
+                self.declare_parameter(name, default, ParameterDescriptor(
+                    description=description, dynamic_typing=isinstance(default, float)))
+        except InvalidParameterValueException:
+            raise ValueError(f'invalid parameter: {self._rejection}') from None
+        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        self.cell = Cell(load_cell_config(p['cell_config'] or None))
+        self.joint_names = list(self.cell.all_joint_names)
+        self.limits = JointLimits(tuple(self.joint_names), self.cell.lower_limits, self.cell.upper_limits)
+        self.world = self._make_world(self._scenario_from(p['scenario_file'], p['n_tasks'], p['seed']))
+        self.follower = TrajectoryFollower(self.cell.home_q())
+        self.time_scale = float(p['time_scale'])
+        self.check_collisions = bool(p['check_collisions'])
+        self._anchor = (self._ros_now_s(), 0.0)  # (ROS seconds, cell seconds) of the last re-anchor
+        self._was_moving = False
+        self._collision_logged = False
+        self._last_markers_s = 0.0
+        self.viewer = self._make_viewer() if p['gui'] else None
+
+        self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
+        self.state_pub = self.create_publisher(WorkspaceState, 'workspace/state', _latched_qos())
+        self.marker_pub = self.create_publisher(MarkerArray, 'workspace/markers', _latched_qos())
+        self.status_pub = self.create_publisher(DiagnosticStatus, 'arm_controller/status', 10)
+        self.create_subscription(JointTrajectory, 'arm_controller/joint_trajectory',
+                                 self._on_trajectory, 10)
+        for arm in (LEFT, RIGHT):
+            self.create_service(SetBool, f'gripper/{ARM_NAMES[arm]}/command',
+                                lambda req, res, arm=arm: self._on_gripper(arm, req, res))
+        self.create_service(LoadScenario, 'simulator/load_scenario', self._on_load_scenario)
+        self.create_service(Trigger, 'simulator/reset', self._on_reset)
+        self.create_timer(1.0 / float(p['publish_rate_hz']), self._on_tick)
+        self._started = True
+        self._publish_world()
+        self.get_logger().info(f'{self._summary()}; joint_states at {p["publish_rate_hz"]} Hz, '
+                               f'time_scale {self.time_scale}')
+
+    # ------------------------------------------------------------------ set-up
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        for param in params:
+            if param.name not in PARAMETERS:
+                continue
+            if self._started and not PARAMETERS[param.name][2]:
+                return SetParametersResult(successful=False, reason=(
+                    f'{param.name} is read at start-up (use simulator/load_scenario for a new '
+                    'scenario)'))
+            reason = check_parameter(param.name, param.value)
+            if reason:
+                self._rejection = reason
+                return SetParametersResult(successful=False, reason=reason)
+        if self._started:   # every value is valid: the whole set will be applied
+            self._apply_runtime_parameters({p.name: p.value for p in params})
+        return SetParametersResult(successful=True)
+
+    def _apply_runtime_parameters(self, values: dict) -> None:
+        if 'time_scale' in values:
+            self._anchor = (self._ros_now_s(), self._cell_time_s())
+            self.time_scale = float(values['time_scale'])
+        if 'check_collisions' in values:
+            self.check_collisions = bool(values['check_collisions'])
+        changes = {k: float(values[k]) for k in ('grasp_reach_m', 'place_tolerance_m') if k in values}
+        if changes:
+            self.world.with_config(**changes)
+
+    def _make_world(self, scenario: Scenario) -> World:
+        table = self.cell.config.table
+        config = WorldConfig(table_top_z_m=table.top_z_m, table_centre_xy=tuple(table.centre_xy),
+                             table_size_xy=tuple(table.size_xy),
+                             grasp_reach_m=float(self.get_parameter('grasp_reach_m').value),
+                             place_tolerance_m=float(self.get_parameter('place_tolerance_m').value))
+        return World(scenario, config)
+
+    def _scenario_from(self, path: str, n_tasks: int, seed: int) -> Scenario:
+        """Load (validated against this cell) or sample a scenario; ScenarioError says why not."""
+        if not path:
+            return sample_scenario(self.cell, int(n_tasks), int(seed))
+        if not os.path.isfile(path):
+            raise ScenarioError(f'scenario_file {path!r} does not exist')
+        scenario = load_scenario(path)
+        validate_scenario(scenario, self.cell)
+        if scenario.cell_hash != self.cell.config.config_hash():
+            self.get_logger().warning(f'{path} was made for cell {scenario.cell_hash}, this cell is '
+                                      f'{self.cell.config.config_hash()}; it fits this cell')
+        return scenario
+
+    def _make_viewer(self):
+        if sys.platform.startswith('linux') and not os.environ.get('DISPLAY'):
+            raise ValueError('gui:=true needs a display, and DISPLAY is not set')
+        import pybullet
+        from dual_arm_sim.gui_viewer import CellViewer
+        return CellViewer(self.cell.config, pybullet.GUI)
+
+    def _summary(self) -> str:
+        s = self.world.scenario
+        origin = f'seed {s.seed}' if s.seed is not None else 'hand-made'
+        return f'scenario of {len(s.tasks)} tasks ({origin})'
+
+    # ------------------------------------------------------------------ time
+    def _ros_now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _cell_time_s(self) -> float:
+        """Cell seconds: ROS time since the last re-anchor x time_scale."""
+        ros_s, cell_s = self._anchor
+        return cell_s + (self._ros_now_s() - ros_s) * self.time_scale
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_tick(self) -> None:
+        t = self._cell_time_s()
+        q, v = self.follower.sample(t)
+        msg = JointState(name=self.joint_names)
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.position = q
+        msg.velocity = v
+        self.joint_pub.publish(msg)
+        moving = self.follower.moving(t)
+        if moving and self.check_collisions and not self._collision_logged:
+            self._check_collision(q)
+        if self._was_moving and not moving:
+            self._arrived(q)
+        elif any(self.world.holding(arm) is not None for arm in (LEFT, RIGHT)) and moving:
+            if time.monotonic() - self._last_markers_s >= MARKER_PERIOD_S:
+                self._publish_markers(q)
+        self._was_moving = moving
+        if self.viewer is not None:
+            self.viewer.update(q, self._box_views(q))
+
+    def _check_collision(self, q: np.ndarray) -> None:
+        """Warn (once per trajectory) when the commanded motion makes something collide."""
+        held = tuple(None if self.world.holding(arm) is None
+                     else self.world.scenario.tasks[self.world.holding(arm)].size_m for arm in (LEFT, RIGHT))
+        pairs = self.cell.colliding_pairs(q, held)
+        if pairs:
+            self._collision_logged = True
+            self.get_logger().warning(f'the followed trajectory collides: {sorted(set(pairs))[:4]}')
+
+    def _arrived(self, q: np.ndarray) -> None:
+        """A trajectory ended: the arms rest; an arm at home has location -1."""
+        n = self.cell.n_joints
+        home = self.cell.home_q()
+        for arm in (LEFT, RIGHT):
+            if np.max(np.abs(q[arm * n:(arm + 1) * n] - home[arm * n:(arm + 1) * n])) <= HOME_TOLERANCE_RAD:
+                self.world.set_location_home(arm)
+        self._publish_world(q)
+
+    def _on_trajectory(self, msg: JointTrajectory) -> None:
+        t = self._cell_time_s()
+        q_now, _ = self.follower.sample(t)
+        stamp_ns = Duration(seconds=msg.header.stamp.sec, nanoseconds=msg.header.stamp.nanosec).nanoseconds
+        delay_s = 0.0
+        if stamp_ns:
+            delay_s = (stamp_ns * 1e-9 - self._ros_now_s()) * self.time_scale
+        points = [TrajectoryPoint(p.positions, p.velocities, p.accelerations, p.effort,
+                                  p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec)
+                  for p in msg.points]
+        try:
+            traj = validate_trajectory(list(msg.joint_names), points, self.limits, q_now,
+                                       float(self.get_parameter('start_tolerance_rad').value), delay_s)
+        except TrajectoryRejected as error:
+            self.get_logger().error(f'rejected trajectory: {error}')
+            self._report(DiagnosticStatus.ERROR, str(error), msg)
+            return
+        self.follower.start(traj, t)
+        self._was_moving = True
+        self._collision_logged = False
+        self._report(DiagnosticStatus.OK, 'accepted', msg, traj.duration_s)
+        self.get_logger().info(f'following a trajectory of {len(points)} points, '
+                               f'{traj.duration_s:.3f} s, {len(msg.joint_names)} joints')
+
+    def _report(self, level: bytes, message: str, msg: JointTrajectory, duration_s: float = math.nan):
+        status = DiagnosticStatus(level=level, name='arm_controller', message=message,
+                                  hardware_id='dual_arm_sim')
+        status.values = [KeyValue(key='points', value=str(len(msg.points))),
+                         KeyValue(key='joints', value=str(len(msg.joint_names))),
+                         KeyValue(key='duration_s', value=f'{duration_s:.6f}')]
+        self.status_pub.publish(status)
+
+    def _on_gripper(self, arm: int, request: SetBool.Request, response: SetBool.Response):
+        q, _ = self.follower.sample(self._cell_time_s())
+        n = self.cell.n_joints
+        tip = self.cell.fk(arm, q[arm * n:(arm + 1) * n])
+        name = ARM_NAMES[arm]
+        try:
+            if request.data:
+                k = self.world.grasp(arm, *tip)
+                response.message = f'{name} gripper closed on task id {self.world.scenario.tasks[k].id}'
+            else:
+                k = self.world.release(arm, *tip)
+                response.message = (f'{name} gripper opened' if k is None else self._released(name, k))
+            response.success = True
+        except GripperRefused as refusal:
+            response.success = False
+            response.message = f'{name} gripper refused to {"close" if request.data else "open"}: {refusal}'
+            self.get_logger().warning(response.message)
+            return response
+        self.get_logger().info(response.message)
+        self._publish_world(q)
+        return response
+
+    def _released(self, name: str, k: int) -> str:
+        task = self.world.scenario.tasks[k]
+        verdict = 'DONE' if self.world.status[k] == DONE else 'PENDING, not at its place pose'
+        return (f'{name} gripper released task id {task.id} {self.world.placement_error_m(k) * 1000:.1f} mm '
+                f'from its place pose: {verdict}')
+
+    def _on_load_scenario(self, request: LoadScenario.Request, response: LoadScenario.Response):
+        try:
+            scenario = self._scenario_from(request.scenario_file, request.n_tasks, request.seed)
+        except (ScenarioError, OSError) as error:
+            response.success, response.message = False, f'scenario not loaded: {error}'
+            self.get_logger().error(response.message)
+            return response
+        self.world = self._make_world(scenario)
+        self._go_home()
+        response.success, response.n_tasks = True, len(scenario.tasks)
+        response.message = f'loaded {self._summary()}'
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
+        self.world.reset()
+        self._go_home()
+        response.success, response.message = True, f'reset to the start of the {self._summary()}'
+        self.get_logger().info(response.message)
+        return response
+
+    def _go_home(self) -> None:
+        self.follower.reset(self.cell.home_q())
+        self._was_moving = False
+        self._publish_world()
+
+    # ------------------------------------------------------------------ outputs
+    def _tips(self, q: np.ndarray):
+        n = self.cell.n_joints
+        return tuple(self.cell.fk(arm, q[arm * n:(arm + 1) * n]) for arm in (LEFT, RIGHT))
+
+    def _publish_world(self, q: np.ndarray | None = None) -> None:
+        if q is None:
+            q, _ = self.follower.sample(self._cell_time_s())
+        tips = self._tips(q)
+        self.state_pub.publish(workspace_state_msg(self.world, self.cell, q, tips,
+                                                   self.get_clock().now().to_msg()))
+        self._publish_markers(q, tips)
+
+    def _publish_markers(self, q: np.ndarray, tips=None) -> None:
+        tips = tips if tips is not None else self._tips(q)
+        self.marker_pub.publish(marker_array_msg(self.world, tips, self.cell.config.table.top_z_m,
+                                                 self.get_clock().now().to_msg()))
+        self._last_markers_s = time.monotonic()
+
+    def _box_views(self, q: np.ndarray):
+        tips = self._tips(q)
+        return [(self.world.box_pose(k, tips), task.size_m, self.world.status[k])
+                for k, task in enumerate(self.world.scenario.tasks)]
+
+
+def main(args=None) -> int:
+    return run_node(SimulatorNode, 'simulator', args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
