@@ -12,7 +12,8 @@ from dual_arm_scheduler.learning.allocator.instances import SyntheticCell, synth
 from dual_arm_scheduler.learning.allocator.policy import AllocatorPolicy, PolicyConfig, observation_from_state
 from dual_arm_scheduler.core.planning import ModelExecutor, StepOutcome, run_planning
 from dual_arm_scheduler.core.problem import (
-    BatchedRearrangementEnv, RearrangementInstance, RearrangementState, rollout_cost, task_to_cell, wrap_angle)
+    BatchedRearrangementEnv, RearrangementInstance, rollout_cost, wrap_angle)
+from dual_arm_scheduler.core.state import BatchedState, RearrangementState, task_to_cell
 
 FIELDS = ("task_x", "depot_x", "cell_x", "mask")
 
@@ -34,7 +35,7 @@ def test_lazy_tables_match_the_batched_environment():
     state = env.reset()
     cache = TableCache(inst, model)
     for _ in range(2):
-        obs, _ = _observe(cache, state.done, state.loc, None)
+        obs, _ = _observe(cache, BatchedState(state.done, state.loc), None)
         assert _same(obs, observation_from_state(state))
         flat = obs.mask.flatten(1).float().argmax(1)
         state, _, _ = env.step(torch.stack([flat // 7, flat % 7], 1))
@@ -43,8 +44,7 @@ def test_lazy_tables_match_the_batched_environment():
 def test_views_are_involutions_and_swap_matches_the_turned_cell():
     cell = SyntheticCell()
     inst, model = synthetic_instance(5, seed=11, cell=cell)
-    obs, _ = _observe(TableCache(inst, model), torch.zeros(1, 5, dtype=torch.bool),
-                      torch.tensor([[5, 5]]), None)
+    obs, _ = _observe(TableCache(inst, model), BatchedState.initial(1, 5), None)
     for view in (SWAP, MIRROR, SWAP_MIRROR):
         assert _same(apply_view(apply_view(obs, view), view), obs)
     # the same boxes turned by pi about z, arms exchanged: its features equal the swap view's
@@ -57,8 +57,7 @@ def test_views_are_involutions_and_swap_matches_the_turned_cell():
     ee_euler = inst.ee_euler[::-1].copy()
     ee_euler[..., 2] = wrap_angle(ee_euler[..., 2] + np.pi)
     turned = RearrangementInstance(pick, place, inst.size_m, inst.reachable[::-1], ee_pos, ee_euler)
-    t_obs, _ = _observe(TableCache(turned, model), torch.zeros(1, 5, dtype=torch.bool),
-                        torch.tensor([[5, 5]]), None)
+    t_obs, _ = _observe(TableCache(turned, model), BatchedState.initial(1, 5), None)
     swapped = apply_view(obs, SWAP)
     assert torch.allclose(swapped.task_x, t_obs.task_x, atol=1e-5)
     assert torch.allclose(swapped.depot_x, t_obs.depot_x, atol=1e-5)
@@ -186,7 +185,7 @@ def test_a_search_whose_rollouts_all_dead_end_is_widened_a_bounded_number_of_tim
     monkeypatch.setattr(inference, "search", recording_search)
     solver = inference.RLSolver(policy, SearchConfig(samples=0, views=1))
     solver.prepare(inst, model)
-    start = inference.RearrangementState(np.zeros(5, bool), (inference.HOME, inference.HOME), 0.0)
+    start = RearrangementState.initial(5)
     solves = inference.DEAD_END_RETRIES + 2
     for _ in range(solves):
         assert solver.solve(start, trapped)[0] == (0, 5)    # the furthest dead-end rollout, as before

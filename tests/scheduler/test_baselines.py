@@ -10,10 +10,8 @@ from dual_arm_scheduler.methods import (
 from dual_arm_scheduler.methods.local_search import LocalSearchConfig, improve
 from dual_arm_scheduler.methods.routing import solve_tsp, solve_two_vehicle
 from dual_arm_scheduler.core.costs import EuclideanCostModel
-from dual_arm_scheduler.core.problem import (
-    RearrangementInstance, cost_matrix, global_mask, initial_state, sample_geometric_instance, step,
-    task_to_cell,
-)
+from dual_arm_scheduler.core.problem import RearrangementInstance, cost_matrix, sample_geometric_instance, step
+from dual_arm_scheduler.core.state import initial_state, task_to_cell
 
 
 FAST = MethodConfig(local_search=LocalSearchConfig(time_budget_s=0.2, max_iterations=3000))
@@ -67,7 +65,7 @@ def test_dp_with_unreachable_task_and_first_mask():
     table = ExactValueTable(inst, model)
     assert table.cost_to_go(initial_state(inst)) == pytest.approx(brute_force(inst, model))
     seq = table.plan_from(initial_state(inst))
-    first_mask = global_mask(inst, np.zeros(4, bool))
+    first_mask = initial_state(inst).mask(inst.static_mask)
     first_mask[seq[0]] = False
     alt = table.plan_from(initial_state(inst), first_mask)
     assert alt[0] != seq[0]

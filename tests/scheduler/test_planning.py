@@ -7,9 +7,8 @@ import pytest
 from dual_arm_scheduler.methods import make_method, plan
 from dual_arm_scheduler.core.costs import EuclideanCostModel
 from dual_arm_scheduler.core.planning import ModelExecutor, PlanningConfig, StepOutcome, run_planning
-from dual_arm_scheduler.core.problem import (
-    RearrangementState, cost_matrix, initial_state, sample_geometric_instance, step, task_to_cell,
-)
+from dual_arm_scheduler.core.problem import cost_matrix, sample_geometric_instance, step
+from dual_arm_scheduler.core.state import RearrangementState, initial_state, task_to_cell
 
 
 class FailingExecutor:

@@ -17,10 +17,10 @@ from dual_arm_scheduler.learning.predictor.inference import (
     InferenceInputError,
     PredictedCostModel,
     TaskGeometry,
-    hard_rule_mask,
     predict_cost_matrices,
 )
 from dual_arm_scheduler.learning.predictor.model import CostPredictorNet, PredictorConfig
+from dual_arm_sim import rules
 
 J = 6
 
@@ -88,7 +88,9 @@ def test_matrices_equal_per_cell_model_output():
     assert 0 < m.transit_ok.mean() < 1, "the test network should predict both outcomes"
 
 
-def test_every_hard_rule_appears_in_the_mask():
+def test_the_hard_mask_is_the_one_rules_module():
+    """The predictor applies `dual_arm_sim.rules` (specified in test_rules.py) to its geometry: a
+    geometry that breaks every rule somewhere gives exactly the rules' mask."""
     n = 5
     reachable = np.ones((2, n), bool)
     reachable[0, 3] = False  # left cannot reach task 3
@@ -99,24 +101,13 @@ def test_every_hard_rule_appears_in_the_mask():
     place = geometry.place_xy.copy()
     place[2] = place[0] + [0.0, 0.08]  # tasks 0 and 2: places 8 cm apart
     geometry = TaskGeometry(**{**geometry.__dict__, "pick_xy": pick, "place_xy": place})
-    done = np.array([False, False, False, False, False])
-    done_one = done.copy()
-    done_one[2] = True
-    base = hard_rule_mask(geometry, done, 0.1)
-    mask = hard_rule_mask(geometry, done_one, 0.1)
-    assert not base[np.arange(n), np.arange(n)].any(), "same task twice"
-    assert not mask[2, :].any() and not mask[:, 2].any(), "done task"
-    assert base[2, :].any() and base[:, 2].any()
-    assert not base[0, 1] and not base[1, 0], "two picks closer than 0.1 m"
-    assert not base[0, 2] and not base[2, 0], "two places closer than 0.1 m"
-    assert not base[3, :].any() and base[:, 3].any(), "left cannot reach task 3"
-    assert not base[:, 4].any() and base[4, :].any(), "right cannot reach task 4"
-    assert not base[n, n], "both idle"
-    assert base[n, 0] and base[0, n], "one arm idle is allowed"
-    assert base[0, 3], "a legal pair stays legal"
-    m = PredictedCostModel(make_predictor(), geometry).matrices(np.zeros(2 * J), done_one)
-    assert np.array_equal(m.hard_ok, mask)
-    assert not (m.feasible & ~mask).any()
+    done_one = np.array([False, False, True, False, False])
+    expected = rules.global_mask(rules.static_mask(pick, place, reachable, 0.1), done_one)
+    m = PredictedCostModel(make_predictor(), geometry, safety_distance_m=0.1).matrices(np.zeros(2 * J), done_one)
+    assert np.array_equal(m.hard_ok, expected)
+    assert not m.hard_ok[0, 1] and not m.hard_ok[3, :].any() and not m.hard_ok[:, 4].any()
+    assert not m.hard_ok[2, :].any() and m.hard_ok[0, 3]
+    assert not (m.feasible & ~expected).any()
 
 
 def test_cost_model_protocol_matches_state_api():

@@ -8,8 +8,9 @@ import torch
 from dual_arm_scheduler.core.costs import CostModel, EuclideanConfig, EuclideanCostModel, trapezoid_duration_s
 from dual_arm_scheduler.core.problem import (
     DEPOT_FEATURES, TASK_FEATURES, BatchedRearrangementEnv, RearrangementInstance, cost_matrix,
-    global_mask, initial_state, node_features, rollout_cost, sample_geometric_instance, step,
+    node_features, rollout_cost, sample_geometric_instance, step,
 )
+from dual_arm_scheduler.core.state import initial_state
 
 
 def make(n: int, seed: int):
@@ -45,23 +46,6 @@ def test_joint_metric_slowest_joint_sets_the_pace():
     model = EuclideanCostModel(home, pre_g, pre_p, config=EuclideanConfig("joint", (1.0, 1.0), (2.0, 2.0)))
     t_s, _ = model.transit(-1, -1)
     assert t_s[0, 1] == pytest.approx(float(trapezoid_duration_s(1.0, 1.0, 2.0)))
-
-
-def test_global_mask_hard_rules():
-    pick = np.array([[0.0, 0.0, 0.02, 0.0], [0.05, 0.0, 0.02, 0.0], [0.3, 0.0, 0.02, 0.0]])
-    place = np.array([[0.0, 0.2, 0.02, 0.0], [0.3, 0.2, 0.02, 0.0], [0.35, 0.2, 0.02, 0.0]])
-    reach = np.array([[True, True, True], [True, True, False]])
-    inst = RearrangementInstance.from_arrays(pick, place, np.array([[0, 0.5, 0.3], [0, -0.5, 0.3]]), reachable=reach)
-    m = global_mask(inst, np.array([False, False, False]))
-    assert not m[0, 1] and not m[1, 0]        # picks 0.05 m apart
-    assert not m[1, 2] and not m[2, 1]        # places 0.05 m apart
-    assert not m[0, 2]                        # ... but the right arm cannot reach task 2
-    assert m[2, 0]
-    assert not m[0, 0] and not m[3, 3]        # same task twice, both idle
-    assert m[3, 1] and m[2, 3]                # one arm idle
-    m_done = global_mask(inst, np.array([True, False, False]))
-    assert not m_done[0].any() and not m_done[:, 0].any()
-    assert inst.safety_ok(0, 2) and not inst.safety_ok(0, 1) and inst.safety_ok(-1, 1)
 
 
 def test_step_semantics_cost_and_termination():

@@ -7,10 +7,9 @@ import pytest
 from dual_arm_scheduler.methods import make_method, plan
 from dual_arm_scheduler.core.costs import CostModel, EuclideanCostModel, OracleCostModel
 from dual_arm_scheduler.core.planning import OracleExecutor, StepOutcome, run_planning
-from dual_arm_scheduler.core.problem import (
-    BatchedRearrangementEnv, RearrangementInstance, apply_action, cost_matrix, initial_state,
-    node_features, task_to_cell,
-)
+from dual_arm_scheduler.core.problem import BatchedRearrangementEnv, RearrangementInstance, cost_matrix, node_features
+from dual_arm_scheduler.core.state import initial_state, task_to_cell
+from dual_arm_sim.rules import safety_mask
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +46,7 @@ def test_instance_from_scenario(world, cell):
             # resting after a place: the fingertip is above that box's place pose
             np.testing.assert_allclose(inst.ee_pos[1, k, :2], inst.place[k, :2], atol=5e-3)
     for a, b in [(0, 1), (2, 3), (1, 3)]:
-        assert inst.safety_ok(a, b) == oracle.safety_ok(a, b)
+        assert safety_mask(inst.pick[:, :2], inst.place[:, :2], inst.safety_distance_m)[a, b] == oracle.safety_ok(a, b)
     task, depot = node_features(inst, (-1, -1))
     assert np.isfinite(task).all() and np.isfinite(depot).all()
 
@@ -119,7 +118,7 @@ def test_oracle_failure_injection_recovered_by_step_back(world, cell):
     assert all(s.detail is not None and s.detail.feasible for s in sched.executed)
     state = initial_state(inst)
     for left, right in sched.steps:
-        state = apply_action(state, (task_to_cell(left, 4), task_to_cell(right, 4)), 4, 0.0)
+        state = state.update((task_to_cell(left, 4), task_to_cell(right, 4)))
         assert state.key() != ex.trap
 
 

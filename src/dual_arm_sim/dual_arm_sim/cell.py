@@ -22,6 +22,8 @@ import pybullet
 import pybullet_data
 import yaml
 
+from dual_arm_sim.rules import SAFETY_DISTANCE_M
+
 LEFT, RIGHT = 0, 1
 ARM_PREFIXES = ("left_", "right_")
 PYBULLET_DATA_SCHEME = "pybullet_data://"
@@ -85,7 +87,7 @@ class CellConfig:
     box_region: BoxRegion
     box_size_m: Vec3 = (0.05, 0.05, 0.05)
     approach_height_m: float = 0.05
-    safety_distance_m: float = 0.1
+    safety_distance_m: float = SAFETY_DISTANCE_M
     collision_margin_m: float = 0.0
     ik_position_tol_m: float = 1e-3
     ik_orientation_tol_rad: float = math.radians(1.0)

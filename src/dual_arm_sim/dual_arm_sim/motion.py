@@ -32,10 +32,11 @@ from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
 
+from dual_arm_sim import rules
 from dual_arm_sim.cell import LEFT, RIGHT, Cell
+from dual_arm_sim.rules import IDLE
 from dual_arm_sim.scenario import Scenario
 
-IDLE = -1
 REASONS = ("ik_failed", "unreachable", "safety_rule", "start_in_collision", "goal_in_collision",
            "no_path", "timeout", "same_task")
 _TOPPRA_LIMIT_MARGIN = 0.98       # toppra enforces limits at grid points only; keep a little slack
@@ -208,6 +209,8 @@ class MotionOracle:
         self.n_dof = 2 * cell.n_joints
         self.safety_distance_m = (cell.config.safety_distance_m if config.safety_distance_m is None
                                   else config.safety_distance_m)
+        self._pick_xy = np.array([[t.pick.x, t.pick.y] for t in scenario.tasks], float).reshape(-1, 2)
+        self._place_xy = np.array([[t.place.x, t.place.y] for t in scenario.tasks], float).reshape(-1, 2)
         self._approach: dict[tuple[int, int, bool], tuple[np.ndarray | None, str]] = {}
         self._orders: dict[int, list[int]] = {}
         self._home = cell.home_q()
@@ -285,13 +288,9 @@ class MotionOracle:
         return q
 
     def safety_ok(self, left_task: int, right_task: int) -> bool:
-        """The 0.1 m rule between simultaneous picks and between simultaneous places."""
-        if left_task == IDLE or right_task == IDLE:
-            return True
-        a, b = self.scenario.tasks[left_task], self.scenario.tasks[right_task]
-        d = self.safety_distance_m
-        return (math.hypot(a.pick.x - b.pick.x, a.pick.y - b.pick.y) >= d
-                and math.hypot(a.place.x - b.place.x, a.place.y - b.place.y) >= d)
+        """The safety rule between simultaneous picks and between simultaneous places
+        (`dual_arm_sim.rules.safety_ok` at this oracle's safety distance; task indices)."""
+        return rules.safety_ok(self._pick_xy, self._place_xy, left_task, right_task, self.safety_distance_m)
 
     # ------------------------------------------------------------------ collision checking
     def _segment_free(self, qa: np.ndarray, qb: np.ndarray, held, collides=None) -> bool:

@@ -15,7 +15,8 @@ Two models live here:
 
 `PredictedCostModel` (the learned one) lives in `learning/predictor/inference.py` and follows the same
 `CostModel` protocol. Hard rules (same task twice, done tasks, safety rule, unreachable tasks, both
-idle) are not the models' business: `problem.global_mask` applies them on top.
+idle) are not the models' business: `dual_arm_sim.rules` defines them and the state's `mask`
+applies them on top (`problem.cost_matrix`).
 """
 
 from __future__ import annotations
@@ -25,7 +26,9 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-HOME = -1  # an arm's location before it placed anything (docs/core_api.md)
+from dual_arm_scheduler.core.state import loc_indices
+from dual_arm_sim import rules
+from dual_arm_sim.rules import HOME
 
 
 @runtime_checkable
@@ -121,7 +124,7 @@ class EuclideanCostModel(BatchedCostViews):
     configurations or fingertip positions, see `EuclideanConfig.metric`). A synchronized motion of
     both arms lasts as long as the slower arm's move; an idle arm does not move. A cell is feasible
     when the arm(s) taking a task can reach it (`reachable`); everything else is left to the hard
-    rules of `problem.global_mask`.
+    rules (`dual_arm_sim.rules`).
     """
 
     def __init__(
@@ -221,7 +224,7 @@ class EuclideanCostModel(BatchedCostViews):
         loc = np.asarray(loc, dtype=np.int64)
         if loc.size and (loc.min() < HOME or loc.max() >= self.n):
             raise ValueError(f"locations must be -1 (home) or 0..{self.n - 1}, got {loc.tolist()}")
-        return np.where(loc == HOME, self.n, loc)
+        return loc_indices(loc, self.n)
 
     def step_costs_batch(self, loc_left, loc_right):
         """See `CostModel.step_costs_batch`."""
@@ -250,9 +253,10 @@ class OracleCostModel:
 
     Transit cells are keyed by (loc_left, loc_right, task_left, task_right), transfer cells by
     (task_left, task_right) plus the idle arm's location (an idle arm stays where it is, so only the
-    idle row/column depend on the state). Cells that break a hard rule (the same task twice,
-    unreachable, safety rule, both idle) are reported infeasible without planning: the hard rules
-    mask them anyway, and planning them would waste most of the oracle's time.
+    idle row/column depend on the state). Cells that break a static hard rule
+    (`dual_arm_sim.rules.static_mask` at the oracle's safety distance) are reported infeasible
+    without planning: the hard rules mask them anyway, and planning them would waste most of the
+    oracle's time.
     """
 
     def __init__(self, oracle, scenario=None) -> None:
@@ -262,6 +266,11 @@ class OracleCostModel:
         self.n = len(self.scenario.tasks)
         self._sizes = [tuple(t.size_m) for t in self.scenario.tasks]
         self._reach = np.array([[oracle.reachable(a, t) for t in range(self.n)] for a in (0, 1)], bool)
+        tasks = self.scenario.tasks
+        self._static = rules.static_mask(
+            np.array([[t.pick.x, t.pick.y] for t in tasks], float).reshape(-1, 2),
+            np.array([[t.place.x, t.place.y] for t in tasks], float).reshape(-1, 2),
+            self._reach, oracle.safety_distance_m)
         # (duration_s, feasible, MotionResult | None) per cell
         self._transit_cache: dict[tuple[int, int, int, int], tuple[float, bool, object]] = {}
         self._transfer_cache: dict[tuple[int, int, int, int], tuple[float, bool, object]] = {}
@@ -281,17 +290,7 @@ class OracleCostModel:
         return np.asarray(q, float)
 
     def _hard_ok(self, i: int, j: int) -> bool:
-        if i == self.n and j == self.n:
-            return False
-        if i == j:
-            return False
-        if i < self.n and not self._reach[0, i]:
-            return False
-        if j < self.n and not self._reach[1, j]:
-            return False
-        if i < self.n and j < self.n and not self.oracle.safety_ok(i, j):
-            return False
-        return True
+        return bool(self._static[i, j])
 
     def _plan(self, q_start: np.ndarray, q_goal: np.ndarray, held) -> tuple[float, bool, object]:
         self.planner_calls += 1

@@ -20,8 +20,8 @@ from typing import Callable
 
 from dual_arm_scheduler.core.costs import CostModel
 from dual_arm_scheduler.core.planning import Allocator, Executor, PlanningConfig, Schedule, StepOutcome, run_planning
-from dual_arm_scheduler.core.problem import (HOME, IDLE, RearrangementInstance, RearrangementState, apply_action,
-                      cell_to_task, cost_matrix, initial_state)
+from dual_arm_scheduler.core.problem import RearrangementInstance, cost_matrix
+from dual_arm_scheduler.core.state import HOME, IDLE, RearrangementState, cell_to_task, initial_state, task_to_cell
 
 
 @dataclass(frozen=True)
@@ -125,7 +125,7 @@ def run_online(
             continue
         result.steps.append(OnlineStep(*plan.steps[0], float(matrix.transit_s[action]),
                                        float(matrix.transfer_s[action]), float(outcome.cost_s)))
-        state = apply_action(state, action, instance.n, outcome.cost_s)
+        state = state.update(action, outcome.cost_s)
         result.state = state
         if on_step is not None:
             on_step(result)
@@ -165,7 +165,7 @@ def _retreat_home(executor: Executor, state: RearrangementState, result: OnlineR
         return None
     result.step_backs += 1
     result.steps.append(OnlineStep(IDLE, IDLE, 0.0, 0.0, float(outcome.cost_s)))
-    state = RearrangementState(state.done, (HOME, HOME), state.cost_s + float(outcome.cost_s))
+    state = state.at_locations((HOME, HOME), outcome.cost_s)
     result.state = state
     return state
 
@@ -184,12 +184,12 @@ def _return_home(executor: Executor, state: RearrangementState, result: OnlineRe
 
 def _cells(step: tuple[int, int], n: int) -> tuple[int, int]:
     """Task indices (IDLE = -1) -> matrix cells (n = idle)."""
-    return tuple(n if task < 0 else int(task) for task in step)  # type: ignore[return-value]
+    return task_to_cell(step[0], n), task_to_cell(step[1], n)
 
 
 def _describe(action: tuple[int, int], instance: RearrangementInstance) -> str:
     names = []
     for cell in action:
         task = cell_to_task(cell, instance.n)
-        names.append('idle' if task < 0 else f'task {instance.task_ids[task]}')
+        names.append('idle' if task == IDLE else f'task {instance.task_ids[task]}')
     return f'({names[0]}, {names[1]})'

@@ -28,10 +28,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from dual_arm_scheduler.core.costs import CostModel
-from dual_arm_scheduler.core.problem import (
-    CostMatrix, RearrangementInstance, RearrangementState, apply_action, cell_to_task, cost_matrix,
-    initial_state,
-)
+from dual_arm_scheduler.core.problem import CostMatrix, RearrangementInstance, cost_matrix
+from dual_arm_scheduler.core.state import IDLE, RearrangementState, cell_to_task, initial_state
 
 
 class PlanAbandoned(Exception):
@@ -153,7 +151,7 @@ class OracleExecutor:
             q_end = q_now.copy()
             nj = len(q_now) // 2
             for arm, task in ((0, left), (1, right)):
-                if task >= 0:
+                if task != IDLE:
                     q_end[arm * nj:(arm + 1) * nj] = self.oracle.preplace_q(arm, task)
             plan = JointActionPlan(left, right, transit, transfer, True, "",
                                    transit.duration_s + transfer.duration_s, q_end)
@@ -337,7 +335,7 @@ def run_planning(
                         continue
                     predicted = float(cm.transit_s[action] + cm.transfer_s[action])
                     taken.append((action, outcome, predicted))
-                    states.append(apply_action(state, action, n, outcome.cost_s))
+                    states.append(state.update(action, outcome.cost_s))
                     continue
         if dead_end:
             if len(states) == 1:

@@ -1,19 +1,11 @@
-"""The cooperative mTSP itself: instances, state, the task state graph, the global mask, and step.
+"""The cooperative mTSP itself: instances, the task state graph, the cost matrix, and step.
 
-Conventions (docs/core_api.md):
-
-- A *cell* index addresses the (n+1) x (n+1) cost matrix: 0..n-1 = task index, n = idle.
-  Joint actions inside this module and the environment are pairs of cell indices (left, right).
-  `Schedule`s and the oracle use task indices with `IDLE = -1`; `cell_to_task` / `task_to_cell`
-  convert at that boundary.
-- A *location* is -1 (home) or the index of the last task the arm placed. In tensors (the batched
-  environment) home is index n instead, so that locations can index tables directly.
-- The cost of a rearrangement is the paper's equation (1): C = sum_t c_mv_t + sum_t c_tf_t + c_rt.
-
-The hard rules (same task twice, done tasks, the safety rule between simultaneous picks and between
-simultaneous places, a task an arm cannot reach, both arms idle) are applied here on top of whatever
-feasibility a cost model reports, so every method and the environment share one definition of a
-legal joint action.
+Index conventions and the state live in `core/state.py` (cells 0..n-1 = tasks, n = idle;
+locations -1 = home, table index n = home); the hard rules live in `dual_arm_sim.rules`. This
+module puts them together with a cost model: `cost_matrix` applies the rules on top of whatever
+feasibility the model reports, `step` is one episode step (reward, return home, dead ends), and
+`BatchedRearrangementEnv` is the same step for B instances in torch, built on `BatchedState`.
+The cost of a rearrangement is the paper's equation (1): C = sum_t c_mv_t + sum_t c_tf_t + c_rt.
 """
 
 from __future__ import annotations
@@ -24,23 +16,16 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from dual_arm_scheduler.core.costs import HOME, CostModel
+from dual_arm_scheduler.core.costs import CostModel
+from dual_arm_scheduler.core.state import (
+    HOME, BatchedState, RearrangementState, index_loc, index_locs, initial_state, loc_index,
+)
+from dual_arm_sim import rules
+from dual_arm_sim.rules import SAFETY_DISTANCE_M
 
-IDLE = -1  # an arm that takes no task this step (same value as dual_arm_sim.motion.IDLE)
-SAFETY_DISTANCE_M = 0.1
 BASE_FEATURES = 12  # [p, euler, p, euler]
 TASK_FEATURES = 36  # base 12 + relative to the left arm's EE (12) + relative to the right arm's EE (12)
 DEPOT_FEATURES = 36
-
-
-def cell_to_task(cell: int, n: int) -> int:
-    """Cost-matrix index -> task index (`IDLE` for the idle index n)."""
-    return IDLE if int(cell) == n else int(cell)
-
-
-def task_to_cell(task: int, n: int) -> int:
-    """Task index (or `IDLE`) -> cost-matrix index (n for idle)."""
-    return n if int(task) == IDLE else int(task)
 
 
 def wrap_angle(a):
@@ -97,33 +82,12 @@ class RearrangementInstance:
             object.__setattr__(self, "task_ids", tuple(range(n)))
         if len(self.task_ids) != n:
             raise ValueError(f"RearrangementInstance.task_ids has {len(self.task_ids)} ids for {n} tasks")
-        object.__setattr__(self, "static_mask", self._static_mask())
+        static = rules.static_mask(self.pick[:, :2], self.place[:, :2], self.reachable, self.safety_distance_m)
+        object.__setattr__(self, "static_mask", static)
 
     @property
     def n(self) -> int:
         return int(self.pick.shape[0])
-
-    def _static_mask(self) -> np.ndarray:
-        """Hard rules that do not depend on the state: [n+1, n+1]."""
-        n = self.n
-        d_pick = np.linalg.norm(self.pick[:, None, :2] - self.pick[None, :, :2], axis=-1)
-        d_place = np.linalg.norm(self.place[:, None, :2] - self.place[None, :, :2], axis=-1)
-        mask = np.ones((n + 1, n + 1), bool)
-        mask[:n, :n] = (d_pick >= self.safety_distance_m) & (d_place >= self.safety_distance_m)
-        mask[np.arange(n), np.arange(n)] = False          # the same task twice
-        mask[:n, :] &= self.reachable[0][:, None]          # left cannot reach row task
-        mask[:, :n] &= self.reachable[1][None, :]          # right cannot reach column task
-        mask[n, n] = False                                 # both idle
-        return mask
-
-    def safety_ok(self, left_task: int, right_task: int) -> bool:
-        """The 0.1 m rule between simultaneous picks and between simultaneous places (task indices)."""
-        if left_task == IDLE or right_task == IDLE:
-            return True
-        a, b = int(left_task), int(right_task)
-        d_pick = float(np.linalg.norm(self.pick[a, :2] - self.pick[b, :2]))
-        d_place = float(np.linalg.norm(self.place[a, :2] - self.place[b, :2]))
-        return d_pick >= self.safety_distance_m and d_place >= self.safety_distance_m
 
     # -- construction ------------------------------------------------------------------------
     @classmethod
@@ -175,7 +139,7 @@ class RearrangementInstance:
         ee_euler = np.zeros((2, n + 1, 3))
         for a in (0, 1):
             for k in range(n + 1):
-                loc = HOME if k == n else k
+                loc = index_loc(k, n)
                 if loc != HOME and not reach[a, k]:
                     # Never a location of this arm; a geometric stand-in keeps features finite.
                     ee_pos[a, k] = place[k, :3] + np.array([0.0, 0.0, size[k, 2] / 2 + cell.config.approach_height_m])
@@ -238,11 +202,6 @@ def sample_geometric_instance(
 # ---------------------------------------------------------------------------------------------
 # Task state graph
 # ---------------------------------------------------------------------------------------------
-def loc_index(loc: int, n: int) -> int:
-    """Location (-1 = home) -> row of `ee_pos` / tensor location (n = home)."""
-    return n if int(loc) == HOME else int(loc)
-
-
 def task_node_features(instance: RearrangementInstance) -> np.ndarray:
     """[n, 12]: p_pick, euler_pick, p_place, euler_place (boxes lie flat: euler = (0, 0, yaw))."""
     n = instance.n
@@ -295,49 +254,6 @@ def node_features(instance: RearrangementInstance, loc: tuple[int, int]) -> tupl
 # State, mask, step
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class RearrangementState:
-    """One instance's discrete state; immutable, advanced by `step`."""
-
-    done: np.ndarray           # bool [n]
-    loc: tuple[int, int]       # -1 = home, else task index
-    cost_s: float = 0.0        # cumulative so far
-
-    def key(self) -> tuple[bytes, int, int]:
-        """Hashable identity of the discrete state (cost excluded): what step-back masks attach to."""
-        return (np.asarray(self.done, bool).tobytes(), int(self.loc[0]), int(self.loc[1]))
-
-    @property
-    def complete(self) -> bool:
-        return bool(np.all(self.done))
-
-
-def initial_state(instance: RearrangementInstance) -> RearrangementState:
-    """Nothing done, both arms home."""
-    return RearrangementState(np.zeros(instance.n, bool), (HOME, HOME), 0.0)
-
-
-def global_mask(
-    instance: RearrangementInstance,
-    done: np.ndarray,
-    transit_ok: np.ndarray | None = None,
-    transfer_ok: np.ndarray | None = None,
-) -> np.ndarray:
-    """bool [n+1, n+1]: the hard rules AND the cost model's feasibility (when given)."""
-    n = instance.n
-    done = np.asarray(done, bool)
-    if done.shape != (n,):
-        raise ValueError(f"done must be bool [{n}], got shape {done.shape}")
-    mask = instance.static_mask.copy()
-    mask[:n][done] = False
-    mask[:, :n][:, done] = False
-    if transit_ok is not None:
-        mask &= np.asarray(transit_ok, bool)
-    if transfer_ok is not None:
-        mask &= np.asarray(transfer_ok, bool)
-    return mask
-
-
-@dataclass(frozen=True)
 class CostMatrix:
     """The cooperative cost matrix at one state: what an allocator decides on."""
 
@@ -356,19 +272,8 @@ def cost_matrix(instance: RearrangementInstance, model: CostModel, state: Rearra
     """The cost matrix and global mask at `state`."""
     t_s, t_ok = model.transit(*state.loc)
     f_s, f_ok = model.transfer(*state.loc)
-    mask = global_mask(instance, state.done, t_ok, f_ok)
+    mask = state.mask(instance.static_mask, t_ok, f_ok)
     return CostMatrix(np.where(mask, t_s, 0.0), np.where(mask, f_s, 0.0), mask)
-
-
-def apply_action(state: RearrangementState, action: tuple[int, int], n: int, step_cost_s: float) -> RearrangementState:
-    """The state after joint action `action` (cell indices) that cost `step_cost_s`."""
-    done = np.array(state.done, bool)
-    loc = list(state.loc)
-    for arm, cell in enumerate(action):
-        if cell != n:
-            done[cell] = True
-            loc[arm] = int(cell)
-    return RearrangementState(done, (loc[0], loc[1]), state.cost_s + float(step_cost_s))
 
 
 @dataclass(frozen=True)
@@ -398,10 +303,10 @@ def step(instance: RearrangementInstance, model: CostModel, state: Rearrangement
     if not cm.mask[i, j]:
         raise ValueError(f"joint action {action} is masked at state done={state.done.astype(int).tolist()} loc={state.loc}")
     cost = float(cm.transit_s[i, j] + cm.transfer_s[i, j])
-    nxt = apply_action(state, (i, j), n, cost)
+    nxt = state.update((i, j), cost)
     if nxt.complete:
         home_s, _ = model.return_home(*nxt.loc)
-        nxt = RearrangementState(nxt.done, nxt.loc, nxt.cost_s + home_s)
+        nxt = nxt.at_locations(nxt.loc, home_s)
         return StepResult(nxt, cost + home_s, -(cost + home_s) / 2, True, True, np.zeros_like(cm.mask))
     next_mask = cost_matrix(instance, model, nxt).mask
     if not next_mask.any():
@@ -448,7 +353,8 @@ class EnvState:
 
 
 class BatchedRearrangementEnv:
-    """B instances of equal n stepped together in torch, for training allocators.
+    """B instances of equal n stepped together in torch, for training allocators. The transition
+    and the mask are `core.state.BatchedState`'s (the rule code of the scalar state).
 
     At construction every instance's cost model is queried once for every pair of locations
     (`step_costs_batch`), giving per-instance tables `[B, L, L, n+1, n+1]` (L = n+1 locations,
@@ -475,8 +381,8 @@ class BatchedRearrangementEnv:
         self.instances = list(instances)
         L = n + 1
         grid_l, grid_r = np.meshgrid(np.arange(L), np.arange(L), indexing="ij")
-        model_l = np.where(grid_l.ravel() == n, HOME, grid_l.ravel())
-        model_r = np.where(grid_r.ravel() == n, HOME, grid_r.ravel())
+        model_l = index_locs(grid_l.ravel(), n)
+        model_r = index_locs(grid_r.ravel(), n)
         tables = {"transit_s": [], "transit_ok": [], "transfer_s": [], "transfer_ok": [], "home_s": []}
         for model in cost_models:
             t_s, t_ok, f_s, f_ok = model.step_costs_batch(model_l, model_r)
@@ -500,11 +406,10 @@ class BatchedRearrangementEnv:
         self.state: EnvState | None = None
 
     # -- helpers ---------------------------------------------------------------------------------
-    def _mask(self, done: torch.Tensor, loc: torch.Tensor) -> torch.Tensor:
-        b = self._arange
-        mask = self._static_mask & self._model_ok[b, loc[:, 0], loc[:, 1]]   # [B, n+1, n+1]
-        free = torch.cat([~done, torch.ones_like(done[:, :1])], dim=1)          # [B, n+1], idle always free
-        return mask & free[:, :, None] & free[:, None, :]
+    def _mask(self, state: BatchedState) -> torch.Tensor:
+        """The global mask of each row: `BatchedState.mask` with the model's feasibility there."""
+        loc = state.loc
+        return state.mask(self._static_mask, self._model_ok[self._arange, loc[:, 0], loc[:, 1]])
 
     @staticmethod
     def _relative(base: torch.Tensor, ee_pos: torch.Tensor, ee_euler: torch.Tensor) -> torch.Tensor:
@@ -524,9 +429,9 @@ class BatchedRearrangementEnv:
             d_parts.append(self._relative(depot, cur_pos[:, a], cur_eul[:, a]))
         return torch.cat(t_parts, dim=-1), torch.cat(d_parts, dim=-1)
 
-    def _make_state(self, done, loc, finished, cost_s, success) -> EnvState:
-        b = self._arange
-        mask = self._mask(done, loc) & ~finished[:, None, None]
+    def _make_state(self, state: BatchedState, finished, cost_s, success) -> EnvState:
+        b, done, loc = self._arange, state.done, state.loc
+        mask = self._mask(state) & ~finished[:, None, None]
         transit = torch.where(mask, self._transit_s[b, loc[:, 0], loc[:, 1]], 0.0)
         transfer = torch.where(mask, self._transfer_s[b, loc[:, 0], loc[:, 1]], 0.0)
         task_f, depot_f = self._features(loc)
@@ -535,11 +440,10 @@ class BatchedRearrangementEnv:
     # -- API -------------------------------------------------------------------------------------
     def reset(self) -> EnvState:
         """All instances at the start: nothing done, both arms home (location n)."""
-        B, n, dev = self.batch_size, self.n, self.device
-        done = torch.zeros(B, n, dtype=torch.bool, device=dev)
-        loc = torch.full((B, 2), n, dtype=torch.long, device=dev)
-        finished = ~self._mask(done, loc).flatten(1).any(1)  # nothing legal from the start
-        self.state = self._make_state(done, loc, finished, torch.zeros(B, device=dev), torch.zeros(B, dtype=torch.bool, device=dev))
+        B, dev = self.batch_size, self.device
+        start = BatchedState.initial(B, self.n, dev)
+        finished = ~self._mask(start).flatten(1).any(1)  # nothing legal from the start
+        self.state = self._make_state(start, finished, torch.zeros(B, device=dev), torch.zeros(B, dtype=torch.bool, device=dev))
         return self.state
 
     def step(self, actions: torch.Tensor) -> tuple[EnvState, torch.Tensor, torch.Tensor]:
@@ -560,18 +464,12 @@ class BatchedRearrangementEnv:
             k = int(bad.nonzero()[0, 0])
             raise ValueError(f"instance {k}: joint action {actions[k].tolist()} is masked")
         cost = (s.transit_s[b, i, j] + s.transfer_s[b, i, j]) * active
-        done = s.done.clone()
-        take_i, take_j = active & (i < n), active & (j < n)
-        done[b[take_i], i[take_i]] = True
-        done[b[take_j], j[take_j]] = True
-        loc = s.loc.clone()
-        loc[take_i, 0] = i[take_i]
-        loc[take_j, 1] = j[take_j]
-        complete = active & done.all(1)
-        home = self._home_s[b, loc[:, 0], loc[:, 1]] * complete
-        dead = active & ~complete & ~self._mask(done, loc).flatten(1).any(1)
-        penalty = (~done).sum(1).float() / n * dead
+        nxt = BatchedState(s.done, s.loc).update(torch.stack([i, j], dim=1), active)
+        complete = active & nxt.done.all(1)
+        home = self._home_s[b, nxt.loc[:, 0], nxt.loc[:, 1]] * complete
+        dead = active & ~complete & ~self._mask(nxt).flatten(1).any(1)
+        penalty = (~nxt.done).sum(1).float() / n * dead
         reward = -(cost + home) / 2 - penalty
         finished = s.finished | complete | dead
-        self.state = self._make_state(done, loc, finished, s.cost_s + cost + home, s.success | complete)
+        self.state = self._make_state(nxt, finished, s.cost_s + cost + home, s.success | complete)
         return self.state, reward, finished

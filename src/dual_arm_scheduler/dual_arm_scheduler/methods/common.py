@@ -17,7 +17,8 @@ import numpy as np
 
 from dual_arm_scheduler.core.costs import CostModel
 from dual_arm_scheduler.core.planning import Allocator, PlanAbandoned, PlanningConfig, run_planning
-from dual_arm_scheduler.core.problem import CostMatrix, RearrangementInstance, RearrangementState, task_to_cell
+from dual_arm_scheduler.core.problem import CostMatrix, RearrangementInstance
+from dual_arm_scheduler.core.state import RearrangementState, advance, takes_task, task_to_cell
 
 
 class LocationCosts:
@@ -80,13 +81,10 @@ def _sequence_keys(costs: LocationCosts, actions: list[tuple[int, int]], start: 
     static = costs.instance.static_mask
     keys = []
     for i, j in actions:   # the locations follow from the actions alone
-        if (i < n and done[i]) or (j < n and done[j]) or not static[i, j]:
+        if (takes_task(i, n) and done[i]) or (takes_task(j, n) and done[j]) or not static[i, j]:
             return None
         keys.append((loc[0], loc[1], int(i), int(j)))
-        if i < n:
-            done[i], loc[0] = True, i
-        if j < n:
-            done[j], loc[1] = True, j
+        advance(done, loc, (i, j), n)   # RearrangementState.update's rule, in place (hot loop)
     return (keys, loc) if done.all() else None
 
 
@@ -158,13 +156,7 @@ class PlanFollower:
         self._plan, self._expect, self._last, self.replans = [], None, None, 0
 
     def _advance(self, state: RearrangementState, action: tuple[int, int]) -> tuple[int, int]:
-        n = self.instance.n
-        done = np.array(state.done, bool)
-        loc = list(state.loc)
-        for arm, c in enumerate(action):
-            if c != n:
-                done[c], loc[arm] = True, c
-        self._expect = (done.tobytes(), loc[0], loc[1])
+        self._expect = state.update(action).key()
         self._last = (state.key(), action)
         return action
 

@@ -26,10 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dual_arm_scheduler.core.costs import HOME, CostModel
-from dual_arm_scheduler.core.planning import PlanningConfig, Schedule, run_planning
-from dual_arm_scheduler.core.problem import RearrangementInstance, RearrangementState
-from dual_arm_scheduler.methods.common import PlanFollower
+from dual_arm_scheduler.core.costs import CostModel
+from dual_arm_scheduler.core.problem import RearrangementInstance
+from dual_arm_scheduler.core.state import RearrangementState, index_locs
 
 
 @dataclass(frozen=True)
@@ -51,7 +50,7 @@ class ExactValueTable:
         t0 = time.perf_counter()
         self.n, self.instance = n, instance
         L = A = n + 1  # locations: index n = home; actions: index n = idle
-        locs = np.array(list(range(n)) + [HOME])
+        locs = index_locs(np.arange(L), n)
         ll, rr = np.meshgrid(locs, locs, indexing="ij")
         t_s, t_ok, f_s, f_ok = model.step_costs_batch(ll.ravel(), rr.ravel())
         legal = (np.asarray(t_ok, bool) & np.asarray(f_ok, bool)).reshape(L, L, A, A) & instance.static_mask[None, None]
@@ -107,9 +106,9 @@ class ExactValueTable:
             self.policy[ms[:, None, None], li, ri] = flat
 
     def _index(self, state: RearrangementState) -> tuple[int, int, int]:
-        n = self.n
+        """(done bit set, left table index, right table index) of `state`."""
         mask = int(sum(1 << i for i in np.flatnonzero(state.done)))
-        return mask, (n if state.loc[0] == HOME else state.loc[0]), (n if state.loc[1] == HOME else state.loc[1])
+        return (mask, *state.loc_indices())
 
     def cost_to_go(self, state: RearrangementState) -> float:
         """Optimal remaining cost (return home included) from `state`; inf when none exists."""
@@ -117,36 +116,25 @@ class ExactValueTable:
 
     def plan_from(self, state: RearrangementState, first_mask: np.ndarray | None = None) -> list[tuple[int, int]] | None:
         """The optimal sequence from `state`; its first action restricted to `first_mask`."""
-        n, A = self.n, self.n + 1
-        mask, l, r = self._index(state)
-        full = (1 << n) - 1
+        A = self.n + 1
+        cur = RearrangementState(np.array(state.done, bool), state.loc)
         actions: list[tuple[int, int]] = []
-        first = True
-        while mask != full:
-            if first and first_mask is not None:
-                i_idx, j_idx = np.meshgrid(np.arange(A), np.arange(A), indexing="ij")
-                bit_i = np.where(i_idx < n, 1 << np.minimum(i_idx, n - 1), 0)
-                bit_j = np.where(j_idx < n, 1 << np.minimum(j_idx, n - 1), 0)
-                free = ((mask & bit_i) == 0) & ((mask & bit_j) == 0)
-                new = mask | bit_i | bit_j
-                nl = np.where(i_idx == n, l, i_idx)
-                nr = np.where(j_idx == n, r, j_idx)
-                q = self.cost[l, r] + self.value[new, nl, nr]
-                q = np.where(first_mask & free, q, np.inf)
-                flat = int(q.argmin())
-                if not np.isfinite(q.flat[flat]):
-                    return None
-            else:
-                if not np.isfinite(self.value[mask, l, r]):
-                    return None
-                flat = int(self.policy[mask, l, r])
-            first = False
-            i, j = divmod(flat, A)
-            actions.append((i, j))
-            if i < n:
-                mask, l = mask | (1 << i), i
-            if j < n:
-                mask, r = mask | (1 << j), j
+        if first_mask is not None and not cur.complete:
+            l, r = cur.loc_indices()
+            q = np.full((A, A), np.inf)
+            for i, j in np.argwhere(cur.mask(self.instance.static_mask, first_mask)):
+                q[i, j] = self.cost[l, r, i, j] + self.value[self._index(cur.update((i, j)))]
+            flat = int(q.argmin())
+            if not np.isfinite(q.flat[flat]):
+                return None
+            actions.append(divmod(flat, A))
+            cur = cur.update(actions[-1])
+        while not cur.complete:
+            index = self._index(cur)
+            if not np.isfinite(self.value[index]):
+                return None
+            actions.append(divmod(int(self.policy[index]), A))
+            cur = cur.update(actions[-1])
         return actions
 
 
@@ -164,9 +152,3 @@ class ExactSolver:
 
     def solve(self, start: RearrangementState, first_mask: np.ndarray) -> list[tuple[int, int]] | None:
         return self.table.plan_from(start, first_mask)
-
-
-def plan(instance: RearrangementInstance, model: CostModel, config: ExactConfig = ExactConfig(),
-         planning: PlanningConfig = PlanningConfig()) -> Schedule:
-    """The optimal schedule under `model` (run through the planning loop on the model)."""
-    return run_planning(instance, model, PlanFollower(ExactSolver(config)), config=planning)

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from dual_arm_scheduler.core.costs import CostModel
-from dual_arm_scheduler.core.planning import PlanningConfig, Schedule, run_planning
 from dual_arm_scheduler.core.problem import CostMatrix, RearrangementInstance, RearrangementState
 
 
@@ -48,9 +47,3 @@ class GreedyAllocator:
             cost = cost / self._tasks
         i, j = np.unravel_index(int(np.argmin(cost)), cost.shape)
         return int(i), int(j)
-
-
-def plan(instance: RearrangementInstance, model: CostModel, config: GreedyConfig = GreedyConfig(),
-         planning: PlanningConfig = PlanningConfig()) -> Schedule:
-    """Greedy schedule under `model`, with step-back on the model's dead ends."""
-    return run_planning(instance, model, GreedyAllocator(config), config=planning)

@@ -25,7 +25,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from dual_arm_scheduler.core.costs import CostModel
-from dual_arm_scheduler.core.planning import Allocator, PlanningConfig, Schedule, run_planning
+from dual_arm_scheduler.core.planning import Allocator
 from dual_arm_scheduler.core.problem import RearrangementInstance, RearrangementState
 from dual_arm_scheduler.methods.common import AllocatorSolver, LocationCosts, PlanFollower, Solver, sequence_costs
 
@@ -203,9 +203,3 @@ def with_local_search(method: Allocator | Solver, config: LocalSearchConfig = Lo
     """Any method (a step-by-step allocator or an offline solver) followed by local search."""
     base = method if hasattr(method, "solve") else AllocatorSolver(method)
     return PlanFollower(LocalSearchSolver(base, config))
-
-
-def plan(instance: RearrangementInstance, model: CostModel, base: Allocator | Solver,
-         config: LocalSearchConfig = LocalSearchConfig(), planning: PlanningConfig = PlanningConfig()) -> Schedule:
-    """`base`'s schedule improved by local search, under `model`."""
-    return run_planning(instance, model, with_local_search(base, config), config=planning)

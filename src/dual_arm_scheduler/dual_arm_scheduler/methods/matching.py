@@ -24,9 +24,8 @@ import networkx as nx
 import numpy as np
 
 from dual_arm_scheduler.core.costs import CostModel
-from dual_arm_scheduler.core.planning import PlanningConfig, Schedule, run_planning
 from dual_arm_scheduler.core.problem import RearrangementInstance, RearrangementState
-from dual_arm_scheduler.methods.common import LocationCosts, PlanFollower
+from dual_arm_scheduler.methods.common import LocationCosts
 from dual_arm_scheduler.methods.routing import RoutingConfig, solve_tsp
 
 INFEASIBLE_ARC_S = 1000.0  # arc cost of an infeasible transit: the TSP avoids it when it can
@@ -96,10 +95,8 @@ class MatchingSolver:
             return actions
 
         def leaves(k: int) -> tuple[int, int]:
-            if k == 0:
-                return start.loc
-            i, j = actions[k - 1]
-            return (i if i < n else start.loc[0], j if j < n else start.loc[1])
+            """The arms' locations after action k - 1 alone (each pair is one step from `start`)."""
+            return start.loc if k == 0 else start.update(actions[k - 1]).loc
 
         size = len(actions) + 1
         locs = [leaves(k) for k in range(size)]
@@ -120,10 +117,3 @@ class MatchingSolver:
         if actions is None:
             return None
         return self.order(start, actions)
-
-
-def plan(instance: RearrangementInstance, model: CostModel, config: MatchingConfig = MatchingConfig(),
-         planning: PlanningConfig = PlanningConfig()) -> Schedule:
-    """Matching schedule under `model`; infeasible pairs repaired by re-matching and step-back."""
-    return run_planning(instance, model, PlanFollower(MatchingSolver(config)), config=planning)
-

@@ -21,9 +21,8 @@ from itertools import zip_longest
 import numpy as np
 
 from dual_arm_scheduler.core.costs import CostModel
-from dual_arm_scheduler.core.planning import PlanningConfig, Schedule, run_planning
 from dual_arm_scheduler.core.problem import RearrangementInstance, RearrangementState
-from dual_arm_scheduler.methods.common import LocationCosts, PlanFollower
+from dual_arm_scheduler.methods.common import LocationCosts
 from dual_arm_scheduler.methods.routing import RoutingConfig, solve_two_vehicle
 
 INFEASIBLE_ARC_S = 1000.0
@@ -83,14 +82,3 @@ class MTSPSolver:
             return None
         n = self.instance.n
         return [(n if a is None else a, n if b is None else b) for a, b in zip_longest(*routes)]
-
-
-def make_allocator(config: MTSPConfig = MTSPConfig()) -> PlanFollower:
-    """The mTSP plan as an allocator for the planning loop (repair per `config.repair`)."""
-    return PlanFollower(MTSPSolver(config), repair=config.repair)
-
-
-def plan(instance: RearrangementInstance, model: CostModel, config: MTSPConfig = MTSPConfig(),
-         planning: PlanningConfig = PlanningConfig()) -> Schedule:
-    """Classical mTSP schedule under `model` (fails where its pairs break the mask, by default)."""
-    return run_planning(instance, model, make_allocator(config), config=planning)

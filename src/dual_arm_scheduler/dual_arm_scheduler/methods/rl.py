@@ -31,8 +31,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dual_arm_scheduler.core.costs import HOME, CostModel
-from dual_arm_scheduler.core.problem import BASE_FEATURES, RearrangementInstance, RearrangementState, node_features, wrap_angle
+from dual_arm_scheduler.core.costs import CostModel
+from dual_arm_scheduler.core.problem import BASE_FEATURES, RearrangementInstance, node_features, wrap_angle
+from dual_arm_scheduler.core.state import BatchedState, RearrangementState, index_loc, initial_state
 from dual_arm_scheduler.learning.allocator.policy import (AllocatorPolicy, PolicyInput, compact_observation, expand_actions, load_policy,
                      observation_from_tensors, select_actions)
 
@@ -172,17 +173,14 @@ class TableCache:
         self.tables: dict[tuple[int, int], PairTable] = {}
         self.model_time_s = 0.0
 
-    def _model_loc(self, idx: int) -> int:
-        return HOME if idx == self.n else idx
-
     def fetch(self, pairs: list[tuple[int, int]]) -> None:
         """Make sure every (left, right) tensor-form location pair is tabulated."""
         missing = sorted({p for p in pairs if p not in self.tables})
         if not missing:
             return
         t0 = time.perf_counter()
-        ll = np.array([self._model_loc(a) for a, _ in missing])
-        rr = np.array([self._model_loc(b) for _, b in missing])
+        ll = np.array([index_loc(a, self.n) for a, _ in missing])
+        rr = np.array([index_loc(b, self.n) for _, b in missing])
         t_s, t_ok, f_s, f_ok = self.model.step_costs_batch(ll, rr)
         homes = [self.model.return_home(int(a), int(b)) for a, b in zip(ll, rr)]
         self.model_time_s += time.perf_counter() - t0
@@ -215,14 +213,14 @@ class SearchResult:
     stats: dict = field(default_factory=dict)
 
 
-def _observe(cache: TableCache, done: torch.Tensor, loc: torch.Tensor, extra_mask: torch.Tensor | None
+def _observe(cache: TableCache, states: BatchedState, extra_mask: torch.Tensor | None
              ) -> tuple[PolicyInput, list[PairTable]]:
-    """Network input of the given rows (done [R, n], loc [R, 2] tensor-form) and their tables."""
-    pairs = [(int(a), int(b)) for a, b in loc.tolist()]
+    """Network input of the given rows and their tables."""
+    pairs = [(int(a), int(b)) for a, b in states.loc.tolist()]
     cache.fetch(pairs)
     tabs = [cache.tables[p] for p in pairs]
-    free = torch.cat([~done, torch.ones_like(done[:, :1])], dim=1)                  # [R, N]
-    mask = torch.stack([t.legal for t in tabs]) & free[:, :, None] & free[:, None, :]
+    done = states.done
+    mask = states.mask(torch.stack([t.legal for t in tabs]))
     if extra_mask is not None:
         mask &= extra_mask
     transit = torch.where(mask, torch.stack([t.transit_s for t in tabs]), 0.0)
@@ -266,8 +264,7 @@ def _run_rollouts(policy: AllocatorPolicy, cache: TableCache, start: Rearrangeme
     greedy-decoded where greedy_row[r], else sampled)."""
     n = cache.n
     r = views.numel()
-    done = torch.as_tensor(np.asarray(start.done, bool)).repeat(r, 1)               # [R, n]
-    loc = torch.tensor([n if x == HOME else int(x) for x in start.loc]).repeat(r, 1)  # [R, 2]
+    rows_state = BatchedState.from_states([start] * r)                              # [R] rows
     cost = torch.zeros(r, dtype=torch.float64)
     finished = torch.zeros(r, dtype=torch.bool)
     success = torch.zeros(r, dtype=torch.bool)
@@ -276,7 +273,8 @@ def _run_rollouts(policy: AllocatorPolicy, cache: TableCache, start: Rearrangeme
         live_rows = (~finished).nonzero().squeeze(1)
         if live_rows.numel() == 0:
             break
-        obs, _ = _observe(cache, done[live_rows], loc[live_rows], first if t == 0 else None)
+        live = BatchedState(rows_state.done[live_rows], rows_state.loc[live_rows])
+        obs, _ = _observe(cache, live, first if t == 0 else None)
         has_action = obs.mask.flatten(1).any(1)
         finished[live_rows[~has_action]] = True                                      # dead ends
         keep = has_action.nonzero().squeeze(1)
@@ -293,15 +291,11 @@ def _run_rollouts(policy: AllocatorPolicy, cache: TableCache, start: Rearrangeme
         ar = torch.arange(rows.numel())
         cost[rows] += (obs.cell_x[ar, i, j, 0] + obs.cell_x[ar, i, j, 1]).double()   # transit + transfer
         history[rows, t] = act
-        d = done[rows]
-        d[ar[i < n], i[i < n]] = True
-        d[ar[j < n], j[j < n]] = True
-        done[rows] = d
-        lo = loc[rows]
-        lo[i < n, 0] = i[i < n]
-        lo[j < n, 1] = j[j < n]
-        loc[rows] = lo
-        complete = d.all(1)
+        nxt = BatchedState(rows_state.done[rows], rows_state.loc[rows]).update(act)
+        done, loc = rows_state.done.clone(), rows_state.loc.clone()
+        done[rows], loc[rows] = nxt.done, nxt.loc
+        rows_state = BatchedState(done, loc)
+        complete = nxt.done.all(1)
         if bool(complete.any()):
             done_rows = rows[complete]
             pairs = [(int(a), int(b)) for a, b in loc[done_rows].tolist()]
@@ -311,7 +305,7 @@ def _run_rollouts(policy: AllocatorPolicy, cache: TableCache, start: Rearrangeme
             success[done_rows] = torch.isfinite(home)
             finished[done_rows] = True
     total = torch.where(success, cost, torch.full_like(cost, float("inf")))
-    return _Rollouts(total, history, done.sum(1))
+    return _Rollouts(total, history, rows_state.done.sum(1))
 
 
 def _round_estimate_s(round_times: list[tuple[int, float]], rollouts: int) -> float:
@@ -349,10 +343,10 @@ def _search(policy, instance, model, config, start, first_mask, cache, t0) -> Se
     model_time0 = cache.model_time_s
     gen = torch.Generator().manual_seed(config.seed)
     if start is None:
-        start = RearrangementState(np.zeros(n, bool), (HOME, HOME), 0.0)
+        start = initial_state(n)
     first = None if first_mask is None else torch.as_tensor(np.asarray(first_mask, bool))
     if bool(np.all(start.done)):
-        pair = tuple(n if x == HOME else int(x) for x in start.loc)
+        pair = start.loc_indices()
         cache.fetch([pair])
         home_s = cache.tables[pair].home_s
         return SearchResult([], home_s, np.array([home_s]), np.zeros(1, int), np.ones(1, bool),

@@ -33,10 +33,11 @@ from dual_arm_scheduler.ros.conversions import snapshot_from_workspace_state
 from dual_arm_scheduler.core.online import (ExecutionAborted, OnlineConfig, OnlineResult, StopRequested,
                                        run_online)
 from dual_arm_scheduler.core.planning import PlanningConfig, StepOutcome, run_planning
-from dual_arm_scheduler.core.problem import RearrangementInstance, RearrangementState, cell_to_task
+from dual_arm_scheduler.core.problem import RearrangementInstance
+from dual_arm_scheduler.core.state import IDLE, RearrangementState, cell_to_task, task_to_cell
 from dual_arm_scheduler.core.remote_costs import RemoteCostModel, RemoteMatrices
 from dual_arm_sim.cell import Cell, load_cell_config
-from dual_arm_sim.motion import IDLE, MotionOracle
+from dual_arm_sim.motion import MotionOracle
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -320,12 +321,11 @@ class SchedulerNode(Node):
         n = context.instance.n
         for left, right, predicted in steps:
             if predicted is None:
-                cells = (n if left == IDLE else left, n if right == IDLE else right)
+                cells = (task_to_cell(left, n), task_to_cell(right, n))
                 transit, _ = model.transit(*state.loc)
                 transfer, _ = model.transfer(*state.loc)
                 predicted = (transit[cells], transfer[cells])
-                state = RearrangementState(state.done, (left if left != IDLE else state.loc[0],
-                                                        right if right != IDLE else state.loc[1]))
+                state = state.update(cells)
             msg.steps.append(JointAction(left_task=context.task_id(left), right_task=context.task_id(right),
                                          predicted_transit=float(predicted[0]),
                                          predicted_transfer=float(predicted[1])))

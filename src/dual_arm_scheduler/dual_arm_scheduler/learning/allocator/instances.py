@@ -20,6 +20,7 @@ import numpy as np
 
 from dual_arm_scheduler.core.costs import CostModel, EuclideanConfig, EuclideanCostModel
 from dual_arm_scheduler.core.problem import RearrangementInstance, wrap_angle
+from dual_arm_sim.rules import SAFETY_DISTANCE_M
 
 #: Nominal fingertip speed and acceleration of the synthetic Cartesian model (m/s, m/s^2): about what
 #: the xArm6 reaches over table-top distances at its configured limits.
@@ -37,7 +38,7 @@ class SyntheticCell:
         (-0.2004, 0.0, 0.3575), (0.2004, 0.0, 0.3575))
     box_size_m: tuple[float, float, float] = (0.05, 0.05, 0.05)
     approach_height_m: float = 0.05
-    safety_distance_m: float = 0.1
+    safety_distance_m: float = SAFETY_DISTANCE_M
     min_separation_m: float = 0.075
     """Box centres of the starts (and of the targets) are at least this far apart: boxes never overlap."""
 

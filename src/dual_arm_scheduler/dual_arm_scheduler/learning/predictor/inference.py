@@ -12,8 +12,8 @@ Three layers, from the lowest:
 
 Matrix convention (docs/core_api.md): row = left arm's choice, column = right arm's choice, index
 n = idle. The feasibility of `matrices()` combines the learned feasibility of both motions with the
-hard rules (`hard_rule_mask`); the `CostModel` methods return learned feasibility AND reachability
-only, since `problem.global_mask` applies the other hard rules on top.
+hard rules (`dual_arm_sim.rules.global_mask`); the `CostModel` methods return learned feasibility
+AND reachability only, since the state's mask applies the other hard rules on top.
 """
 
 from __future__ import annotations
@@ -28,9 +28,8 @@ import torch
 from dual_arm_scheduler.core.costs import BatchedCostViews
 from dual_arm_scheduler.learning.predictor.features import TRANSFER, TRANSIT, MotionLayout, encode_motions
 from dual_arm_scheduler.learning.predictor.model import CheckpointInfo, CostPredictorNet, load_checkpoint
-
-HOME = -1
-DEFAULT_SAFETY_DISTANCE_M = 0.1
+from dual_arm_sim import rules
+from dual_arm_sim.rules import HOME, SAFETY_DISTANCE_M
 DEFAULT_CHUNK_ROWS = 16384
 
 
@@ -196,27 +195,6 @@ class TaskGeometry:
         )
 
 
-def hard_rule_mask(geometry: TaskGeometry, done: np.ndarray, safety_distance_m: float) -> np.ndarray:
-    """bool [n+1, n+1]: True where no hard rule forbids the joint action (row left, column right).
-
-    Rules: the same task for both arms; a done task; two picks or two places closer than
-    `safety_distance_m` (box centres in the table plane); a task the arm cannot reach; both idle.
-    """
-    n = geometry.n
-    done = _check_done(done, n)
-    ok = np.ones((n + 1, n + 1), bool)
-    ok[np.arange(n), np.arange(n)] = False  # same task twice
-    ok[:n][done, :] = False  # left takes a done task
-    ok[:, :n][:, done] = False  # right takes a done task
-    ok[:n][~geometry.reachable[0], :] = False
-    ok[:, :n][:, ~geometry.reachable[1]] = False
-    pick_d = np.linalg.norm(geometry.pick_xy[:, None] - geometry.pick_xy[None], axis=-1)
-    place_d = np.linalg.norm(geometry.place_xy[:, None] - geometry.place_xy[None], axis=-1)
-    ok[:n, :n] &= (pick_d >= safety_distance_m) & (place_d >= safety_distance_m)
-    ok[n, n] = False  # both idle: no progress
-    return ok
-
-
 @dataclass(frozen=True)
 class CostMatrices:
     """The cooperative cost matrix of one state (all [n+1, n+1], row = left, column = right)."""
@@ -225,7 +203,7 @@ class CostMatrices:
     transfer_s: np.ndarray
     transit_ok: np.ndarray  # learned feasibility of the transit motion (and reachability)
     transfer_ok: np.ndarray
-    hard_ok: np.ndarray  # the hard rules alone
+    hard_ok: np.ndarray  # the hard rules alone (dual_arm_sim.rules.global_mask)
     feasible: np.ndarray  # transit_ok & transfer_ok & hard_ok
     task_ids: np.ndarray  # int64 [n+1], -1 for idle
 
@@ -248,7 +226,7 @@ class PredictedCostModel(BatchedCostViews):
         self,
         predictor: CostPredictor,
         geometry: TaskGeometry,
-        safety_distance_m: float = DEFAULT_SAFETY_DISTANCE_M,
+        safety_distance_m: float = SAFETY_DISTANCE_M,
     ) -> None:
         if geometry.n_joints != predictor.n_joints:
             raise InferenceInputError(
@@ -260,6 +238,8 @@ class PredictedCostModel(BatchedCostViews):
         self.geometry = geometry
         self.safety_distance_m = float(safety_distance_m)
         self.n = geometry.n
+        self._static = rules.static_mask(geometry.pick_xy, geometry.place_xy, geometry.reachable,
+                                         self.safety_distance_m)
         j = geometry.n_joints
         # Location configurations per arm: index k < n = pre-place of task k, index n = home. [2, n+1, J]
         self._loc_q = np.concatenate([geometry.preplace_q, geometry.home_q[:, None, :]], axis=1)
@@ -275,7 +255,7 @@ class PredictedCostModel(BatchedCostViews):
     def from_oracle(cls, predictor: CostPredictor, oracle, scenario=None, safety_distance_m: float | None = None):
         """Build from a `MotionOracle` (IK cached there) with its safety distance unless given."""
         if safety_distance_m is None:  # the oracle's resolved value (its config's, else the cell's)
-            safety_distance_m = float(getattr(oracle, "safety_distance_m", DEFAULT_SAFETY_DISTANCE_M))
+            safety_distance_m = float(oracle.safety_distance_m)
         return cls(predictor, TaskGeometry.from_oracle(oracle, scenario), safety_distance_m)
 
     # --- row building (vectorized over cells) ---------------------------------------------------
@@ -398,7 +378,7 @@ class PredictedCostModel(BatchedCostViews):
         configuration through both motions.
         """
         q = self._check_q(q_current)
-        hard = hard_rule_mask(self.geometry, done, self.safety_distance_m)
+        hard = rules.global_mask(self._static, _check_done(done, self.n))
         j, n1 = self._j, self.n + 1
         self._transfer_tasks()
         # One forward pass for every state-dependent cell: transit (n+1)^2, idle transfers 2n.
@@ -581,7 +561,7 @@ def predict_cost_matrices(
     geometry: TaskGeometry,
     q_current: np.ndarray,
     done: np.ndarray,
-    safety_distance_m: float = DEFAULT_SAFETY_DISTANCE_M,
+    safety_distance_m: float = SAFETY_DISTANCE_M,
 ) -> CostMatrices:
     """One-shot form of `PredictedCostModel.matrices` (no cache kept between calls: for repeated
     queries on one scenario keep a `PredictedCostModel`)."""

@@ -49,9 +49,8 @@ from dual_arm_scheduler.learning.predictor.dataset import (
     write_shard,
 )
 from dual_arm_scheduler.learning.predictor.features import TRANSFER, TRANSIT, MotionLayout, encode_motions
+from dual_arm_sim.rules import HOME, IDLE
 
-IDLE = -1
-HOME = -1
 SEED_STRIDE = 10_000_000  # scenario seed = seed * SEED_STRIDE + shard * SCENARIO_STRIDE + k
 SCENARIO_STRIDE = 1000
 MAX_SAMPLING_TRIES = 200
