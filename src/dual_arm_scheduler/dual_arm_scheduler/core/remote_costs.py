@@ -2,7 +2,7 @@
 
 The scheduler node plans on the matrices the cost_predictor node serves. A query names both arms'
 locations; the answer (transit, transfer, feasibility, return home) depends only on the scenario's
-geometry and those locations (done tasks are masked by `problem.global_mask`), so each location
+geometry and those locations (done tasks are masked by the state, `dual_arm_sim.rules`), so each location
 pair is asked once per planning run and remembered.
 """
 from __future__ import annotations

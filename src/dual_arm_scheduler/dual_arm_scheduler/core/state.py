@@ -81,7 +81,7 @@ def index_locs(indices: np.ndarray, n: int) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 # The scalar state
 # ---------------------------------------------------------------------------------------------
-def advance(done: np.ndarray, loc: list[int], action: tuple[int, int], n: int) -> None:
+def advance(done: np.ndarray | list[bool], loc: list[int], action: tuple[int, int], n: int) -> None:
     """The transition in place: each arm that takes a task marks it done and rests at it
     afterwards; an idle arm stays where it is. `loc` in location form (`HOME` = -1)."""
     for arm, cell in enumerate(action):

@@ -18,7 +18,7 @@ import numpy as np
 from dual_arm_scheduler.core.costs import CostModel
 from dual_arm_scheduler.core.planning import Allocator, PlanAbandoned, PlanningConfig, run_planning
 from dual_arm_scheduler.core.problem import CostMatrix, RearrangementInstance
-from dual_arm_scheduler.core.state import RearrangementState, advance, takes_task, task_to_cell
+from dual_arm_scheduler.core.state import RearrangementState, advance, task_to_cell
 
 
 class LocationCosts:
@@ -76,16 +76,16 @@ def _sequence_keys(costs: LocationCosts, actions: list[tuple[int, int]], start: 
     """The (loc_left, loc_right, i, j) of each step and the final locations, or None when a step
     takes a done task, breaks a static hard rule, or tasks are left undone (no model needed)."""
     n = costs.n
-    done = np.array(start.done, bool)
+    done = [bool(d) for d in start.done] + [False]   # cell n (idle) is never done
     loc = [int(start.loc[0]), int(start.loc[1])]
     static = costs.instance.static_mask
     keys = []
     for i, j in actions:   # the locations follow from the actions alone
-        if (takes_task(i, n) and done[i]) or (takes_task(j, n) and done[j]) or not static[i, j]:
+        if done[i] or done[j] or not static[i, j]:
             return None
         keys.append((loc[0], loc[1], int(i), int(j)))
         advance(done, loc, (i, j), n)   # RearrangementState.update's rule, in place (hot loop)
-    return (keys, loc) if done.all() else None
+    return (keys, loc) if all(done[:n]) else None
 
 
 def sequence_costs(costs: LocationCosts, sequences: list[list[tuple[int, int]]], start: RearrangementState) -> list[float]:
