@@ -175,7 +175,10 @@ def test_mtsp_without_repair_fails_honestly_with_repair_recovers():
 def test_routing_helpers():
     pts = np.array([[0, 0], [3, 0], [1, 0], [2, 0]], float)
     arcs = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
-    assert solve_tsp(arcs) in ([2, 3, 1], [1, 3, 2])
+    tour = solve_tsp(arcs)
+    assert sorted(tour) == [1, 2, 3]
+    length = sum(arcs[u, v] for u, v in zip([0, *tour], [*tour, 0]))
+    assert length == pytest.approx(6.0)  # the line there and back: both directions are optimal
     allowed = np.array([[True, True, False], [True, True, True]])
     left, right = solve_two_vehicle(np.stack([arcs, arcs]), allowed)
     assert sorted(left + right) == [1, 2, 3] and 3 not in left

@@ -17,6 +17,7 @@ from dual_arm_scheduler.learning.predictor.inference import (
     InferenceInputError,
     PredictedCostModel,
     TaskGeometry,
+    native_bfloat16,
     predict_cost_matrices,
 )
 from dual_arm_scheduler.learning.predictor.model import CostPredictorNet, PredictorConfig
@@ -301,4 +302,4 @@ def test_bfloat16_inference_stays_close_to_float32_and_bad_precision_is_named():
     assert not np.array_equal(d16, d32)  # it did run in another dtype
     with pytest.raises(InferenceInputError, match="precision must be one of"):
         CostPredictor(fp32.net, precision="fp8")
-    assert CostPredictor(fp32.net, precision="auto").precision in ("float32", "bfloat16")
+    assert CostPredictor(fp32.net, precision="auto").precision == ("bfloat16" if native_bfloat16() else "float32")

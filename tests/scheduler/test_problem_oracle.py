@@ -154,14 +154,15 @@ def test_predicted_model_plugs_into_dp_env_and_loop(world):
     table = ExactValueTable(inst, model)
     start = initial_state(inst)
     seq = table.plan_from(start)
-    if seq is not None:
-        assert sequence_cost(LocationCosts(inst, model), seq, start) == pytest.approx(table.cost_to_go(start), rel=1e-6)
+    assert seq is not None and np.isfinite(table.cost_to_go(start))
+    assert sequence_cost(LocationCosts(inst, model), seq, start) == pytest.approx(table.cost_to_go(start), rel=1e-6)
     env = BatchedRearrangementEnv([inst], [model])
     es = env.reset()
     cm = cost_matrix(inst, model, start)
     np.testing.assert_array_equal(es.mask[0].numpy(), cm.mask)
     sched = run_planning(inst, model, make_method("greedy"), OracleExecutor(inst, oracle))
-    assert sched.success or sched.reason
+    assert sched.success, sched.reason
+    assert len(sched.executed) == len(sched.steps) and sched.cost_s > 0
 
 
 def test_planning_on_oracle_costs_executes_the_same_motions(world):

@@ -104,7 +104,7 @@ def test_batched_state_equals_the_scalar_state_row_by_row(seed):
         for b in range(rows):
             row = batched.row(b)
             assert row.key() == scalars[b].key()
-    assert any(s.complete for s in scalars) or any(s.done.any() for s in scalars)
+    assert all(s.done.any() for s in scalars) and any(s.complete for s in scalars)
 
 
 def test_batched_state_round_trips_scalar_states():

@@ -146,7 +146,7 @@ def test_cheap_reasons(cell):
     assert o.plan_joint_action(q, 1, 1).reason == "same_task"
     assert o.reachable(LEFT, 2) and not o.reachable(RIGHT, 2)
     plan = o.plan_joint_action(q, IDLE, 2)
-    assert not plan.feasible and plan.reason in ("unreachable", "ik_failed")
+    assert not plan.feasible and plan.reason == "ik_failed"  # the right arm has no IK solution for it
     assert plan.transfer is None and np.isnan(plan.cost_s)
     with pytest.raises(ValueError, match="out of range"):
         o.plan_joint_action(q, 3, IDLE)

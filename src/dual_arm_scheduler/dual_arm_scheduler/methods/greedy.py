@@ -14,7 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from dual_arm_scheduler.core.costs import CostModel
-from dual_arm_scheduler.core.problem import CostMatrix, RearrangementInstance, RearrangementState
+from dual_arm_scheduler.core.problem import CostMatrix, RearrangementInstance
+from dual_arm_scheduler.core.state import RearrangementState
 
 
 @dataclass(frozen=True)

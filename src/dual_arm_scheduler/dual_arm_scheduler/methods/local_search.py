@@ -26,7 +26,8 @@ import numpy as np
 
 from dual_arm_scheduler.core.costs import CostModel
 from dual_arm_scheduler.core.planning import Allocator
-from dual_arm_scheduler.core.problem import RearrangementInstance, RearrangementState
+from dual_arm_scheduler.core.problem import RearrangementInstance
+from dual_arm_scheduler.core.state import RearrangementState, takes_task
 from dual_arm_scheduler.methods.common import AllocatorSolver, LocationCosts, PlanFollower, Solver, sequence_costs
 
 Seq = list[tuple[int, int]]
@@ -90,13 +91,13 @@ def _moves(seq: Seq, n: int, rng: np.random.Generator) -> Seq | None:
         s[a], s[b] = (x[0], x[1]), (y[0], y[1])
     elif kind == 4:                                # arm-swap
         s[a] = (s[a][1], s[a][0])
-    elif kind == 5 and s[a][0] != n and s[a][1] != n:  # split
+    elif kind == 5 and takes_task(s[a][0], n) and takes_task(s[a][1], n):  # split
         i, j = s[a]
         first, second = ((i, n), (n, j)) if rng.integers(2) else ((n, j), (i, n))
         s[a:a + 1] = [first, second]
     elif kind == 6 and a != b:                     # merge two singles
-        ta = [t for t in s[a] if t != n]
-        tb = [t for t in s[b] if t != n]
+        ta = [t for t in s[a] if takes_task(t, n)]
+        tb = [t for t in s[b] if takes_task(t, n)]
         if len(ta) != 1 or len(tb) != 1:
             return None
         pair = (ta[0], tb[0]) if rng.integers(2) else (tb[0], ta[0])

@@ -24,7 +24,8 @@ import networkx as nx
 import numpy as np
 
 from dual_arm_scheduler.core.costs import CostModel
-from dual_arm_scheduler.core.problem import RearrangementInstance, RearrangementState
+from dual_arm_scheduler.core.problem import RearrangementInstance
+from dual_arm_scheduler.core.state import RearrangementState
 from dual_arm_scheduler.methods.common import LocationCosts
 from dual_arm_scheduler.methods.routing import RoutingConfig, solve_tsp
 

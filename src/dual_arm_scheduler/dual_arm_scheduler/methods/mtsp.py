@@ -21,7 +21,8 @@ from itertools import zip_longest
 import numpy as np
 
 from dual_arm_scheduler.core.costs import CostModel
-from dual_arm_scheduler.core.problem import RearrangementInstance, RearrangementState
+from dual_arm_scheduler.core.problem import RearrangementInstance
+from dual_arm_scheduler.core.state import RearrangementState
 from dual_arm_scheduler.methods.common import LocationCosts
 from dual_arm_scheduler.methods.routing import RoutingConfig, solve_two_vehicle
 

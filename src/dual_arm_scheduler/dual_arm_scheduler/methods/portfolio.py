@@ -26,7 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from dual_arm_scheduler.core.costs import CostModel
-from dual_arm_scheduler.core.problem import RearrangementInstance, RearrangementState
+from dual_arm_scheduler.core.problem import RearrangementInstance
+from dual_arm_scheduler.core.state import RearrangementState
 from dual_arm_scheduler.methods.common import LocationCosts, Solver, sequence_cost
 
 Seq = list[tuple[int, int]]
