@@ -37,7 +37,7 @@ from dual_arm_scheduler.methods import local_search  # noqa: E402
 from dual_arm_scheduler.methods import make_method  # noqa: E402
 from dual_arm_scheduler.methods.common import LocationCosts, sequence_costs  # noqa: E402
 from dual_arm_scheduler.core.planning import PlanningConfig, run_planning  # noqa: E402
-from dual_arm_scheduler.core.problem import initial_state, task_to_cell  # noqa: E402
+from dual_arm_scheduler.core.state import initial_state, task_to_cell  # noqa: E402
 
 
 class MatricesOnly:

@@ -105,3 +105,12 @@ def test_the_safety_distance_is_the_cells():
     assert config.safety_distance_m == pytest.approx(0.1)
     assert {f.name: f.default for f in CellConfig.__dataclass_fields__.values()}["safety_distance_m"] \
         == rules.SAFETY_DISTANCE_M
+
+
+def test_locations_possible_needs_reach_and_distinct_tasks():
+    n = IDLE_CELL  # table index n = home
+    assert rules.locations_possible(REACH, n, n)
+    assert rules.locations_possible(REACH, 2, n)             # left reaches task 2
+    assert not rules.locations_possible(REACH, n, 2)         # right cannot rest where it cannot reach
+    assert not rules.locations_possible(REACH, 1, 1)         # one task placed by both arms
+    assert rules.locations_possible(REACH, 0, 1)

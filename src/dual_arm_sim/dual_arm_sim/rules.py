@@ -86,6 +86,16 @@ def static_mask(pick_xy: np.ndarray, place_xy: np.ndarray, reachable: np.ndarray
     return mask
 
 
+def locations_possible(reachable: np.ndarray, index_left: int, index_right: int) -> bool:
+    """Whether both arms can rest at these locations (table indices, n = home): each at home or at
+    a task it can reach, and not both at one task (each task is placed by one arm). Exhaustive
+    callers (the exact search, the batched environment's tables) ask about every pair; cost models
+    answer the impossible ones with all-False masks instead of computing them."""
+    n = reachable.shape[1]
+    ok = [index == n or bool(reachable[arm, index]) for arm, index in ((0, index_left), (1, index_right))]
+    return ok[0] and ok[1] and (index_left != index_right or index_left == n)
+
+
 def mask_done(mask: Any, done: Any) -> Any:
     """`mask` [..., n+1, n+1] with every done task's row and column cleared (a new array).
 

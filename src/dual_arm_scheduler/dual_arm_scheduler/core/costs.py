@@ -26,7 +26,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from dual_arm_scheduler.core.state import loc_indices
+from dual_arm_scheduler.core.state import loc_index, loc_indices
 from dual_arm_sim import rules
 from dual_arm_sim.rules import HOME
 
@@ -336,9 +336,9 @@ class OracleCostModel:
         return transit, self._transfer_cell(ll, lr, i, j)[2]
 
     def _possible(self, ll: int, lr: int) -> bool:
-        """Whether both arms can be at these locations (an arm never rests at a task it cannot
-        reach; exhaustive callers such as the exact search still ask about such states)."""
-        return (ll == HOME or bool(self._reach[0, ll])) and (lr == HOME or bool(self._reach[1, lr]))
+        """Whether both arms can be at these locations (`rules.locations_possible`; exhaustive
+        callers such as the exact search still ask about impossible ones)."""
+        return rules.locations_possible(self._reach, loc_index(ll, self.n), loc_index(lr, self.n))
 
     def _matrix(self, cell_fn, loc_left: int, loc_right: int) -> tuple[np.ndarray, np.ndarray]:
         ll = check_location(self.n, loc_left, "left")

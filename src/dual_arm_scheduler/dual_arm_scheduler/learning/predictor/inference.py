@@ -243,8 +243,7 @@ class PredictedCostModel(BatchedCostViews):
         j = geometry.n_joints
         # Location configurations per arm: index k < n = pre-place of task k, index n = home. [2, n+1, J]
         self._loc_q = np.concatenate([geometry.preplace_q, geometry.home_q[:, None, :]], axis=1)
-        self._loc_valid = np.concatenate([geometry.reachable, np.ones((2, 1), bool)], axis=1)
-        self._reach_ext = np.concatenate([geometry.reachable, np.ones((2, 1), bool)], axis=1)  # [2, n+1]
+        self._reach_ext = np.concatenate([geometry.reachable, np.ones((2, 1), bool)], axis=1)  # [2, n+1], home last
         self._j = j
         self._transfer_block: tuple[np.ndarray, np.ndarray] | None = None  # (dur [n, n], p [n, n])
         self._transit_cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
@@ -434,15 +433,15 @@ class PredictedCostModel(BatchedCostViews):
         return np.where(loc == HOME, self.n, loc)
 
     def _possible(self, il: int, ir: int) -> bool:
-        """Whether both arms can rest at these location indices (reachable, not the same task)."""
-        return bool(self._loc_valid[0, il] and self._loc_valid[1, ir] and (il != ir or il == self.n))
+        """Whether both arms can rest at these location indices (`rules.locations_possible`)."""
+        return rules.locations_possible(self.geometry.reachable, il, ir)
 
     def location_q(self, loc_left: int, loc_right: int) -> np.ndarray:
         """Both arms' configurations [2J] at the given locations."""
         il = int(self._loc_index(np.array([loc_left]), 0)[0])
         ir = int(self._loc_index(np.array([loc_right]), 1)[0])
         for arm, idx, loc in ((0, il, loc_left), (1, ir, loc_right)):
-            if not self._loc_valid[arm, idx]:
+            if not self._reach_ext[arm, idx]:
                 raise InferenceInputError(f"{('left', 'right')[arm]} arm cannot be at task {loc}: it cannot reach it")
         return np.concatenate([self._loc_q[0, il], self._loc_q[1, ir]])
 
