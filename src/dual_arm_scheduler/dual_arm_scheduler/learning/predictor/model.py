@@ -15,7 +15,7 @@ straight head lets the common case be predicted exactly instead of approximately
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -246,10 +246,3 @@ def load_checkpoint(path: str | Path) -> tuple[CostPredictorNet, CheckpointInfo]
         raise FileNotFoundError(f"predictor checkpoint {path} does not exist")
     ckpt = torch.load(path, map_location="cpu", weights_only=True)
     return net_from_checkpoint_dict(ckpt)
-
-
-def config_to_dict(config: PredictorConfig) -> dict:
-    out = asdict(config)
-    out["hidden"] = list(config.hidden)
-    return out
-
