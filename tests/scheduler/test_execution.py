@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 from dual_arm_scheduler.core.execution import (
-    ACTIVE, DONE, PENDING, ExecutionConfig, FaultInjector, InvalidGoal, JointLimits, MotionStatus,
-    TrajectoryError, TrajectoryMonitor, WorkspaceSnapshot, check_safety_rule, clip_measured,
-    execution_phases, hold_target, hold_trajectory, interpolate_positions, parse_fail_actions,
-    phase_progress, resolve_joint_action, start_deviation_rad, validate_trajectory)
+    ACTIVE, DONE, PENDING, ExecutionConfig, FaultInjector, InvalidGoal, MotionStatus,
+    TrajectoryMonitor, WorkspaceSnapshot, check_safety_rule, clip_measured,
+    execution_phases, hold_target, hold_trajectory, interpolate_positions, measurement_fresh,
+    parse_fail_actions, phase_progress, resolve_joint_action, resolve_place_held, start_deviation_rad)
+from dual_arm_sim.trajectory import JointLimits, validate_planned
 from dual_arm_sim.motion import IDLE, Trajectory
 from dual_arm_sim.scenario import BoxPose, Task
 
@@ -88,47 +89,23 @@ def test_resolve_joint_action_rejects_bad_goals(ids, snapshot_kwargs, message):
         resolve_joint_action(_snapshot(**snapshot_kwargs), *ids)
 
 
+def test_a_held_box_must_be_placed_before_anything_else():
+    held = _snapshot(status=(ACTIVE, PENDING, PENDING), holding=(10, IDLE))
+    assert resolve_place_held(held, 10, IDLE) == (0, IDLE)
+    assert resolve_place_held(_snapshot(), 10, 11) is None       # empty grippers: a normal goal
+    with pytest.raises(InvalidGoal, match=r'the left arm holds task id 10: the next joint action must '
+                                          r'place it, goal \(10, -1\); got \(10, 11\)'):
+        resolve_place_held(held, 10, 11)
+    with pytest.raises(InvalidGoal, match='place it first'):
+        resolve_joint_action(held, 11, IDLE)
+
+
 def test_safety_rule_message_gives_distances():
     snap = _snapshot()
     check_safety_rule(snap, 0, 1, lambda i, j: True, 0.1)
     with pytest.raises(InvalidGoal, match=r'tasks 10 and 12 break the safety rule: picks 0.050 m and '
                                           r'places 0.050 m apart, 0.100 m needed'):
         check_safety_rule(snap, 0, 2, lambda i, j: False, 0.1)
-
-
-# ------------------------------------------------------------------ trajectory validation
-def test_a_smooth_ramp_passes_validation():
-    validate_trajectory(_ramp(), LIMITS)
-
-
-def _broken(**changes) -> Trajectory:
-    traj = _ramp()
-    fields = dict(joint_names=list(traj.joint_names), times_s=traj.times_s.copy(),
-                  positions=traj.positions.copy(), velocities=traj.velocities.copy())
-    for key, edit in changes.items():
-        fields[key] = edit(fields[key])
-    return Trajectory(**fields)
-
-
-def _set(array, index, value):
-    array[index] = value
-    return array
-
-
-@pytest.mark.parametrize('changes, message', [
-    (dict(joint_names=lambda n: n[::-1]), 'joint names'),
-    (dict(times_s=lambda t: t[:0], positions=lambda p: p[:0], velocities=lambda v: v[:0]), 'no points'),
-    (dict(positions=lambda p: p[:, :11]), r'positions have shape \(11, 11\)'),
-    (dict(velocities=lambda v: _set(v, (3, 2), math.nan)), 'velocities contain NaN or infinity at point 3'),
-    (dict(times_s=lambda t: _set(t, 5, t[4])), 'not strictly increasing at point 5'),
-    (dict(times_s=lambda t: t - 0.5), 'must be finite and >= 0'),
-    (dict(velocities=lambda v: _set(v, (-1, 7), 0.01)), 'final velocity is not zero'),
-    (dict(positions=lambda p: _set(p, (4, 6), 3.5)), r'position of right_joint1 at point 4 is 3.5000 rad'),
-    (dict(velocities=lambda v: _set(v, (2, 1), -2.5)), r'velocity of left_joint2 at point 2'),
-])
-def test_validation_rejects_what_a_controller_would(changes, message):
-    with pytest.raises(TrajectoryError, match=message):
-        validate_trajectory(_broken(**changes), LIMITS)
 
 
 def test_clip_measured_clips_a_hair_and_rejects_far_outside():
@@ -150,8 +127,8 @@ def test_phases_of_a_real_oracle_plan(cell_oracle):
     assert [p.close for p in phases] == [True, False]
     assert phases[0].gripper_arms == (True, True)
     limits = JointLimits.from_cell(cell)
-    for phase in phases:
-        validate_trajectory(phase.trajectory, limits)   # what the oracle makes, a controller accepts
+    validate_planned(phases[0].trajectory, limits, cell.home_q())   # what the oracle makes, a controller accepts
+    validate_planned(phases[1].trajectory, limits, phases[0].trajectory.positions[-1])
     assert phases[0].duration_s + phases[1].duration_s == pytest.approx(plan.cost_s)
     np.testing.assert_allclose(phases[1].trajectory.positions[0], phases[0].trajectory.positions[-1])
     idle = oracle.plan_joint_action(cell.home_q(), IDLE, right)
@@ -251,11 +228,27 @@ def test_hold_brakes_every_joint_over_the_same_time():
     assert t_stop == pytest.approx(2.0 / 4.0)
     assert q_stop[0] == pytest.approx(0.5) and q_stop[7] == pytest.approx(-0.25) and q_stop[3] == 0.0
     hold = hold_trajectory(q, v, LIMITS)
-    validate_trajectory(hold, LIMITS)
-    assert hold.times_s.tolist() == [pytest.approx(0.5)] and not np.any(hold.velocities)
+    validate_planned(hold, LIMITS, q)             # starts where the arms are, within the limits
+    assert hold.times_s.tolist() == [0.0, pytest.approx(0.5)] and not np.any(hold.velocities[-1])
+    np.testing.assert_allclose(hold.velocities[0], v)
     at_rest = hold_trajectory(np.ones(12), np.zeros(12), LIMITS)
-    np.testing.assert_allclose(at_rest.positions[0], 1.0)
+    np.testing.assert_allclose(at_rest.positions, 1.0)
     assert at_rest.duration_s > 0.0             # strictly after "now", as a controller expects
+
+
+def test_hold_from_an_older_measurement_starts_where_the_arms_are_now():
+    q = np.zeros(12)
+    v = np.zeros(12)
+    v[2] = 1.5
+    hold = hold_trajectory(q, v, LIMITS, age_s=0.04)
+    assert hold.positions[0, 2] == pytest.approx(0.06)     # carried forward by v x age
+    validate_planned(hold, LIMITS, q + v * 0.04)
+
+
+def test_only_a_fresh_measurement_may_anchor_a_hold():
+    assert measurement_fresh(0.05, 0.2) and measurement_fresh(0.2, 0.2)
+    assert not measurement_fresh(5.0, 0.2)                 # the 5 s SIGSTOP of issue 17
+    assert not measurement_fresh(math.inf, 0.2) and not measurement_fresh(math.nan, 0.2)
 
 
 def test_hold_stays_inside_the_limits():

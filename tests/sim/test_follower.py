@@ -1,16 +1,16 @@
-"""Trajectory validation (the joint_trajectory_controller's checks) and following, without ROS."""
+"""Following validated trajectories (cubic / linear interpolation, replacement, hold), without ROS.
+The validator itself is specified in test_trajectory.py."""
 from __future__ import annotations
-
-import math
 
 import numpy as np
 import pytest
 
-from dual_arm_sim.trajectory_follower import (
-    JointLimits, TrajectoryFollower, TrajectoryPoint, TrajectoryRejected, validate_trajectory)
+from dual_arm_sim.trajectory import JointLimits, Tolerances, TrajectoryPoint, validate_trajectory
+from dual_arm_sim.trajectory_follower import TrajectoryFollower
 
 NAMES = ('a', 'b', 'c')
 LIMITS = JointLimits(NAMES, np.array([-1.0, -2.0, -3.0]), np.array([1.0, 2.0, 3.0]))
+FAR = Tolerances(joint_start_tolerances_rad={name: -1.0 for name in NAMES})   # start anywhere
 Q0 = np.array([0.1, 0.2, 0.3])
 
 
@@ -23,48 +23,6 @@ def _good(names=NAMES):
     q1 = [0.5, 1.0, -1.0]
     return _points([0.0, 1.0], [list(Q0[:len(names)]), q1[:len(names)]],
                    [[0.0] * len(names), [0.0] * len(names)])
-
-
-def test_accepts_and_maps_joint_order():
-    points = _points([0.0, 2.0], [[0.3, 0.1], [0.5, -0.5]], [[0, 0], [0, 0]])
-    traj = validate_trajectory(['c', 'a'], points, LIMITS, Q0)
-    assert traj.joint_indices.tolist() == [2, 0]
-    assert traj.duration_s == 2.0 and traj.velocities.shape == (2, 2)
-
-
-@pytest.mark.parametrize('names, points, match', [
-    ([], _good(), 'empty joint_names'),
-    (list(NAMES), [], 'empty points'),
-    (['a', 'b', 'x'], _good(), "unknown joint 'x'"),
-    (['a', 'b', 'a'], _good(), "joint 'a' appears twice"),
-    (list(NAMES), _points([0.0, 1.0], [Q0, [0.5, 1.0]], [[0] * 3, [0] * 3]), 'point 1 has 2 positions'),
-    (list(NAMES), _points([0.0, 1.0], [Q0, Q0], [[0] * 3, [0] * 2]), 'point 1 has 2 velocities'),
-    (list(NAMES), [TrajectoryPoint(Q0, (0, 0, 0), (0,), (), 0.0)], 'point 0 has 1 accelerations'),
-    (list(NAMES), _points([0.0, 1.0], [Q0, Q0], [[0] * 3, ()]), 'every point or at none'),
-    (list(NAMES), _points([0.0, 1.0, 1.0], [Q0, Q0, Q0]), 'not strictly increasing at point 2'),
-    (list(NAMES), _points([0.0, 2.0, 1.0], [Q0, Q0, Q0]), 'not strictly increasing at point 2'),
-    (list(NAMES), _points([-1.0, 1.0], [Q0, Q0]), 'negative'),
-    (list(NAMES), _points([0.0, 1.0], [Q0, [0.1, math.nan, 0.3]]), 'point 1 positions contain NaN'),
-    (list(NAMES), _points([0.0, 1.0], [Q0, Q0], [[0] * 3, [0, math.inf, 0]]), 'velocities contain NaN'),
-    (list(NAMES), _points([0.0, math.inf], [Q0, Q0]), 'time_from_start is not finite'),
-    (list(NAMES), _points([0.0, 1.0], [Q0, [0.1, 0.2, 3.2]]), "joint 'c' position 3.2000 rad is beyond"),
-    (list(NAMES), _points([0.0, 1.0], [Q0, Q0], [[0] * 3, [0, 0.01, 0]]), "velocity of joint 'b'"),
-    (list(NAMES), _points([0.0, 1.0], [[0.1, 0.2, 0.4], Q0]), "joint 'c' is 0.1000 rad from the current"),
-])
-def test_rejects(names, points, match):
-    with pytest.raises(TrajectoryRejected, match=match):
-        validate_trajectory(names, points, LIMITS, Q0)
-
-
-def test_rejects_a_trajectory_that_ended_in_the_past():
-    with pytest.raises(TrajectoryRejected, match='ends in the past'):
-        validate_trajectory(NAMES, _good(), LIMITS, Q0, start_delay_s=-1.5)
-    assert validate_trajectory(NAMES, _good(), LIMITS, Q0, start_delay_s=-0.5).start_delay_s == -0.5
-
-
-def test_first_point_later_than_zero_may_start_anywhere():
-    points = _points([1.0], [[0.9, -1.0, 2.0]], [[0, 0, 0]])
-    assert validate_trajectory(NAMES, points, LIMITS, Q0).duration_s == 1.0
 
 
 def test_cubic_hermite_follows_positions_and_velocities():
@@ -102,7 +60,7 @@ def test_positions_only_interpolate_linearly():
 
 def test_first_point_after_zero_is_reached_from_the_current_state():
     follower = TrajectoryFollower(Q0)
-    traj = validate_trajectory(['b'], _points([2.0], [[1.0]], [[0.0]]), LIMITS, Q0)
+    traj = validate_trajectory(['b'], _points([2.0], [[1.0]], [[0.0]]), LIMITS, Q0, FAR)
     follower.start(traj, t_s=0.0)
     q, _ = follower.sample(0.0)
     np.testing.assert_allclose(q, Q0)
@@ -118,7 +76,7 @@ def test_new_trajectory_replaces_the_running_one_from_its_current_state():
                                                       [[0] * 3, [0] * 3]), LIMITS, Q0), t_s=0.0)
     q_mid, v_mid = follower.sample(1.0)
     assert v_mid[0] > 0
-    second = validate_trajectory(['a'], _points([1.0], [[-0.5]], [[0.0]]), LIMITS, q_mid)
+    second = validate_trajectory(['a'], _points([1.0], [[-0.5]], [[0.0]]), LIMITS, q_mid, FAR)
     follower.start(second, t_s=1.0)
     q, v = follower.sample(1.0)
     np.testing.assert_allclose(q, q_mid)                   # no jump

@@ -1,174 +1,21 @@
-"""Validate and follow joint trajectories the way ros2_controllers' joint_trajectory_controller does.
+"""Follow validated joint trajectories the way ros2_controllers' joint_trajectory_controller does.
 
-ROS-free: the simulator node converts `trajectory_msgs/JointTrajectory` into `TrajectoryPoint`s and
-calls `validate_trajectory`, which rejects (raises `TrajectoryRejected` with one message) before
-anything moves when: joint names or points are empty; a joint is unknown or repeated; a point's
-arrays do not match the joint count; `time_from_start` is not strictly increasing; a value is NaN
-or infinite; a position lies beyond the joint limits; the last point's velocity is not zero; the
-trajectory ends in the past (a non-zero header stamp); the first point, when it is at t = 0, is
-more than `start_tolerance_rad` away from the current state (the arm would jump).
-
-`TrajectoryFollower` then samples positions and velocities at any time (in cell seconds):
+ROS-free. The simulator node validates every `trajectory_msgs/JointTrajectory` with the one
+validator (`dual_arm_sim.trajectory.validate_trajectory`) and hands the `CheckedTrajectory` to
+`TrajectoryFollower`, which samples positions and velocities at any time (in cell seconds):
 positions + velocities give cubic Hermite interpolation (scipy's `CubicHermiteSpline`), positions
 alone give linear interpolation, as the controller does. A first point later than t = 0 is reached
-from the current state. A new trajectory replaces the running one from the state it has reached;
-joints the trajectory does not name hold where they are; at the end every joint holds.
+from the current state (the validator has bounded that segment's speed). A new trajectory replaces
+the running one from the state it has reached; joints the trajectory does not name hold where they
+are; at the end every joint holds.
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-from typing import Sequence
-
 import numpy as np
 from scipy.interpolate import CubicHermiteSpline, make_interp_spline
 
-# The controller compares the final velocity with float epsilon; the same here.
-FINAL_VELOCITY_TOL = float(np.finfo(np.float32).eps)
-_LIMIT_TOL_RAD = 1e-6
-
-
-class TrajectoryRejected(ValueError):
-    """A trajectory failed validation; the message says which check and where."""
-
-
-@dataclass(frozen=True)
-class TrajectoryPoint:
-    """One point as received: arrays may be empty (velocities, accelerations, effort optional)."""
-
-    positions: Sequence[float]
-    velocities: Sequence[float] = ()
-    accelerations: Sequence[float] = ()
-    effort: Sequence[float] = ()
-    time_from_start_s: float = 0.0
-
-
-@dataclass(frozen=True)
-class JointLimits:
-    """The joints a follower drives, in state order, with their position limits [rad]."""
-
-    joint_names: tuple[str, ...]
-    lower: np.ndarray
-    upper: np.ndarray
-
-    def __post_init__(self) -> None:
-        n = len(self.joint_names)
-        if np.shape(self.lower) != (n,) or np.shape(self.upper) != (n,):
-            raise ValueError(f"JointLimits: lower/upper must have {n} values, one per joint")
-
-
-@dataclass(frozen=True)
-class CheckedTrajectory:
-    """A validated trajectory, mapped onto the follower's joint order."""
-
-    joint_indices: np.ndarray        # [k] index of each trajectory joint in the state vector
-    times_s: np.ndarray              # [T] strictly increasing, >= 0
-    positions: np.ndarray            # [T, k]
-    velocities: np.ndarray | None    # [T, k], None = positions only (linear interpolation)
-    start_delay_s: float = 0.0       # when it starts, relative to acceptance (cell seconds)
-
-    @property
-    def duration_s(self) -> float:
-        return float(self.times_s[-1])
-
-
-def _check_lengths(names: Sequence[str], points: Sequence[TrajectoryPoint]) -> None:
-    k = len(names)
-    for i, p in enumerate(points):
-        if len(p.positions) != k:
-            raise TrajectoryRejected(f"point {i} has {len(p.positions)} positions for {k} joints")
-        for field in ("velocities", "accelerations", "effort"):
-            n = len(getattr(p, field))
-            if n not in (0, k):
-                raise TrajectoryRejected(f"point {i} has {n} {field} for {k} joints "
-                                         "(must be empty or one per joint)")
-    has_vel = [len(p.velocities) > 0 for p in points]
-    if any(has_vel) and not all(has_vel):
-        raise TrajectoryRejected("velocities must be given at every point or at none")
-
-
-def _check_finite(points: Sequence[TrajectoryPoint]) -> None:
-    for i, p in enumerate(points):
-        if not math.isfinite(p.time_from_start_s):
-            raise TrajectoryRejected(f"point {i} time_from_start is not finite")
-        for field in ("positions", "velocities", "accelerations", "effort"):
-            values = np.asarray(getattr(p, field), dtype=float)
-            if values.size and not np.all(np.isfinite(values)):
-                raise TrajectoryRejected(f"point {i} {field} contain NaN or inf")
-
-
-def _check_times(times_s: np.ndarray) -> None:
-    if times_s[0] < 0.0:
-        raise TrajectoryRejected(f"point 0 time_from_start {times_s[0]:.6f} s is negative")
-    steps = np.diff(times_s)
-    if steps.size and np.any(steps <= 0.0):
-        i = int(np.argmax(steps <= 0.0)) + 1
-        raise TrajectoryRejected(f"time_from_start is not strictly increasing at point {i} "
-                                 f"({times_s[i - 1]:.6f} s then {times_s[i]:.6f} s)")
-
-
-def _joint_indices(names: Sequence[str], limits: JointLimits) -> np.ndarray:
-    index = {n: i for i, n in enumerate(limits.joint_names)}
-    seen: set[str] = set()
-    for name in names:
-        if name in seen:
-            raise TrajectoryRejected(f"joint {name!r} appears twice")
-        seen.add(name)
-        if name not in index:
-            raise TrajectoryRejected(f"unknown joint {name!r} (expected some of "
-                                     f"{', '.join(limits.joint_names)})")
-    return np.array([index[n] for n in names], dtype=int)
-
-
-def _check_limits(names: Sequence[str], positions: np.ndarray, lower: np.ndarray,
-                  upper: np.ndarray) -> None:
-    bad = (positions < lower - _LIMIT_TOL_RAD) | (positions > upper + _LIMIT_TOL_RAD)
-    if np.any(bad):
-        i, j = (int(v) for v in np.argwhere(bad)[0])
-        raise TrajectoryRejected(f"point {i} joint {names[j]!r} position {positions[i, j]:.4f} rad is "
-                                 f"beyond its limits [{lower[j]:.4f}, {upper[j]:.4f}]")
-
-
-def validate_trajectory(names: Sequence[str], points: Sequence[TrajectoryPoint], limits: JointLimits,
-                        current_q: np.ndarray, start_tolerance_rad: float = 0.05,
-                        start_delay_s: float = 0.0) -> CheckedTrajectory:
-    """Run the controller's checks (module docstring); return the trajectory in state order.
-
-    start_delay_s: when the trajectory starts relative to now (from a non-zero header stamp),
-    in the follower's time unit; a trajectory whose end lies before now is rejected.
-    """
-    if not names:
-        raise TrajectoryRejected("empty joint_names")
-    if not points:
-        raise TrajectoryRejected("empty points")
-    indices = _joint_indices(names, limits)
-    _check_lengths(names, points)
-    _check_finite(points)
-    times_s = np.array([p.time_from_start_s for p in points], dtype=float)
-    _check_times(times_s)
-    if not math.isfinite(start_delay_s):
-        raise TrajectoryRejected("header stamp is not a finite time")
-    if start_delay_s + times_s[-1] < 0.0:
-        raise TrajectoryRejected(f"trajectory ends in the past ({-(start_delay_s + times_s[-1]):.3f} s "
-                                 "ago: header.stamp too old)")
-    positions = np.array([p.positions for p in points], dtype=float)
-    _check_limits(names, positions, limits.lower[indices], limits.upper[indices])
-    velocities = None
-    if len(points[0].velocities):
-        velocities = np.array([p.velocities for p in points], dtype=float)
-        final = np.abs(velocities[-1])
-        if np.any(final > FINAL_VELOCITY_TOL):
-            j = int(np.argmax(final))
-            raise TrajectoryRejected(f"last point velocity of joint {names[j]!r} is "
-                                     f"{velocities[-1, j]:.6g} rad/s, not zero")
-    if times_s[0] == 0.0:
-        offset = np.abs(positions[0] - np.asarray(current_q, dtype=float)[indices])
-        if np.any(offset > start_tolerance_rad):
-            j = int(np.argmax(offset))
-            raise TrajectoryRejected(f"first point of joint {names[j]!r} is {offset[j]:.4f} rad from "
-                                     f"the current state (tolerance {start_tolerance_rad} rad)")
-    return CheckedTrajectory(indices, times_s, positions, velocities, float(start_delay_s))
+from dual_arm_sim.trajectory import CheckedTrajectory
 
 
 class _Motion:

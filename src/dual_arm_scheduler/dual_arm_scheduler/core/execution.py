@@ -8,14 +8,13 @@ watches the measured joint states. Everything here is the part of that which nee
   the scenario, task indices, done mask and arm locations the cores speak in;
 - `resolve_joint_action`: goal validation (unknown / done / active task ids, the same task twice,
   an arm already holding, both arms idle) -> oracle task indices, or `InvalidGoal`;
-- `validate_trajectory`: the checks a ros2_controllers joint_trajectory_controller applies before
-  it moves anything (joint names, shapes, finite values, strictly increasing times, zero final
-  velocity) plus the joint position and velocity limits; the node never sends a trajectory that
-  fails them;
+- trajectories are checked by `dual_arm_sim.trajectory.validate_planned` (the one validator, the
+  same the simulator applies) against the measured state before they are sent;
 - `execution_phases` / `phase_progress`: the transit -> grasp -> transfer -> release bookkeeping;
 - `TrajectoryMonitor`: goal tolerance, path tolerance and MoveIt's time limit
   (`duration / time_scale * scaling + margin`) against measured joint states;
-- `hold_target`: where to stop when a goal is canceled or aborted mid-motion;
+- `hold_target` / `hold_trajectory`: where to stop when a goal is canceled or aborted mid-motion,
+  from a fresh measurement only (`measurement_fresh`);
 - `FaultInjector`: joint actions whose first execution fails (step-back tests).
 
 Times: trajectories are in *cell* seconds; the simulator plays them `time_scale` times faster than
@@ -33,6 +32,7 @@ import numpy as np
 
 from dual_arm_sim.motion import IDLE, JointActionPlan, MotionResult, Trajectory
 from dual_arm_sim.scenario import Scenario, Task
+from dual_arm_sim.trajectory import JointLimits
 
 PENDING, ACTIVE, DONE = 0, 1, 2          # ObjectTask status values (dual_arm_msgs/ObjectTask)
 STATUS_NAMES = {PENDING: 'PENDING', ACTIVE: 'ACTIVE', DONE: 'DONE'}
@@ -42,10 +42,6 @@ FEEDBACK_PHASES = ('planning', 'transit', 'grasp', 'transfer', 'release')
 
 class InvalidGoal(ValueError):
     """A joint action that cannot be executed from the current workspace state (message says why)."""
-
-
-class TrajectoryError(ValueError):
-    """A trajectory that a joint_trajectory_controller would reject, or that breaks the limits."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -169,8 +165,26 @@ def resolve_joint_action(snapshot: WorkspaceSnapshot, left_id: int, right_id: in
         indices.append(k)
     for arm, held in enumerate(snapshot.holding):
         if held != IDLE:
-            raise InvalidGoal(f'the {ARM_NAMES[arm]} arm already holds task id {held}')
+            raise InvalidGoal(f'the {ARM_NAMES[arm]} arm already holds task id {held}: place it first '
+                              f'(a goal giving each holding arm its held task, the other arm idle)')
     return indices[0], indices[1]
+
+
+def resolve_place_held(snapshot: WorkspaceSnapshot, left_id: int, right_id: int) -> tuple[int, int] | None:
+    """A goal that finishes placing the boxes the arms hold -> task indices; None when no arm holds.
+
+    A box stays in a gripper when a transfer was canceled or aborted; the only joint action then
+    is to carry every held box to its place pose (transfer and release, no transit): each holding
+    arm gets its held task, a free arm is idle. Anything else is InvalidGoal, saying what to send.
+    """
+    held = tuple(int(h) for h in snapshot.holding)
+    if held == (IDLE, IDLE):
+        return None
+    if (int(left_id), int(right_id)) != held:
+        holding = ', '.join(f'the {ARM_NAMES[a]} arm holds task id {h}' for a, h in enumerate(held) if h != IDLE)
+        raise InvalidGoal(f'{holding}: the next joint action must place it, goal ({held[0]}, {held[1]}); '
+                          f'got ({left_id}, {right_id})')
+    return snapshot.index_of(held[0]), snapshot.index_of(held[1])
 
 
 def check_safety_rule(snapshot: WorkspaceSnapshot, left: int, right: int,
@@ -186,78 +200,8 @@ def check_safety_rule(snapshot: WorkspaceSnapshot, left: int, right: int,
 
 
 # ---------------------------------------------------------------------------------------------
-# Trajectory validation
+# Measured configurations (trajectories are validated by dual_arm_sim.trajectory, the one validator)
 # ---------------------------------------------------------------------------------------------
-@dataclass(frozen=True, eq=False)
-class JointLimits:
-    """Both arms' joints in the controller's order, with position and velocity limits [12]."""
-
-    names: tuple[str, ...]
-    lower: np.ndarray
-    upper: np.ndarray
-    velocity: np.ndarray
-    acceleration: np.ndarray
-
-    @classmethod
-    def from_cell(cls, cell) -> 'JointLimits':
-        return cls(tuple(cell.all_joint_names), np.asarray(cell.lower_limits, float),
-                   np.asarray(cell.upper_limits, float), np.asarray(cell.velocity_limits, float),
-                   np.asarray(cell.acceleration_limits, float))
-
-
-POSITION_SLACK_RAD = 1e-6     # numerical slack on the position limits
-VELOCITY_SLACK = 1.05         # toppra/ruckig sample velocities may touch the limit
-FINAL_VELOCITY_TOL = 1e-9     # the last point must be at rest
-
-
-def validate_trajectory(traj: Trajectory, limits: JointLimits) -> None:
-    """TrajectoryError naming the first problem; None when a controller would accept it.
-
-    The joint_trajectory_controller's checks (names, non-empty, array sizes, strictly increasing
-    time_from_start, zero final velocity) and ours (finite, within position and velocity limits).
-    """
-    if list(traj.joint_names) != list(limits.names):
-        raise TrajectoryError(f'joint names {list(traj.joint_names)} differ from the controller\'s '
-                              f'{list(limits.names)}')
-    times = np.asarray(traj.times_s, dtype=float)
-    pos = np.asarray(traj.positions, dtype=float)
-    vel = np.asarray(traj.velocities, dtype=float)
-    n_dof = len(limits.names)
-    if times.ndim != 1 or times.size == 0:
-        raise TrajectoryError('trajectory has no points')
-    for what, arr in (('positions', pos), ('velocities', vel)):
-        if arr.shape != (times.size, n_dof):
-            raise TrajectoryError(f'{what} have shape {arr.shape}, expected ({times.size}, {n_dof})')
-        if not np.all(np.isfinite(arr)):
-            raise TrajectoryError(f'{what} contain NaN or infinity at point {_first_bad_row(arr)}')
-    if not np.all(np.isfinite(times)) or times[0] < 0.0:
-        raise TrajectoryError(f'time_from_start must be finite and >= 0, got {times[0]!r} first')
-    steps = np.diff(times)
-    if np.any(steps <= 0.0):
-        k = int(np.argmax(steps <= 0.0)) + 1
-        raise TrajectoryError(f'time_from_start not strictly increasing at point {k} '
-                              f'({times[k - 1]:.6f} s then {times[k]:.6f} s)')
-    if np.max(np.abs(vel[-1])) > FINAL_VELOCITY_TOL:
-        raise TrajectoryError(f'final velocity is not zero (max {np.max(np.abs(vel[-1])):.3g} rad/s)')
-    _check_bounds(pos, limits.lower - POSITION_SLACK_RAD, limits.upper + POSITION_SLACK_RAD,
-                  limits.names, 'position', 'rad')
-    vmax = limits.velocity * VELOCITY_SLACK
-    _check_bounds(vel, -vmax, vmax, limits.names, 'velocity', 'rad/s')
-
-
-def _first_bad_row(arr: np.ndarray) -> int:
-    return int(np.argmax(~np.all(np.isfinite(arr), axis=1)))
-
-
-def _check_bounds(values: np.ndarray, low: np.ndarray, high: np.ndarray, names, what: str,
-                  unit: str) -> None:
-    outside = (values < low) | (values > high)
-    if np.any(outside):
-        point, joint = np.argwhere(outside)[0]
-        raise TrajectoryError(f'{what} of {names[joint]} at point {point} is {values[point, joint]:.4f} '
-                              f'{unit}, outside [{low[joint]:.4f}, {high[joint]:.4f}]')
-
-
 def clip_measured(q: np.ndarray, limits: JointLimits, tolerance_rad: float = 1e-3) -> np.ndarray:
     """A measured configuration clipped into the limits (encoders overshoot a hair); ValueError
     naming the joint when it lies more than `tolerance_rad` outside."""
@@ -265,7 +209,7 @@ def clip_measured(q: np.ndarray, limits: JointLimits, tolerance_rad: float = 1e-
     outside = (q < limits.lower - tolerance_rad) | (q > limits.upper + tolerance_rad)
     if np.any(outside):
         k = int(np.argmax(outside))
-        raise ValueError(f'measured {limits.names[k]} = {q[k]:.4f} rad is outside its limits '
+        raise ValueError(f'measured {limits.joint_names[k]} = {q[k]:.4f} rad is outside its limits '
                          f'[{limits.lower[k]:.4f}, {limits.upper[k]:.4f}]')
     return np.clip(q, limits.lower, limits.upper)
 
@@ -464,8 +408,7 @@ def hold_target(q: np.ndarray, v: np.ndarray, limits: JointLimits,
     """Where and when (cell s) the arms come to rest when stopped now, braking at their limits.
 
     All joints decelerate uniformly over the same time t = max |v_k| / a_k, so each stops
-    v_k t / 2 further on (clipped to the limits): a single-point hold trajectory, followed from
-    the current state as a joint_trajectory_controller does, stops without a jump.
+    v_k t / 2 further on (clipped to the limits).
     """
     q = np.asarray(q, dtype=float)
     v = np.asarray(v, dtype=float)
@@ -474,11 +417,25 @@ def hold_target(q: np.ndarray, v: np.ndarray, limits: JointLimits,
     return q_stop, t_stop
 
 
-def hold_trajectory(q: np.ndarray, v: np.ndarray, limits: JointLimits) -> Trajectory:
-    """The hold as a one-point Trajectory at time t_stop, zero velocity (see hold_target)."""
-    q_stop, t_stop = hold_target(q, v, limits)
-    return Trajectory(list(limits.names), np.array([t_stop]), q_stop[None, :],
-                      np.zeros((1, len(limits.names))))
+def hold_trajectory(q: np.ndarray, v: np.ndarray, limits: JointLimits, age_s: float = 0.0) -> Trajectory:
+    """The braking hold from a measurement `age_s` cell seconds old, as a two-point Trajectory.
+
+    The first point, at t = 0, is the measured state carried forward to now (q + v age_s, velocity
+    v): it starts where the arms are, as every trajectory must. The second is the rest point of
+    `hold_target`, with zero velocity; cubic interpolation between the two is the uniform braking.
+    """
+    q_now = np.clip(np.asarray(q, dtype=float) + np.asarray(v, dtype=float) * age_s,
+                    limits.lower, limits.upper)
+    v = np.asarray(v, dtype=float)
+    q_stop, t_stop = hold_target(q_now, v, limits)
+    return Trajectory(list(limits.joint_names), np.array([0.0, t_stop]), np.vstack([q_now, q_stop]),
+                      np.vstack([v, np.zeros_like(v)]))
+
+
+def measurement_fresh(age_s: float, max_age_s: float) -> bool:
+    """A joint_states sample may anchor a hold only when at most `max_age_s` old: a hold built on
+    a stale one (a stalled driver, a paused simulator) commands the arms back to where they were."""
+    return math.isfinite(age_s) and 0.0 <= age_s <= max_age_s
 
 
 # ---------------------------------------------------------------------------------------------

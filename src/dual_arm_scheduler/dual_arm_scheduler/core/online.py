@@ -10,7 +10,10 @@ reaches one anyway (an arm resting where it blocks every task left), both arms r
 method re-decides from there.
 
 The executor is anything with the `planning.Executor` interface: the motion-planning oracle in
-tests and benchmarks, the ROS executor action in the scheduler node.
+tests and benchmarks, the ROS executor action in the scheduler node. Only an outcome that left the
+cell as it was (infeasible, nothing moved) is a step-back; a failure after motion started, or a
+goal the executor refused, raises `ExecutionAborted` and ends the run with the message: the run
+never steps back into a state the cell is not in.
 """
 from __future__ import annotations
 
@@ -61,6 +64,7 @@ class OnlineResult:
     planning_time_s: float = 0.0       # allocator + lookahead, not execution
     predicted_cost_s: float = 0.0      # the first full plan's predicted cost
     state: RearrangementState | None = None
+    cell_moved_on_abort: bool = False  # the run ended on a failure that moved the cell: re-sync
 
     @property
     def total_cost_s(self) -> float:
@@ -72,8 +76,15 @@ class StopRequested(Exception):
 
 
 class ExecutionAborted(Exception):
-    """Raised by an executor when a joint action failed in a way that moved the cell (a
-    controller or gripper fault): the run stops there and says why, rather than guess the state."""
+    """Raised by an executor when a joint action failed in a way a step-back cannot answer: it
+    moved the cell (`cell_moved`: a controller, gripper or tolerance fault, a time out, a box
+    possibly still held), or the executor refused the goal (its view of the cell differs from the
+    plan's). The run stops there and says why, rather than guess the state; its `state` is then
+    the last state the cell was known in, and the caller re-syncs from the real one."""
+
+    def __init__(self, message: str, cell_moved: bool = True) -> None:
+        super().__init__(message)
+        self.cell_moved = cell_moved
 
 
 def run_online(
@@ -103,9 +114,10 @@ def run_online(
             result.predicted_cost_s = plan.predicted_cost_s
             first_plan = False
         if not plan.success or not plan.steps:
-            retreated = _retreat_home(executor, state, result, retreated_from)
+            retreated = _attempt(lambda: _retreat_home(executor, state, result, retreated_from), result,
+                                 'aborted on the retreat home')
             if retreated is None:
-                result.reason = f'no feasible plan from the current state: {plan.reason}'
+                result.reason = result.reason or f'no feasible plan from the current state: {plan.reason}'
                 return result
             state = retreated
             continue
@@ -145,6 +157,7 @@ def _attempt(call, result: OnlineResult, aborted: str) -> StepOutcome | None:
         result.reason = 'canceled'
     except ExecutionAborted as error:
         result.reason = f'{aborted}: {error}'
+        result.cell_moved_on_abort = error.cell_moved
     return None
 
 
@@ -157,10 +170,7 @@ def _retreat_home(executor: Executor, state: RearrangementState, result: OnlineR
     if state.loc == (HOME, HOME) or done_key in retreated_from:
         return None
     retreated_from.add(done_key)
-    try:
-        outcome = executor.return_home(state)
-    except (StopRequested, ExecutionAborted):
-        return None
+    outcome = executor.return_home(state)
     if not outcome.feasible:
         return None
     result.step_backs += 1

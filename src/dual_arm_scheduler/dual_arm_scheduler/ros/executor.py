@@ -1,18 +1,15 @@
 """The executor node: plans and executes one joint action with both arms (ExecuteJointAction).
 
-Action server `executor/execute_joint_action`. For each goal: validate it against the latest
-`workspace/state` (INVALID_GOAL), plan transit and transfer with its own MotionOracle from the
-arms' measured configuration (`joint_states`; PLANNING_FAILED, nothing moves), validate both
-trajectories, then per phase: stream one JointTrajectory for both arms on
-`arm_controller/joint_trajectory`, watch `joint_states` until the goal is reached (goal tolerance,
-arms stopped) or the path tolerance / time limit is broken, and command the grippers (close after
-transit, open after transfer, for the arms that have a task). Cancel (accepted) and every abort
-mid-motion send a hold. A second goal while one runs is rejected. The algorithms live in
-`dual_arm_scheduler.core.execution`; this file translates and wires.
+Action server `executor/execute_joint_action`. The sequencing (validate the goal against the latest
+`workspace/state`, plan with its own MotionOracle from the measured `joint_states`, validate every
+trajectory, stream each phase on `arm_controller/joint_trajectory`, watch `joint_states`, command
+`gripper/{left,right}/command`, confirm the placed tasks) is `core.sequencer.Sequencer`; this node
+implements its CellPort over those topics and services, declares the parameters and maps the
+Sequencer's report onto the result (`cell_moved`, `left_holding`, `right_holding` say what the cell
+was left in). A second goal while one runs is rejected; cancel is accepted (the arms hold).
 
-Result `duration` = measured motion time of both phases in cell seconds (wall x time_scale), the
-quantity the oracle's cost predicts; gripper and planning times are left out (and reported in the
-message).
+Result `duration` = measured motion time in cell seconds (wall x time_scale), the quantity the
+oracle's cost predicts; gripper and planning times are left out (and reported in the message).
 """
 from __future__ import annotations
 
@@ -20,8 +17,7 @@ import math
 import sys
 import threading
 import time
-import traceback
-from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -39,46 +35,19 @@ from trajectory_msgs.msg import JointTrajectory
 from dual_arm_sim.ros.main import run_node
 from dual_arm_msgs.action import ExecuteJointAction
 from dual_arm_msgs.msg import WorkspaceState
-from dual_arm_scheduler.core.execution import (
-    ACTIVE, ARM_NAMES, DONE, ExecutionConfig, FaultInjector, InvalidGoal, JointLimits, MotionStatus,
-    Phase, TrajectoryError, TrajectoryMonitor, WorkspaceSnapshot, check_safety_rule, clip_measured,
-    execution_phases, hold_trajectory, parse_fail_actions, phase_progress, resolve_joint_action,
-    return_home_phases,
-    start_deviation_rad, validate_trajectory)
+from dual_arm_scheduler.core.execution import (ARM_NAMES, ExecutionConfig, FaultInjector, WorkspaceSnapshot,
+                                               parse_fail_actions)
+from dual_arm_scheduler.core.sequencer import ErrorCode, Measured, Report, Sequencer, SequencerConfig
 from dual_arm_scheduler.ros.conversions import (
     joint_state_arrays, snapshot_from_workspace_state, trajectory_to_msg)
 from dual_arm_sim.cell import Cell, load_cell_config
-from dual_arm_sim.motion import IDLE, MotionOracle, OracleConfig
+from dual_arm_sim.motion import MotionOracle, OracleConfig, Trajectory
+from dual_arm_sim.trajectory import JointLimits
 
 Result = ExecuteJointAction.Result
-LOOP_PERIOD_S = 0.01          # wall period of the monitoring loop
-FEEDBACK_PERIOD_S = 0.1       # wall period of feedback while moving
-STALE_JOINT_STATES_S = 1.0    # joint_states older than this = no measurement
 GRIPPER_TIMEOUT_S = 5.0       # wall seconds for a gripper service to answer
-RELEASE_CONFIRM_S = 2.0       # wall seconds for workspace/state to show a released task
-STOP_MARGIN_S = 1.0           # wall seconds beyond the braking time to wait for the arms to stop
-
-
-@dataclass(frozen=True)
-class Measured:
-    """The latest joint_states, in the cell's joint order, with its wall-clock receipt time."""
-
-    q: np.ndarray
-    v: np.ndarray
-    wall_s: float
-
-
-class GoalFailed(Exception):
-    """Ends a goal with an error code and message (raised inside the execute callback)."""
-
-    def __init__(self, code: int, message: str) -> None:
-        super().__init__(message)
-        self.code = code
-        self.message = message
-
-
-class Canceled(Exception):
-    """The client canceled the goal; the arms have been told to hold."""
+_CODES_MATCH = all(getattr(Result, code.name) == code.value for code in ErrorCode)
+assert _CODES_MATCH, 'core.sequencer.ErrorCode differs from ExecuteJointAction.action'
 
 
 def latched_qos() -> QoSProfile:
@@ -86,41 +55,55 @@ def latched_qos() -> QoSProfile:
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+class _GoalPort:
+    """The Sequencer's view of one goal handle."""
+
+    def __init__(self, goal_handle) -> None:
+        self._handle = goal_handle
+
+    def cancel_requested(self) -> bool:
+        return self._handle.is_cancel_requested
+
+    def feedback(self, phase: str, progress: float) -> None:
+        self._handle.publish_feedback(ExecuteJointAction.Feedback(phase=phase, progress=float(progress)))
+
+
 class ExecutorNode(Node):
-    """See the module docstring."""
+    """See the module docstring. Also the Sequencer's CellPort (now_s ... command_grippers)."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__('executor', **kwargs)
         self._group = ReentrantCallbackGroup()
         self._declare_parameters()
-        self._config, self._planning_time_s, self._state_wait_s, fail = \
-            self._settings_from(self._parameter_values())
-        self._faults = FaultInjector(fail)
+        config, fail = self._settings_from(self._parameter_values())
         self.add_on_set_parameters_callback(self._on_set_parameters)
         path = self.get_parameter('cell_config').value
         self._cell = Cell(load_cell_config(path or None))
         self._limits = JointLimits.from_cell(self._cell)
         self._lock = threading.Lock()
-        self._measured: Measured | None = None
+        self._joint_states: tuple[np.ndarray, np.ndarray, float, float] | None = None  # q, v, wall s, stamp s
         self._workspace: WorkspaceSnapshot | None = None
-        self._workspace_count = 0
         self._controller_error: tuple[float, str] = (-math.inf, '')   # latest ERROR: (wall s, why)
         self._oracle: MotionOracle | None = None
         self._busy = False
+        self._sequencer = Sequencer(self._limits, self._oracle_for, config, FaultInjector(fail),
+                                    log=self.get_logger().error)
         self._make_interfaces()
-        self.get_logger().info(f'executor ready: {len(self._limits.names)} joints, time_scale '
-                               f'{self._config.time_scale}, faults {sorted(fail) or "none"}')
+        self.get_logger().info(f'executor ready: {len(self._limits.joint_names)} joints, time_scale '
+                               f'{config.execution.time_scale}, faults {sorted(fail) or "none"}')
 
     # ------------------------------------------------------------------ parameters
     def _declare_parameters(self) -> None:
         """Every parameter with its default, type, unit and valid range (validated on set)."""
         defaults = ExecutionConfig()
+        sequencer = SequencerConfig()
         table = (
             ('cell_config', '', "cell YAML; '' = dual_arm_sim's config/cell.yaml (read at start-up)"),
             ('time_scale', defaults.time_scale, 'cell seconds per wall second (> 0); must equal the '
                                                 "simulator's"),
-            ('goal_tolerance_rad', defaults.goal_tolerance_rad,
-             'goal and start tolerance per joint [rad] (> 0)'),
+            ('goal_tolerance_rad', defaults.goal_tolerance_rad, 'goal tolerance per joint [rad] (> 0)'),
+            ('start_tolerance_rad', sequencer.start_tolerance_rad,
+             "largest distance of a trajectory's first point from the measured state [rad] (> 0)"),
             ('path_tolerance_rad', defaults.path_tolerance_rad, 'largest deviation from the trajectory while '
                                                                 'moving [rad]; <= 0 = unchecked'),
             ('time_limit_scaling', defaults.time_limit_scaling, 'time limit = duration / time_scale x this '
@@ -129,9 +112,12 @@ class ExecutorNode(Node):
             ('path_lag_s', defaults.path_lag_s, 'measurement lag forgiven by the path tolerance [wall s] '
                                                 '(>= 0)'),
             ('planning_time_s', OracleConfig().planning_time_s, 'OMPL time budget per motion [s] (> 0)'),
-            ('state_wait_s', 10.0, 'how long a goal waits for a first workspace/state and fresh joint_states '
-                                   'of arms at rest [wall s] (> 0); DDS discovery of a just-started node can '
-                                   'take seconds'),
+            ('state_wait_s', sequencer.state_wait_s,
+             'how long a goal waits for a first workspace/state and fresh joint_states of arms at rest '
+             '[wall s] (> 0); DDS discovery of a just-started node can take seconds'),
+            ('max_state_age_s', sequencer.max_state_age_s,
+             'oldest joint_states sample a plan or a braking hold may start from [wall s] (> 0); with '
+             'none fresher a stop ends HOLD_UNSAFE and sends nothing'),
         )
         for name, default, description in table:
             self.declare_parameter(name, default, ParameterDescriptor(
@@ -140,11 +126,13 @@ class ExecutorNode(Node):
             description='"left_id,right_id" joint actions whose first execution fails with '
                         'PLANNING_FAILED (fault injection for step-back tests)'))
 
+    _NAMES = ('cell_config', 'time_scale', 'goal_tolerance_rad', 'start_tolerance_rad', 'path_tolerance_rad',
+              'path_lag_s', 'time_limit_scaling', 'time_limit_margin_s', 'planning_time_s', 'state_wait_s',
+              'max_state_age_s', 'fail_actions')
+
     def _parameter_values(self) -> dict:
-        names = ('cell_config', 'time_scale', 'goal_tolerance_rad', 'path_tolerance_rad', 'path_lag_s',
-                 'time_limit_scaling', 'time_limit_margin_s', 'planning_time_s', 'state_wait_s', 'fail_actions')
         values = {}
-        for name in names:
+        for name in self._NAMES:
             try:
                 values[name] = self.get_parameter(name).value
             except ParameterUninitializedException:   # fail_actions declared without a value
@@ -152,22 +140,21 @@ class ExecutorNode(Node):
         return values
 
     @staticmethod
-    def _settings_from(values: dict) -> tuple[ExecutionConfig, float, float, frozenset]:
-        """(execution config, planning time, state wait, fault pairs) from parameter values;
-        ValueError if bad."""
-        config = ExecutionConfig(
+    def _settings_from(values: dict) -> tuple[SequencerConfig, frozenset]:
+        """(sequencer config, fault pairs) from parameter values; ValueError if bad."""
+        execution = ExecutionConfig(
             time_scale=float(values['time_scale']), goal_tolerance_rad=float(values['goal_tolerance_rad']),
             path_tolerance_rad=float(values['path_tolerance_rad']),
             path_lag_s=float(values['path_lag_s']),
             time_limit_scaling=float(values['time_limit_scaling']),
             time_limit_margin_s=float(values['time_limit_margin_s']))
-        planning_time_s = float(values['planning_time_s'])
-        state_wait_s = float(values['state_wait_s'])
-        for name, value in (('planning_time_s', planning_time_s), ('state_wait_s', state_wait_s)):
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f'{name} must be > 0, got {value}')
+        config = SequencerConfig(execution=execution, planning_time_s=float(values['planning_time_s']),
+                                 state_wait_s=float(values['state_wait_s']),
+                                 max_state_age_s=float(values['max_state_age_s']),
+                                 start_tolerance_rad=float(values['start_tolerance_rad']),
+                                 gripper_timeout_s=GRIPPER_TIMEOUT_S)
         fail = parse_fail_actions([e for e in values['fail_actions'] or [] if e])
-        return config, planning_time_s, state_wait_s, fail
+        return config, fail
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         """Validate a change; apply it to the next goal. cell_config is read at start-up only."""
@@ -178,12 +165,13 @@ class ExecutorNode(Node):
                                            reason='cell_config is read at start-up: restart the node')
             values[p.name] = p.value
         try:
-            config, planning_time_s, state_wait_s, fail = self._settings_from(values)
+            config, fail = self._settings_from(values)
         except (TypeError, ValueError) as error:
             return SetParametersResult(successful=False, reason=str(error))
-        self._config, self._planning_time_s, self._state_wait_s = config, planning_time_s, state_wait_s
-        if any(p.name == 'fail_actions' for p in params):
-            self._faults = FaultInjector(fail)
+        if hasattr(self, '_sequencer'):
+            self._sequencer.config = config
+            if any(p.name == 'fail_actions' for p in params):
+                self._sequencer.faults = FaultInjector(fail)
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ interfaces
@@ -206,11 +194,12 @@ class ExecutorNode(Node):
 
     def _on_joint_states(self, msg: JointState) -> None:
         try:
-            q, v = joint_state_arrays(msg, self._limits.names)
+            q, v = joint_state_arrays(msg, self._limits.joint_names)
         except ValueError as error:
             self.get_logger().warning(f'ignoring joint_states: {error}', throttle_duration_sec=5.0)
             return
-        self._measured = Measured(q, v, time.monotonic())
+        stamp_s = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        self._joint_states = (q, v, time.monotonic(), stamp_s)
 
     def _on_workspace_state(self, msg: WorkspaceState) -> None:
         try:
@@ -220,7 +209,6 @@ class ExecutorNode(Node):
             return
         with self._lock:
             self._workspace = snapshot
-            self._workspace_count += 1
 
     def _on_controller_status(self, msg: DiagnosticStatus) -> None:
         if msg.level == DiagnosticStatus.ERROR:
@@ -237,237 +225,37 @@ class ExecutorNode(Node):
     def _on_cancel(self, goal_handle) -> CancelResponse:
         return CancelResponse.ACCEPT
 
-    # ------------------------------------------------------------------ execution
-    def _execute(self, goal_handle) -> ExecuteJointAction.Result:
-        action = goal_handle.request.action
-        config = self._config
-        run = _Run(task_ids=(int(action.left_task), int(action.right_task)))
-        try:
-            phases = self._prepare(goal_handle, int(action.left_task), int(action.right_task), run)
-            for k, phase in enumerate(phases):
-                self._run_motion(goal_handle, phases, k, run, config)
-                self._run_gripper(goal_handle, phases, k, run)
-            self._confirm_released(run)
-        except Canceled:
-            goal_handle.canceled()
-            return self._result(Result.CANCELED, f'canceled during {run.phase}; {run.stop_note}', run,
-                                config)
-        except GoalFailed as failure:
-            goal_handle.abort()
-            self.get_logger().warning(f'joint action ({action.left_task}, {action.right_task}) '
-                                      f'failed: {failure.message}')
-            return self._result(failure.code, failure.message, run, config)
-        except Exception as error:   # a defect, not a verdict: stop, say so, let the scheduler step back
-            self.get_logger().error(f'executor error during {run.phase}: {error!r}\n'
-                                    f'{traceback.format_exc()}')
-            if run.phase in ('transit', 'transfer') and self._measured is not None:
-                self._hold(run, config, 'executor error')
-            goal_handle.abort()
-            return self._result(Result.PLANNING_FAILED, f'executor error during {run.phase}: {error!r}',
-                                run, config)
-        finally:
-            with self._lock:
-                self._busy = False
-        goal_handle.succeed()
-        message = (f'left {action.left_task} right {action.right_task} done: motion '
-                   f'{run.motion_wall_s * config.time_scale:.3f} s (planned {run.planned_s:.3f} s), '
-                   f'planning {run.planning_s:.3f} s wall, grippers {run.gripper_wall_s:.3f} s wall')
-        return self._result(Result.SUCCESSFUL, message, run, config)
+    # ------------------------------------------------------------------ the Sequencer's CellPort
+    def now_s(self) -> float:
+        return time.monotonic()
 
-    @staticmethod
-    def _result(code: int, message: str, run: '_Run', config: ExecutionConfig) -> ExecuteJointAction.Result:
-        return Result(success=code == Result.SUCCESSFUL, error_code=code, message=message,
-                      duration=run.motion_wall_s * config.time_scale)
+    def sleep(self, duration_s: float) -> None:
+        time.sleep(duration_s)
 
-    def _prepare(self, goal_handle, left_id: int, right_id: int, run: '_Run') -> list[Phase]:
-        """Validate the goal and plan both phases; nothing moves before both trajectories pass."""
-        run.phase = 'planning'
-        self._feedback(goal_handle, 'planning', 0.0)
-        snapshot, measured = self._wait_for_state()
-        oracle = self._oracle_for(snapshot)
-        if (left_id, right_id) == (IDLE, IDLE):
-            return self._prepare_return_home(snapshot, measured, oracle, run)
-        try:
-            left, right = resolve_joint_action(snapshot, left_id, right_id)
-            check_safety_rule(snapshot, left, right, oracle.safety_ok, oracle.safety_distance_m)
-        except InvalidGoal as error:
-            raise GoalFailed(Result.INVALID_GOAL, str(error)) from None
-        if self._faults.should_fail(left_id, right_id):
-            raise GoalFailed(Result.PLANNING_FAILED, f'injected failure of ({left_id}, {right_id}) '
-                                                     '(fail_actions parameter)')
-        try:
-            q = clip_measured(measured.q, self._limits)
-        except ValueError as error:
-            raise GoalFailed(Result.INVALID_JOINTS, str(error)) from None
-        t0 = time.monotonic()
-        plan = oracle.plan_joint_action(q, left, right)
-        run.planning_s = time.monotonic() - t0
-        if not plan.feasible:
-            stage = 'transit' if plan.transfer is None else 'transfer'
-            raise GoalFailed(Result.PLANNING_FAILED, f'no feasible {stage} for ({left_id}, {right_id}): '
-                                                     f'{plan.reason}')
-        phases = execution_phases(plan)
-        for phase in phases:
-            try:
-                validate_trajectory(phase.trajectory, self._limits)
-            except TrajectoryError as error:
-                raise GoalFailed(Result.PLANNING_FAILED,
-                                 f'the planned {phase.name} trajectory failed validation: {error}') from None
-        run.planned_s = plan.cost_s
-        if goal_handle.is_cancel_requested:
-            run.stop_note = 'nothing moved'
-            raise Canceled()
-        return phases
+    def measured(self) -> Measured | None:
+        """The latest joint_states; its age is the larger of the time since it arrived and the time
+        since its stamp (on this node's clock, the simulator's under use_sim_time)."""
+        latest = self._joint_states
+        if latest is None:
+            return None
+        q, v, received_s, stamp_s = latest
+        age_s = time.monotonic() - received_s
+        now_s = self.get_clock().now().nanoseconds * 1e-9
+        if stamp_s > 0 and now_s > 0:
+            age_s = max(age_s, now_s - stamp_s)
+        return Measured(q, v, age_s)
 
-    def _prepare_return_home(self, snapshot, measured, oracle, run: '_Run') -> list[Phase]:
-        """Both tasks IDLE: plan the motion of both arms back to their home configurations."""
-        for arm, held in enumerate(snapshot.holding):
-            if held != IDLE:
-                raise GoalFailed(Result.INVALID_GOAL, f'return home refused: the {ARM_NAMES[arm]} arm '
-                                                      f'holds task id {held}')
-        try:
-            q = clip_measured(measured.q, self._limits)
-        except ValueError as error:
-            raise GoalFailed(Result.INVALID_JOINTS, str(error)) from None
-        t0 = time.monotonic()
-        motion = oracle.plan_return_home(q)
-        run.planning_s = time.monotonic() - t0
-        if not motion.feasible:
-            raise GoalFailed(Result.PLANNING_FAILED, f'no feasible return home: {motion.reason}')
-        phases = return_home_phases(motion)
-        try:
-            validate_trajectory(phases[0].trajectory, self._limits)
-        except TrajectoryError as error:
-            raise GoalFailed(Result.PLANNING_FAILED,
-                             f'the planned return-home trajectory failed validation: {error}') from None
-        run.planned_s = motion.duration_s
-        return phases
+    def workspace(self) -> WorkspaceSnapshot | None:
+        return self._workspace
 
-    def _wait_for_state(self) -> tuple[WorkspaceSnapshot, Measured]:
-        """The latest workspace state and a fresh measurement of arms at rest (bounded wait)."""
-        deadline = time.monotonic() + self._state_wait_s
-        while time.monotonic() < deadline and not (self._workspace is not None and self._fresh_measurement()
-                                                   and self._at_rest()):
-            time.sleep(LOOP_PERIOD_S)
-        if self._workspace is None:
-            raise GoalFailed(Result.INVALID_GOAL, f'no workspace/state received within {self._state_wait_s:.1f} s')
-        if not self._fresh_measurement():
-            raise GoalFailed(Result.INVALID_JOINTS, f'no joint_states for {list(self._limits.names)} '
-                                                    f'within the last {STALE_JOINT_STATES_S} s')
-        if not self._at_rest():
-            raise GoalFailed(Result.INVALID_JOINTS, f'the arms are still moving after {self._state_wait_s:.1f} s '
-                                                    f'(max {np.max(np.abs(self._measured.v)):.3f} rad/s)')
-        return self._workspace, self._measured
+    def send(self, trajectory: Trajectory) -> None:
+        self._trajectory_pub.publish(trajectory_to_msg(trajectory))
 
-    def _at_rest(self) -> bool:
-        return float(np.max(np.abs(self._measured.v))) <= self._config.goal_velocity_tolerance_rad_s
-
-    def _fresh_measurement(self) -> bool:
-        m = self._measured
-        return m is not None and time.monotonic() - m.wall_s <= STALE_JOINT_STATES_S
-
-    def _oracle_for(self, snapshot: WorkspaceSnapshot) -> MotionOracle:
-        """The oracle of the snapshot's tasks (rebuilt when a task moved or the planning time changed)."""
-        oracle = self._oracle
-        if (oracle is None or oracle.scenario.tasks != snapshot.tasks
-                or oracle.config.planning_time_s != self._planning_time_s):
-            scenario = snapshot.scenario(self._cell.config.config_hash())
-            oracle = MotionOracle(self._cell, scenario, OracleConfig(planning_time_s=self._planning_time_s))
-            self._oracle = oracle
-        return oracle
-
-    def _run_motion(self, goal_handle, phases: list[Phase], k: int, run: '_Run',
-                    config: ExecutionConfig) -> None:
-        """Send phase k's trajectory and watch it to the goal; GoalFailed / Canceled otherwise."""
-        phase = phases[k]
-        run.phase = phase.name
-        measured = self._measured
-        deviation = start_deviation_rad(phase.trajectory, measured.q)
-        if deviation > config.goal_tolerance_rad:
-            raise GoalFailed(Result.PATH_TOLERANCE_VIOLATED,
-                             f'{phase.name} start: arms {deviation:.4f} rad from the trajectory\'s first '
-                             f'point (tolerance {config.goal_tolerance_rad} rad)')
-        sent_s = time.monotonic()
-        self._trajectory_pub.publish(trajectory_to_msg(phase.trajectory))
-        monitor = TrajectoryMonitor(phase.trajectory, config, sent_s)
-        next_feedback_s = sent_s
-        while True:
-            now = time.monotonic()
-            if goal_handle.is_cancel_requested:
-                run.motion_wall_s += now - sent_s
-                self._hold(run, config, 'canceled')
-                raise Canceled()
-            self._check_controller(sent_s, phase, run, config)
-            measured = self._measured
-            status = monitor.update(now, measured.q, measured.v)
-            if status is MotionStatus.SUCCEEDED:
-                run.motion_wall_s += now - sent_s
-                return
-            if status is not MotionStatus.RUNNING:
-                self._fail_motion(status, monitor, phase, run, config, now - sent_s)
-            if now >= next_feedback_s:
-                progress = phase_progress(phases, k, monitor.progress(now), False)
-                self._feedback(goal_handle, phase.name, progress)
-                next_feedback_s = now + FEEDBACK_PERIOD_S
-            time.sleep(LOOP_PERIOD_S)
-
-    def _check_controller(self, sent_s: float, phase: Phase, run: '_Run', config: ExecutionConfig) -> None:
+    def controller_error_since(self, wall_s: float) -> str:
         received_s, reason = self._controller_error
-        if received_s >= sent_s:
-            self._hold(run, config, 'controller rejected the trajectory')
-            raise GoalFailed(Result.INVALID_GOAL, f'the controller rejected the {phase.name} trajectory: '
-                                                  f'{reason}')
+        return reason if received_s >= wall_s else ''
 
-    def _fail_motion(self, status: MotionStatus, monitor: TrajectoryMonitor, phase: Phase, run: '_Run',
-                     config: ExecutionConfig, elapsed_wall_s: float) -> None:
-        run.motion_wall_s += elapsed_wall_s
-        self._hold(run, config, status.value)
-        if status is MotionStatus.PATH_TOLERANCE_VIOLATED:
-            raise GoalFailed(Result.PATH_TOLERANCE_VIOLATED,
-                             f'{phase.name}: {monitor.max_path_deviation_rad:.4f} rad from the trajectory '
-                             f'(tolerance {config.path_tolerance_rad} rad); {run.stop_note}')
-        raise GoalFailed(Result.TIMED_OUT,
-                         f'{phase.name}: goal not reached within {monitor.time_limit_wall_s:.3f} s wall '
-                         f'(trajectory {phase.duration_s:.3f} s cell at time_scale {config.time_scale}; '
-                         f'goal error {monitor.goal_error_rad:.4f} rad); {run.stop_note}')
-
-    def _hold(self, run: '_Run', config: ExecutionConfig, why: str) -> None:
-        """Stop the arms where they are (braking at the acceleration limits) and wait until still."""
-        measured = self._measured
-        hold = hold_trajectory(measured.q, measured.v, self._limits)
-        validate_trajectory(hold, self._limits)
-        sent_s = time.monotonic()
-        self._trajectory_pub.publish(trajectory_to_msg(hold))
-        deadline = sent_s + hold.duration_s / config.time_scale + STOP_MARGIN_S
-        while time.monotonic() < deadline:
-            m = self._measured
-            if m.wall_s > sent_s and np.max(np.abs(m.v)) <= config.goal_velocity_tolerance_rad_s:
-                run.stop_note = f'arms held ({why}), stopped {m.wall_s - sent_s:.3f} s wall after the hold'
-                return
-            time.sleep(LOOP_PERIOD_S)
-        run.stop_note = f'hold sent ({why}) but the arms still moved after {deadline - sent_s:.3f} s wall'
-
-    def _run_gripper(self, goal_handle, phases: list[Phase], k: int, run: '_Run') -> None:
-        """Close (after transit) or open (after transfer) the grippers of the arms with a task."""
-        phase = phases[k]
-        run.phase = phase.gripper_phase
-        self._feedback(goal_handle, phase.gripper_phase, phase_progress(phases, k, 0.0, True))
-        t0 = time.monotonic()
-        arms = [a for a in (0, 1) if phase.gripper_arms[a]]
-        outcomes = self._call_grippers(arms, phase.close)
-        run.gripper_wall_s += time.monotonic() - t0
-        failed = [(a, why) for a, (ok, why) in zip(arms, outcomes) if not ok]
-        if failed:
-            if phase.close:   # put back what was grasped, so the workspace stays consistent
-                self._call_grippers([a for a, (ok, _) in zip(arms, outcomes) if ok], False)
-            detail = '; '.join(f'{ARM_NAMES[a]}: {why}' for a, why in failed)
-            raise GoalFailed(Result.GRIPPER_FAILED, f'{phase.gripper_phase} refused ({detail})')
-        self._feedback(goal_handle, phase.gripper_phase, phase_progress(phases, k, 1.0, True))
-        if goal_handle.is_cancel_requested:
-            run.stop_note = f'arms at rest after the {phase.gripper_phase}'
-            raise Canceled()
-
-    def _call_grippers(self, arms: list[int], close: bool) -> list[tuple[bool, str]]:
+    def command_grippers(self, arms: Sequence[int], close: bool) -> list[tuple[bool, str]]:
         """Both commands in flight at once; (accepted, reason) per arm."""
         futures = []
         for arm in arms:
@@ -491,37 +279,41 @@ class ExecutorNode(Node):
             outcomes.append((bool(response.success), response.message))
         return outcomes
 
-    def _confirm_released(self, run: '_Run') -> None:
-        """After the release, workspace/state must show the tasks DONE (placed within tolerance)."""
-        targets = [t for t in run.task_ids if t != IDLE]
-        deadline = time.monotonic() + RELEASE_CONFIRM_S
-        snapshot = self._workspace
-        while time.monotonic() < deadline:
-            snapshot = self._workspace
-            if all(snapshot.status[snapshot.index_of(t)] != ACTIVE for t in targets):
-                break
-            time.sleep(LOOP_PERIOD_S)
-        missed = [t for t in targets if snapshot.status[snapshot.index_of(t)] != DONE]
-        if missed:
-            raise GoalFailed(Result.GOAL_TOLERANCE_VIOLATED,
-                             f'task(s) {missed} released but not DONE in workspace/state within '
-                             f'{RELEASE_CONFIRM_S} s (off the place pose?)')
+    def _oracle_for(self, snapshot: WorkspaceSnapshot, planning_time_s: float) -> MotionOracle:
+        """The oracle of the snapshot's tasks (rebuilt when a task moved or the planning time changed)."""
+        oracle = self._oracle
+        if (oracle is None or oracle.scenario.tasks != snapshot.tasks
+                or oracle.config.planning_time_s != planning_time_s):
+            scenario = snapshot.scenario(self._cell.config.config_hash())
+            oracle = MotionOracle(self._cell, scenario, OracleConfig(planning_time_s=planning_time_s))
+            self._oracle = oracle
+        return oracle
 
-    def _feedback(self, goal_handle, phase: str, progress: float) -> None:
-        goal_handle.publish_feedback(ExecuteJointAction.Feedback(phase=phase, progress=float(progress)))
+    # ------------------------------------------------------------------ execution
+    def _execute(self, goal_handle) -> ExecuteJointAction.Result:
+        action = goal_handle.request.action
+        try:
+            report = self._sequencer.execute(int(action.left_task), int(action.right_task), self,
+                                             _GoalPort(goal_handle))
+        finally:
+            with self._lock:
+                self._busy = False
+        if report.code is ErrorCode.SUCCESSFUL:
+            goal_handle.succeed()
+        elif report.code is ErrorCode.CANCELED:
+            goal_handle.canceled()
+        else:
+            goal_handle.abort()
+            self.get_logger().warning(f'joint action ({action.left_task}, {action.right_task}) failed '
+                                      f'({report.code.name}): {report.message}')
+        return result_msg(report)
 
 
-@dataclass
-class _Run:
-    """Bookkeeping of one goal: where it is and the measured times."""
-
-    task_ids: tuple[int, int]
-    phase: str = 'planning'
-    planning_s: float = 0.0
-    planned_s: float = math.nan
-    motion_wall_s: float = 0.0
-    gripper_wall_s: float = 0.0
-    stop_note: str = ''
+def result_msg(report: Report) -> ExecuteJointAction.Result:
+    """The Sequencer's report as the action's result."""
+    return Result(success=report.success, error_code=int(report.code), message=report.message,
+                  duration=float(report.duration_s), cell_moved=report.cell_moved,
+                  left_holding=int(report.holding[0]), right_holding=int(report.holding[1]))
 
 
 def main(args=None) -> int:

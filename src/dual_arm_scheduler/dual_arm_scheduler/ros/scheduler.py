@@ -12,6 +12,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+import traceback
 
 import numpy as np
 from action_msgs.msg import GoalStatus
@@ -30,8 +31,8 @@ from dual_arm_msgs.srv import PlanSchedule, PredictCosts
 from dual_arm_scheduler.methods import check_method, make_allocator, method_names
 from dual_arm_scheduler.ros.action_client import RaceFreeActionClient
 from dual_arm_scheduler.ros.conversions import snapshot_from_workspace_state
-from dual_arm_scheduler.core.online import (ExecutionAborted, OnlineConfig, OnlineResult, StopRequested,
-                                       run_online)
+from dual_arm_scheduler.core.online import (ExecutionAborted, OnlineConfig, OnlineResult, OnlineStep,
+                                            StopRequested, run_online)
 from dual_arm_scheduler.core.planning import PlanningConfig, StepOutcome, run_planning
 from dual_arm_scheduler.core.problem import RearrangementInstance, RearrangementState, cell_to_task
 from dual_arm_scheduler.core.remote_costs import RemoteCostModel, RemoteMatrices
@@ -40,7 +41,7 @@ from dual_arm_sim.motion import IDLE, MotionOracle
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
-NOTHING_MOVED = (ExecuteJointAction.Result.PLANNING_FAILED, ExecuteJointAction.Result.INVALID_GOAL)
+STEP_BACK = ExecuteJointAction.Result.PLANNING_FAILED   # with cell_moved False: mask it, re-decide
 EXECUTOR_PARAMS_WAIT_S = 2.0  # how long confirm_executor looks for the executor's parameter services
 
 
@@ -64,11 +65,18 @@ def wait_future(future, timeout_s: float, what: str, should_stop=None):
 class RearrangementContext:
     """What one planning run needs of a workspace state: instance, start state, id <-> index."""
 
-    def __init__(self, node: 'SchedulerNode', state: WorkspaceState, task_ids: list[int]):
+    def __init__(self, node: 'SchedulerNode', state: WorkspaceState, task_ids: list[int],
+                 allow_held: bool = False):
+        """allow_held: an arm may hold a box (rearrange places it first); else the state must
+        have empty grippers for its start state to mean anything."""
         self.state_msg = state
         self.snapshot = snapshot_from_workspace_state(state)
         self.oracle = node.oracle_for(self.snapshot)
         self.instance = RearrangementInstance.from_scenario(self.oracle.scenario, node.cell, self.oracle)
+        if allow_held and self.held() != (IDLE, IDLE):
+            self.start = None
+            return
+        refuse_if_holding(self)
         self.start = self._start_state(task_ids)
 
     def _start_state(self, task_ids: list[int]) -> RearrangementState:
@@ -90,6 +98,23 @@ class RearrangementContext:
         done = np.array([t not in todo for t in known], bool)
         return RearrangementState(done, self.snapshot.location_indices(), 0.0)
 
+    def can_rest(self, loc_left: int, loc_right: int) -> bool:
+        """Whether each arm can rest at its location (home, or a task it can reach). Methods that
+        enumerate states (exact, mtsp) ask for location pairs no run can lead to: those have no
+        configuration to ask the predictor about."""
+        reach = self.instance.reachable
+        return all(loc == IDLE or bool(reach[arm, loc]) for arm, loc in enumerate((loc_left, loc_right)))
+
+    def nowhere_to_go(self) -> RemoteMatrices:
+        """The matrices of a location pair no arm can be in: every cell infeasible."""
+        size = self.instance.n + 1
+        return RemoteMatrices(np.full((size, size), np.nan), np.full((size, size), np.nan),
+                              np.zeros((size, size), bool), float('nan'), False)
+
+    def held(self) -> tuple[int, int]:
+        """Task ids the arms hold in this workspace state (-1 = none)."""
+        return tuple(int(h) for h in self.snapshot.holding)
+
     def task_id(self, index: int) -> int:
         return IDLE if index == IDLE else int(self.snapshot.task_ids[index])
 
@@ -109,6 +134,15 @@ class RearrangementContext:
         return msg
 
 
+def refuse_if_holding(context: 'RearrangementContext') -> None:
+    """GoalRejected when an arm holds a box: a schedule from empty grippers would not be the cell's."""
+    held = context.held()
+    if held != (IDLE, IDLE):
+        which = ', '.join(f'the {arm} arm holds task id {h}' for arm, h in zip(('left', 'right'), held)
+                          if h != IDLE)
+        raise GoalRejected(f'{which}: a dual_arm/rearrange goal places it first; plan again after')
+
+
 class RosJointActionExecutor:
     """`planning.Executor` over the executor action: every joint action really moves the cell."""
 
@@ -125,29 +159,52 @@ class RosJointActionExecutor:
     def return_home(self, state: RearrangementState) -> StepOutcome:
         return self._run(JointAction(left_task=IDLE, right_task=IDLE))
 
+    def place_held(self, holding: tuple[int, int]) -> StepOutcome:
+        """The joint action that finishes placing the boxes the arms hold (task ids, -1 = none)."""
+        return self._run(JointAction(left_task=int(holding[0]), right_task=int(holding[1])))
+
     def _run(self, action: JointAction) -> StepOutcome:
+        """One goal to the executor. Only PLANNING_FAILED with nothing moved is a step-back; a
+        refused goal or a failure that moved the cell raises ExecutionAborted with the truth."""
         self.calls += 1
         node = self.node
         goal = ExecuteJointAction.Goal(action=action)
         handle = wait_future(node.execute_client.send_goal_async(goal), node.server_wait_s,
                              'the executor', self.should_stop)
         if not handle.accepted:
-            raise ExecutionAborted('the executor rejected the joint action')
+            raise ExecutionAborted('the executor rejected the joint action (busy with another goal)',
+                                   cell_moved=False)
+        what = f'({action.left_task}, {action.right_task})'
         try:
             outcome = wait_future(handle.get_result_async(), node.executor_timeout_s,
                                   'the executor', self.should_stop)
         except StopRequested:
-            wait_future(handle.cancel_goal_async(), node.server_wait_s, 'the executor (cancel)')
-            wait_future(handle.get_result_async(), node.executor_timeout_s, 'the executor (cancel)')
+            self._cancel(handle)
             raise
+        except GoalRejected:          # executor_timeout_s ran out: stop it, report where the cell is
+            result = self._cancel(handle)
+            raise ExecutionAborted(f'joint action {what} did not finish within {node.executor_timeout_s:.1f} s; '
+                                   f'canceled: {result.message if result else "no answer to the cancel"}',
+                                   cell_moved=True if result is None else bool(result.cell_moved)) from None
         result = outcome.result
         if outcome.status == GoalStatus.STATUS_SUCCEEDED and result.success:
             return StepOutcome(True, float(result.duration))
-        if result.error_code in NOTHING_MOVED:
-            node.get_logger().warning(f'joint action ({action.left_task}, {action.right_task}) '
-                                      f'failed, stepping back: {result.message}')
+        if result.error_code == STEP_BACK and not result.cell_moved:
+            node.get_logger().warning(f'joint action {what} failed, stepping back: {result.message}')
             return StepOutcome(False, float('nan'), result.message or 'planning failed')
-        raise ExecutionAborted(f'executor error {result.error_code}: {result.message}')
+        if result.error_code == ExecuteJointAction.Result.INVALID_GOAL and not result.cell_moved:
+            raise ExecutionAborted(f'the executor refused {what}: {result.message}', cell_moved=False)
+        raise ExecutionAborted(f'executor error {result.error_code}: {result.message}',
+                               cell_moved=bool(result.cell_moved))
+
+    def _cancel(self, handle):
+        """Cancel a running goal and wait for its result (None when the executor does not answer)."""
+        node = self.node
+        try:
+            wait_future(handle.cancel_goal_async(), node.server_wait_s, 'the executor (cancel)')
+            return wait_future(handle.get_result_async(), node.executor_timeout_s, 'the executor (cancel)').result
+        except GoalRejected:
+            return None
 
 
 class SchedulerNode(Node):
@@ -274,6 +331,8 @@ class SchedulerNode(Node):
                                f'service within {self.server_wait_s:.1f} s')
 
         def query(loc_left: int, loc_right: int) -> RemoteMatrices:
+            if not context.can_rest(loc_left, loc_right):
+                return context.nowhere_to_go()
             request = PredictCosts.Request(state=context.hypothetical_state(loc_left, loc_right))
             response = wait_future(self.predict_client.call_async(request), self.predictor_timeout_s,
                                    'the cost predictor', should_stop)
@@ -293,6 +352,7 @@ class SchedulerNode(Node):
             method = check_method(request.method or self.method)
             state = request.state if (request.state.tasks or request.state.arms) else self.live_state()
             context = RearrangementContext(self, state, [])
+            refuse_if_holding(context)
             model = self.cost_model(context)
             plan = run_planning(context.instance, model, make_allocator(method, self.allocator_model),
                                 config=PlanningConfig(time_limit_s=self.planning_time_limit_s),
@@ -301,7 +361,8 @@ class SchedulerNode(Node):
             response.success, response.message = False, str(error)
             return response
         response.success = plan.success
-        response.message = plan.reason
+        response.message = plan.reason or (f'{len(plan.steps)} joint actions, predicted '
+                                           f'{plan.predicted_cost_s:.3f} s')
         response.schedule = self.schedule_msg(context, method, plan.planning_time_s, plan.predicted_cost_s,
                                               [(l, r, None) for l, r in plan.steps], model)
         return response
@@ -341,19 +402,34 @@ class SchedulerNode(Node):
             self._busy.release()
 
     def rearrange(self, goal_handle):
+        try:
+            return self._rearrange(goal_handle)
+        except Exception as error:   # a defect: the goal still ends, with a message
+            self.get_logger().error(f'rearrange failed: {error!r}\n{traceback.format_exc()}')
+            return self.abort(goal_handle, f'scheduler error: {error!r}')
+
+    def _rearrange(self, goal_handle):
         goal = goal_handle.request
         should_stop = lambda: goal_handle.is_cancel_requested  # noqa: E731
         try:
             method = check_method(goal.method or self.method)
-            context = RearrangementContext(self, self.live_state(), [int(t) for t in goal.task_ids])
-            model = self.cost_model(context, should_stop)
             if not self.execute_client.wait_for_server(timeout_sec=self.server_wait_s):
                 raise GoalRejected(f'executor unavailable: no executor/execute_joint_action action '
                                    f'server within {self.server_wait_s:.1f} s')
             self.confirm_executor()
+            task_ids = [int(t) for t in goal.task_ids]
+            context = RearrangementContext(self, self.live_state(), task_ids, allow_held=True)
+            placed = None
+            if context.held() != (IDLE, IDLE):
+                placed, context = self.place_held(context, task_ids, should_stop)
+            model = self.cost_model(context, should_stop)
             allocator = make_allocator(method, self.allocator_model)
         except (GoalRejected, ValueError, KeyError) as error:
             return self.abort(goal_handle, str(error))
+        except (ExecutionAborted, StopRequested) as error:
+            canceled = isinstance(error, StopRequested)
+            return self.abort(goal_handle, 'canceled while placing the held box(es)' if canceled else
+                              f'placing the held box(es) failed: {error}', canceled=canceled)
         self.publish_status(DiagnosticStatus.OK, 'running', method=method)
         executor = RosJointActionExecutor(self, context, should_stop)
         t0 = time.perf_counter()
@@ -366,9 +442,41 @@ class SchedulerNode(Node):
                                 should_stop=should_stop)
         except GoalRejected as error:  # the predictor vanished mid-run
             return self.abort(goal_handle, str(error))
+        if placed is not None:
+            result.steps.insert(0, placed)
         self.get_logger().info(f'rearrangement {"done" if result.success else "ended"} in '
                                f'{time.perf_counter() - t0:.1f} s: {result.reason or "ok"}')
         return self.finish(goal_handle, context, method, result, model)
+
+    def place_held(self, context: 'RearrangementContext', task_ids: list[int], should_stop):
+        """A box left in a gripper (a canceled or failed transfer): its placing is the first joint
+        action; then the context is rebuilt from the workspace state that shows it placed.
+        Returns (the executed step, the new context); ExecutionAborted when placing failed."""
+        held = context.held()
+        self.get_logger().info(f'placing the held box(es) first: left {held[0]}, right {held[1]}')
+        outcome = RosJointActionExecutor(self, context, should_stop).place_held(held)
+        if not outcome.feasible:
+            raise ExecutionAborted(f'the held box(es) {held} cannot be placed: {outcome.reason}',
+                                   cell_moved=False)
+        state = self.wait_state(lambda msg: all(arm.holding == IDLE for arm in msg.arms),
+                                'workspace/state showing the held box(es) placed')
+        wanted = [t for t in task_ids if t not in held]
+        if task_ids and not wanted:
+            raise GoalRejected('nothing left to do: the held box(es) were the tasks asked for, and are placed')
+        new_context = RearrangementContext(self, state, wanted)
+        indices = tuple(IDLE if h == IDLE else new_context.snapshot.index_of(h) for h in held)
+        return OnlineStep(indices[0], indices[1], float('nan'), float('nan'), float(outcome.cost_s)), new_context
+
+    def wait_state(self, predicate, what: str) -> WorkspaceState:
+        """The first workspace state (the latest, then newer ones) satisfying predicate, bounded."""
+        deadline = time.monotonic() + self.server_wait_s
+        while time.monotonic() < deadline:
+            with self._state_lock:
+                msg = self._latest_state
+            if msg is not None and predicate(msg):
+                return msg
+            time.sleep(0.02)
+        raise GoalRejected(f'no {what} within {self.server_wait_s:.1f} s')
 
     def publish_feedback(self, goal_handle, result: OnlineResult) -> None:
         feedback = Rearrange.Feedback(step=len(result.steps), step_backs=result.step_backs,
@@ -382,7 +490,11 @@ class SchedulerNode(Node):
         schedule = self.schedule_msg(context, method, result.planning_time_s, result.predicted_cost_s,
                                      steps, model)
         self.schedule_pub.publish(schedule)
-        out = Rearrange.Result(success=result.success, message=result.reason, executed=schedule,
+        message = result.reason or (f'done: {len(result.steps)} joint actions, total cost '
+                                    f'{result.total_cost_s:.3f} s, {result.step_backs} step-backs')
+        if not result.success and result.cell_moved_on_abort:
+            message = f'{message} (the cell moved: the next goal starts from workspace/state)'
+        out = Rearrange.Result(success=result.success, message=message, executed=schedule,
                                total_cost=float(result.total_cost_s), step_backs=result.step_backs)
         if result.success:
             goal_handle.succeed()
@@ -393,13 +505,16 @@ class SchedulerNode(Node):
             self.publish_status(DiagnosticStatus.WARN, 'canceled')
         else:
             goal_handle.abort()
-            self.publish_status(DiagnosticStatus.ERROR, f'failed: {result.reason}')
+            self.publish_status(DiagnosticStatus.ERROR, f'failed: {message}')
         return out
 
-    def abort(self, goal_handle, message: str):
-        self.get_logger().warning(f'rearrange goal aborted: {message}')
-        self.publish_status(DiagnosticStatus.ERROR, message)
-        goal_handle.abort()
+    def abort(self, goal_handle, message: str, canceled: bool = False):
+        self.get_logger().warning(f'rearrange goal {"canceled" if canceled else "aborted"}: {message}')
+        self.publish_status(DiagnosticStatus.WARN if canceled else DiagnosticStatus.ERROR, message)
+        if canceled:
+            goal_handle.canceled()
+        else:
+            goal_handle.abort()
         return Rearrange.Result(success=False, message=message)
 
 

@@ -6,7 +6,7 @@ and `workspace/markers` (boxes and place targets for RViz). Follows `arm_control
 as a joint_trajectory_controller would, at `time_scale` x real time, and reports each trajectory on
 `arm_controller/status`. Serves `gripper/{left,right}/command` (std_srvs/SetBool),
 `simulator/load_scenario` and `simulator/reset`. The logic lives in ROS-free cores:
-`trajectory_follower` (validation, interpolation), `world` (boxes), `cell` (FK), `scenario`.
+`trajectory` (validation), `trajectory_follower` (interpolation), `world` (boxes), `cell` (FK), `scenario`.
 Topic names are relative (see docs/ros_api.md); all callbacks run on one thread, in order.
 """
 from __future__ import annotations
@@ -35,8 +35,9 @@ from dual_arm_msgs.srv import LoadScenario
 from dual_arm_sim.cell import LEFT, RIGHT, Cell, load_cell_config
 from dual_arm_sim.scenario import BoxPose, Scenario, ScenarioError, load_scenario, sample_scenario, \
     validate_scenario
-from dual_arm_sim.trajectory_follower import (JointLimits, TrajectoryFollower, TrajectoryPoint,
-                                              TrajectoryRejected, validate_trajectory)
+from dual_arm_sim.trajectory import (JointLimits, Tolerances, TrajectoryPoint, TrajectoryRejected,
+                                     validate_trajectory)
+from dual_arm_sim.trajectory_follower import TrajectoryFollower
 from dual_arm_sim.world import ACTIVE, DONE, GripperRefused, World, WorldConfig, box_quat
 
 ARM_NAMES = ('left', 'right')
@@ -56,8 +57,8 @@ PARAMETERS = {
     'grasp_reach_m': (0.07, 'largest fingertip height above a box top that still grasps it [m], > 0',
                       True),
     'place_tolerance_m': (0.01, 'a box released this close to its place pose is DONE [m], > 0', True),
-    'start_tolerance_rad': (0.05, 'largest jump from the current state to a first point at t = 0 '
-                                  '[rad], > 0', True),
+    'start_tolerance_rad': (0.05, "largest distance of a trajectory's first point (wherever it lies "
+                                  'in time) from the current state [rad], > 0', True),
     'gui': (False, 'show the cell in a PyBullet GUI window (needs a display)', False),
     'check_collisions': (True, 'log a warning when a followed trajectory makes the arms (or a held '
                                'box) collide; the motion goes on, as commanded', True),
@@ -155,7 +156,7 @@ class SimulatorNode(Node):
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
         self.cell = Cell(load_cell_config(p['cell_config'] or None))
         self.joint_names = list(self.cell.all_joint_names)
-        self.limits = JointLimits(tuple(self.joint_names), self.cell.lower_limits, self.cell.upper_limits)
+        self.limits = JointLimits.from_cell(self.cell)
         self.world = self._make_world(self._scenario_from(p['scenario_file'], p['n_tasks'], p['seed']))
         self.follower = TrajectoryFollower(self.cell.home_q())
         self.time_scale = float(p['time_scale'])
@@ -302,8 +303,8 @@ class SimulatorNode(Node):
                                   p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec)
                   for p in msg.points]
         try:
-            traj = validate_trajectory(list(msg.joint_names), points, self.limits, q_now,
-                                       float(self.get_parameter('start_tolerance_rad').value), delay_s)
+            tolerances = Tolerances(float(self.get_parameter('start_tolerance_rad').value))
+            traj = validate_trajectory(list(msg.joint_names), points, self.limits, q_now, tolerances, delay_s)
         except TrajectoryRejected as error:
             self.get_logger().error(f'rejected trajectory: {error}')
             self._report(DiagnosticStatus.ERROR, str(error), msg)
