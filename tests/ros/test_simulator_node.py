@@ -277,6 +277,12 @@ def _bad_trajectories(names, q0, lower, upper):
     far = q0.copy(); far[8] += 0.2
     m = _trajectory_msg(names, [0.0, 1.0], [far, q1], [zero, zero])
     cases.append(('start too far', m, f"first point of joint '{names[8]}' is 0.2000 rad"))
+    jump = q0.copy(); jump[1] += 2.0
+    m = _trajectory_msg(names, [0.05, 1.0], [jump, jump], [zero, zero])
+    cases.append(('2 rad jump at 0.05 s', m, f"first point of joint '{names[1]}' is 2.0000 rad"))
+    fast = q0.copy(); fast[1] += 0.5
+    m = _trajectory_msg(names, [0.0, 0.1, 1.0], [q0, fast, fast], [zero, zero, zero])
+    cases.append(('5 rad/s segment', m, f"segment point 0 -> point 1 of joint '{names[1]}' needs 5.000 rad/s"))
     m = good(); m.header.stamp = Time(sec=int(time.time()) - 60)
     cases.append(('old header stamp', m, 'ends in the past'))
     return cases
