@@ -144,11 +144,12 @@ class Client:
 
 
 def _start(ros_process, time_scale: float, fail_actions: list[str] | None = None,
-           sim_time_scale: float | None = None, executor_params: tuple[str, ...] = ()) -> None:
-    """Simulator and executor as child processes (sim_time_scale: a mismatched simulator)."""
+           sim_time_scale: float | None = None, executor_params: tuple[str, ...] = ()):
+    """Simulator and executor as child processes (sim_time_scale: a mismatched simulator);
+    returns the simulator's process."""
     python = sys.executable
     sim_scale = time_scale if sim_time_scale is None else sim_time_scale
-    ros_process([python, '-m', 'dual_arm_sim.ros.simulator', '--ros-args', '-p', f'n_tasks:={N_TASKS}',
+    simulator = ros_process([python, '-m', 'dual_arm_sim.ros.simulator', '--ros-args', '-p', f'n_tasks:={N_TASKS}',
                  '-p', f'seed:={SEED}', '-p', f'time_scale:={sim_scale}'], name='simulator')
     args = [python, '-m', 'dual_arm_scheduler.ros.executor', '--ros-args',
             '-p', f'time_scale:={time_scale}']
@@ -165,6 +166,7 @@ def _start(ros_process, time_scale: float, fail_actions: list[str] | None = None
     if fail_actions:
         args += ['-p', 'fail_actions:=[' + ','.join(f"'{a}'" for a in fail_actions) + ']']
     ros_process(args, name='executor')
+    return simulator
 
 
 @pytest.fixture
@@ -287,7 +289,71 @@ def test_cancel_during_transit_holds_the_arms_and_reports_canceled(ros_process, 
     # short of the goal by more than the executor's goal tolerance (0.01 rad): under load the cancel
     # can land late in the transit, so the margin to the goal is not asked to be large
     assert np.max(np.abs(q_stop - goal)) > 0.01, 'the arms reached the transit goal: nothing was canceled'
-    assert len(client.trajectories) == 2 and len(client.trajectories[1].points) == 1   # transit, hold
+    assert len(client.trajectories) == 2 and len(client.trajectories[1].points) == 2   # transit, hold
+
+
+def _wait_phase(feedback: list, phase: str, progress: float, timeout_s: float) -> bool:
+    return wait_for(lambda: any(f.feedback.phase == phase and f.feedback.progress > progress
+                                for f in feedback), timeout_s)
+
+
+def test_cancel_mid_transfer_leaves_the_boxes_held_and_placing_them_succeeds(ros_process, client, actions):
+    """A cancel during the transfer: the result says the cell moved and which boxes stay held; the
+    next goal may only place them (transfer and release), and it does."""
+    from action_msgs.msg import GoalStatus
+    from dual_arm_msgs.action import ExecuteJointAction
+    from dual_arm_msgs.msg import ObjectTask
+
+    _start(ros_process, SLOW * 2)
+    client.wait_ready()
+    left, right = actions['feasible']
+    feedback = []
+    handle = client.send(left, right, feedback)
+    assert handle.accepted
+    assert _wait_phase(feedback, 'transfer', 0.7, 60.0), 'the transfer never got under way'
+    cancel = handle.cancel_goal_async()
+    assert wait_for(cancel.done, 10.0)
+    outcome = handle.get_result_async()
+    assert wait_for(outcome.done, 20.0), 'no result after the cancel'
+    result = outcome.result().result
+    assert outcome.result().status == GoalStatus.STATUS_CANCELED, result.message
+    assert result.error_code == ExecuteJointAction.Result.CANCELED and result.cell_moved
+    assert (result.left_holding, result.right_holding) == (left, right), result.message
+    assert 'left arm holds task id' in result.message
+    status, refused = client.execute(-1, -1)                  # not home with boxes in the grippers
+    assert refused.error_code == ExecuteJointAction.Result.INVALID_GOAL and not refused.cell_moved
+    assert f'goal ({left}, {right})' in refused.message, refused.message
+    status, placed = client.execute(left, right)
+    assert status == GoalStatus.STATUS_SUCCEEDED, placed.message
+    assert placed.cell_moved and (placed.left_holding, placed.right_holding) == (-1, -1)
+    assert wait_for(lambda: all(client.task(t).status == ObjectTask.DONE for t in (left, right)), 5.0)
+
+
+def test_a_stalled_simulator_gets_no_hold_from_stale_joint_states(ros_process, client, actions):
+    """The simulator stopped (SIGSTOP) mid-transfer: joint_states stop, the time limit runs out,
+    and the executor refuses to build a hold from the old states (HOLD_UNSAFE), sending nothing
+    that would snap the arms back when the simulator resumes."""
+    import os
+    import signal
+
+    from dual_arm_msgs.action import ExecuteJointAction
+
+    simulator = _start(ros_process, 1.0)
+    client.wait_ready()
+    feedback = []
+    handle = client.send(*actions['feasible'], feedback)
+    assert handle.accepted
+    assert _wait_phase(feedback, 'transfer', 0.6, 60.0), 'the transfer never got under way'
+    os.kill(simulator.pid, signal.SIGSTOP)
+    try:
+        outcome = handle.get_result_async()
+        assert wait_for(outcome.done, 30.0), 'no result while the simulator is stopped'
+    finally:
+        os.kill(simulator.pid, signal.SIGCONT)
+    result = outcome.result().result
+    assert result.error_code == ExecuteJointAction.Result.HOLD_UNSAFE, result.message
+    assert result.cell_moved and 'cannot hold safely' in result.message
+    assert len(client.trajectories) == 2, 'a hold was sent from stale joint_states'
 
 
 def test_injected_failure_reports_planning_failed_and_nothing_moves(ros_process, client, actions):
@@ -301,7 +367,7 @@ def test_injected_failure_reports_planning_failed_and_nothing_moves(ros_process,
     status, result = client.execute(left, right)
     assert status == GoalStatus.STATUS_ABORTED
     assert result.error_code == ExecuteJointAction.Result.PLANNING_FAILED and 'injected' in result.message
-    assert result.duration == 0.0
+    assert result.duration == 0.0 and not result.cell_moved
     time.sleep(0.3)
     assert client.trajectories == [] and np.max(np.abs(client.q() - q0)) < 1e-9
     status, result = client.execute(left, right)   # only the first execution fails (step-back retry)
@@ -326,7 +392,7 @@ def test_arms_slower_than_commanded_abort_and_hold(ros_process, client, actions,
     assert result.message.startswith('transit:'), result.message
     assert 'arms held' in result.message or 'hold sent' in result.message, result.message
     assert wait_for(lambda: _still(client), actions['braking_s'] * 8 / FAST + STOP_MARGIN_S)
-    assert len(client.trajectories) == 2 and len(client.trajectories[1].points) == 1   # transit, hold
+    assert len(client.trajectories) == 2 and len(client.trajectories[1].points) == 2   # transit, hold
 
 
 def test_a_grasp_the_gripper_refuses_reports_gripper_failed(ros_process, client, actions, tmp_path):

@@ -159,6 +159,27 @@ def test_plan_returns_a_valid_schedule_without_moving_the_arms(suite):
     np.testing.assert_allclose(watcher.joint_states[-1][1], q0, atol=1e-6)
 
 
+def _all_methods() -> list[str]:
+    from dual_arm_scheduler.methods import method_names
+    return method_names()
+
+
+@pytest.mark.parametrize('method', _all_methods())
+def test_every_method_plans_through_the_node(suite, method):
+    """Each method of the registry, through dual_arm/plan on the live state (n = 6): a schedule
+    taking every task once, with a message; exact and mtsp enumerate location pairs no arm can
+    rest at, which the node answers as infeasible without asking the predictor."""
+    from dual_arm_msgs.srv import PlanSchedule
+
+    watcher = suite['watcher']
+    response = watcher.call(watcher.plan.call_async(PlanSchedule.Request(method=method)), 120.0, method)
+    assert response.success, f'{method}: {response.message}'
+    assert response.message, f'{method}: empty message'
+    taken = [t for s in response.schedule.steps for t in (s.left_task, s.right_task) if t >= 0]
+    assert sorted(taken) == sorted(_task_ids(watcher)), f'{method}: every task exactly once'
+    assert response.schedule.method == method and response.schedule.predicted_cost > 0
+
+
 @pytest.mark.parametrize('method, task_ids, message', [
     ('greedy', [999], 'unknown task ids [999]'),
     ('bogus', [], "unknown method 'bogus'"),
@@ -239,6 +260,54 @@ def test_cancel_stops_the_arms(suite):
     assert wait_for(watcher.at_rest, STOP_WITHIN_S), f'arms still moving {STOP_WITHIN_S} s after the cancel'
     stopped_s = time.monotonic() - t_cancel
     assert stopped_s < STOP_WITHIN_S + 1.0
+
+
+def _set_time_scale(watcher, time_scale: float) -> None:
+    """The same time_scale on simulator and executor (both accept it at run time)."""
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    for node in ('simulator', 'executor'):
+        client = AsyncParameterClient(watcher.node, node)
+        assert client.wait_for_services(timeout_sec=10.0)
+        results = watcher.call(client.set_parameters([Parameter('time_scale', value=time_scale)]), 10.0,
+                               f'set {node} time_scale').results
+        assert results[0].successful, results[0].reason
+
+
+def test_after_a_cancel_mid_transfer_the_next_goal_places_the_held_box_and_succeeds(suite):
+    """A cancel while boxes are in the grippers leaves them held (ACTIVE); the next rearrangement
+    places them as its first joint action, with no step-back, and finishes every task."""
+    from action_msgs.msg import GoalStatus
+    from std_srvs.srv import Trigger
+
+    watcher = suite['watcher']
+    assert wait_for(watcher.at_rest, 10.0)
+    reset = watcher.call(watcher.reset.call_async(Trigger.Request()), 10.0, 'simulator/reset')
+    assert reset.success, reset.message
+    assert wait_for(lambda: all(t.status == t.PENDING for t in watcher.states[-1].tasks), 5.0)
+    _set_time_scale(watcher, 0.5)          # a transfer of ~2 s wall: the cancel lands inside it
+    try:
+        handle = watcher.send()
+        def holding() -> bool:
+            return any(arm.holding >= 0 for arm in watcher.states[-1].arms)
+        assert wait_for(holding, 120.0), 'no box was ever grasped'
+        watcher.call(handle.cancel_goal_async(), 10.0, 'cancel')
+        outcome = watcher.outcome(handle, 60.0)
+        assert outcome.status == GoalStatus.STATUS_CANCELED, outcome.result.message
+        assert wait_for(watcher.at_rest, 10.0)
+        held = [arm.holding for arm in watcher.states[-1].arms]
+        assert any(h >= 0 for h in held), f'the cancel landed after the release: {held}'
+        outcome = watcher.outcome(watcher.send(), 240.0)
+    finally:
+        _set_time_scale(watcher, TIME_SCALE)
+    result = outcome.result
+    assert outcome.status == GoalStatus.STATUS_SUCCEEDED and result.success, result.message
+    assert result.step_backs <= 2 and result.message       # the stuck cell spent 21 on refused goals
+    first = result.executed.steps[0]
+    assert [first.left_task, first.right_task] == held, 'placing the held boxes comes first'
+    assert wait_for(lambda: all(t.status == t.DONE for t in watcher.states[-1].tasks), 5.0)
+    assert all(arm.holding == -1 for arm in watcher.states[-1].arms)
 
 
 def test_the_bag_reads_back_with_the_published_counts(suite):
