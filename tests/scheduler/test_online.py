@@ -4,7 +4,7 @@ import pytest
 
 from dual_arm_scheduler.methods import make_method
 from dual_arm_scheduler.core.costs import EuclideanCostModel
-from dual_arm_scheduler.core.online import OnlineConfig, run_online
+from dual_arm_scheduler.core.online import ExecutionAborted, OnlineConfig, run_online
 from dual_arm_scheduler.core.planning import ModelExecutor, StepOutcome
 from dual_arm_scheduler.core.problem import sample_geometric_instance
 
@@ -92,3 +92,44 @@ def test_a_real_dead_end_is_left_by_retreating_home():
     retreats = [k for k, s in enumerate(result.steps) if (s.left_task, s.right_task) == (-1, -1)]
     assert len(retreats) == 1 and retreats[0] == 1, 'one retreat, right after the blocking step'
     assert result.steps[1].cost_s > 0 and result.state.complete
+
+
+class AbortingExecutor(FailingExecutor):
+    """The third joint action fails in a way a step-back cannot answer (ExecutionAborted)."""
+
+    def __init__(self, instance, model, cell_moved: bool):
+        super().__init__(instance, model, fail_first=0)
+        self.cell_moved = cell_moved
+
+    def execute(self, state, action):
+        self.calls += 1
+        if self.calls == 3:
+            raise ExecutionAborted('executor error -12: transfer timed out', cell_moved=self.cell_moved)
+        return self.inner.execute(state, action)
+
+
+@pytest.mark.parametrize('cell_moved', [True, False])
+def test_a_failure_that_moved_the_cell_or_a_refused_goal_is_never_a_step_back(cell_moved):
+    """The run ends at once with the executor's message; the state stays the last one the cell was
+    known in (two steps done), and the result says whether the cell moved since."""
+    instance = sample_geometric_instance(6, seed=3)
+    model = EuclideanCostModel.from_instance(instance)
+    executor = AbortingExecutor(instance, model, cell_moved)
+    result = run_online(instance, model, make_method('greedy'), executor)
+    assert not result.success and result.step_backs == 0 and executor.calls == 3
+    assert 'transfer timed out' in result.reason and result.reason.startswith('aborted at (')
+    assert len(result.steps) == 2 and result.cell_moved_on_abort is cell_moved
+
+
+class RetreatAborts(BlockedAtExecutor):
+    def return_home(self, state):
+        raise ExecutionAborted('executor error -4: path tolerance violated')
+
+
+def test_an_abort_on_the_retreat_home_is_reported_as_such():
+    instance = sample_geometric_instance(6, seed=5)
+    model = EuclideanCostModel.from_instance(instance)
+    result = run_online(instance, model, make_method('greedy'), RetreatAborts(instance, model),
+                        OnlineConfig(max_step_backs=200))
+    assert not result.success and result.cell_moved_on_abort
+    assert result.reason.startswith('aborted on the retreat home: executor error -4'), result.reason
