@@ -430,7 +430,8 @@ def test_parameters_are_validated_at_run_time(ros_process, client):
     cases = [(Parameter('time_scale', value=-2.0), 'time_scale must be a finite number > 0'),
              (Parameter('cell_config', value='other.yaml'), 'read at start-up'),
              (Parameter('fail_actions', value=['1-2']), "fail_actions entry '1-2'"),
-             (Parameter('state_wait_s', value=0.0), 'state_wait_s must be > 0'),
+             (Parameter('state_wait_s', value=0.0), 'state_wait_s must be a finite number > 0'),
+             (Parameter('max_state_age_s', value=-1.0), 'max_state_age_s must be a finite number > 0'),
              (Parameter('goal_tolerance_rad', value=0.02), None)]
     for param, reason in cases:
         future = params.set_parameters([param])

@@ -271,6 +271,14 @@ def phase_progress(phases: Sequence[Phase], phase_index: int, fraction: float, g
 # ---------------------------------------------------------------------------------------------
 # Monitoring the arms against a trajectory
 # ---------------------------------------------------------------------------------------------
+def require_positive(config, names: Sequence[str]) -> None:
+    """ValueError naming the first of `names` (attributes of config) that is not a finite number > 0."""
+    for name in names:
+        value = getattr(config, name)
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise ValueError(f'{name} must be a finite number > 0, got {value!r}')
+
+
 @dataclass(frozen=True)
 class ExecutionConfig:
     """Tolerances and limits of execution (the executor node's parameters).
@@ -296,12 +304,8 @@ class ExecutionConfig:
     time_limit_margin_s: float = 0.5
 
     def __post_init__(self) -> None:
-        positive = ('time_scale', 'goal_tolerance_rad', 'goal_velocity_tolerance_rad_s',
-                    'time_limit_scaling')
-        for name in positive:
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f'{name} must be a finite number > 0, got {value!r}')
+        require_positive(self, ('time_scale', 'goal_tolerance_rad', 'goal_velocity_tolerance_rad_s',
+                                'time_limit_scaling'))
         for name in ('path_lag_s', 'time_limit_margin_s', 'path_tolerance_rad'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value)):

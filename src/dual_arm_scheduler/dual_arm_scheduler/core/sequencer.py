@@ -34,8 +34,8 @@ import numpy as np
 from dual_arm_scheduler.core.execution import (
     ACTIVE, ARM_NAMES, DONE, ExecutionConfig, FaultInjector, InvalidGoal, MotionStatus, Phase,
     TrajectoryMonitor, WorkspaceSnapshot, check_safety_rule, clip_measured, execution_phases,
-    hold_trajectory, measurement_fresh, phase_progress, resolve_joint_action, resolve_place_held,
-    return_home_phases)
+    hold_trajectory, measurement_fresh, phase_progress, require_positive, resolve_joint_action,
+    resolve_place_held, return_home_phases)
 from dual_arm_sim.cell import LEFT, RIGHT
 from dual_arm_sim.motion import IDLE, MotionOracle, MotionResult, Trajectory
 from dual_arm_sim.trajectory import JointLimits, Tolerances, TrajectoryRejected, validate_planned
@@ -107,11 +107,8 @@ class SequencerConfig:
     feedback_period_s: float = 0.1
 
     def __post_init__(self) -> None:
-        for name in ('planning_time_s', 'state_wait_s', 'max_state_age_s', 'start_tolerance_rad',
-                     'gripper_timeout_s', 'release_confirm_s', 'loop_period_s', 'feedback_period_s'):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f'{name} must be a finite number > 0, got {value!r}')
+        require_positive(self, ('planning_time_s', 'state_wait_s', 'max_state_age_s', 'start_tolerance_rad',
+                                'gripper_timeout_s', 'release_confirm_s', 'loop_period_s', 'feedback_period_s'))
 
 
 @dataclass
