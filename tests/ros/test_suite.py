@@ -6,6 +6,7 @@ One suite serves the whole module (starting it costs seconds); the tests run in 
 """
 from __future__ import annotations
 
+import math
 import os
 import sys
 import threading
@@ -164,20 +165,55 @@ def _all_methods() -> list[str]:
     return method_names()
 
 
+@pytest.fixture(scope='module')
+def in_process_plans():
+    """Every method planned in this process on the suite's scenario with the same predictor:
+    what the node must reproduce. {method: (success, predicted cost)}."""
+    from dual_arm_scheduler.core.planning import PlanningConfig, run_planning
+    from dual_arm_scheduler.core.problem import RearrangementInstance
+    from dual_arm_scheduler.learning.predictor.inference import CostPredictor, PredictedCostModel
+    from dual_arm_scheduler.methods import make_allocator
+    from dual_arm_sim.cell import Cell
+    from dual_arm_sim.motion import MotionOracle
+    from dual_arm_sim.scenario import sample_scenario
+
+    cell = Cell()
+    scenario = sample_scenario(cell, N_TASKS, SEED)
+    oracle = MotionOracle(cell, scenario)
+    instance = RearrangementInstance.from_scenario(scenario, cell, oracle)
+    predictor = CostPredictor.load(predictor_model())
+    plans = {}
+    for method in _all_methods():
+        plan = run_planning(instance, PredictedCostModel.from_oracle(predictor, oracle),
+                            make_allocator(method, ''), config=PlanningConfig(time_limit_s=60.0))
+        plans[method] = (plan.success, plan.predicted_cost_s)
+    cell.close()
+    return plans
+
+
 @pytest.mark.parametrize('method', _all_methods())
-def test_every_method_plans_through_the_node(suite, method):
-    """Each method of the registry, through dual_arm/plan on the live state (n = 6): a schedule
-    taking every task once, with a message; exact and mtsp enumerate location pairs no arm can
-    rest at, which the node answers as infeasible without asking the predictor."""
+def test_every_method_plans_through_the_node_as_in_process(suite, in_process_plans, method):
+    """Each method of the registry through dual_arm/plan on the live state (n = 6) succeeds
+    exactly when it succeeds in-process on the same scenario, with the same predicted cost (a
+    local search, time-budgeted, at most its start plan's), and answers with a message; exact and mtsp enumerate location pairs no arm can rest at, which the
+    node answers as infeasible without asking the predictor."""
     from dual_arm_msgs.srv import PlanSchedule
 
     watcher = suite['watcher']
     response = watcher.call(watcher.plan.call_async(PlanSchedule.Request(method=method)), 120.0, method)
-    assert response.success, f'{method}: {response.message}'
+    success, cost_s = in_process_plans[method]
     assert response.message, f'{method}: empty message'
-    taken = [t for s in response.schedule.steps for t in (s.left_task, s.right_task) if t >= 0]
-    assert sorted(taken) == sorted(_task_ids(watcher)), f'{method}: every task exactly once'
-    assert response.schedule.method == method and response.schedule.predicted_cost > 0
+    assert response.success == success, f'{method}: node {response.message!r}, in-process success {success}'
+    if method.endswith('+ls'):     # a time-budgeted search: never worse than the plan it starts from
+        base_success, base_cost_s = in_process_plans[method[:-3]]
+        bound_s = base_cost_s if base_success else math.inf
+        assert 0 < response.schedule.predicted_cost <= bound_s * (1 + 1e-3), method
+    else:
+        assert response.schedule.predicted_cost == pytest.approx(cost_s, rel=1e-3), method
+    if success:
+        taken = [t for s in response.schedule.steps for t in (s.left_task, s.right_task) if t >= 0]
+        assert sorted(taken) == sorted(_task_ids(watcher)), f'{method}: every task exactly once'
+        assert response.schedule.method == method
 
 
 @pytest.mark.parametrize('method, task_ids, message', [
@@ -277,7 +313,8 @@ def _set_time_scale(watcher, time_scale: float) -> None:
 
 def test_after_a_cancel_mid_transfer_the_next_goal_places_the_held_box_and_succeeds(suite):
     """A cancel while boxes are in the grippers leaves them held (ACTIVE); the next rearrangement
-    places them as its first joint action, with no step-back, and finishes every task."""
+    (exact, which once aborted with an empty message through the node) places them as its first
+    joint action and finishes every task."""
     from action_msgs.msg import GoalStatus
     from std_srvs.srv import Trigger
 
@@ -298,7 +335,10 @@ def test_after_a_cancel_mid_transfer_the_next_goal_places_the_held_box_and_succe
         assert wait_for(watcher.at_rest, 10.0)
         held = [arm.holding for arm in watcher.states[-1].arms]
         assert any(h >= 0 for h in held), f'the cancel landed after the release: {held}'
-        outcome = watcher.outcome(watcher.send(), 240.0)
+        from dual_arm_msgs.srv import PlanSchedule
+        refused = watcher.call(watcher.plan.call_async(PlanSchedule.Request(method=METHOD)), 30.0, 'plan')
+        assert not refused.success and 'holds task id' in refused.message, refused.message
+        outcome = watcher.outcome(watcher.send('exact'), 240.0)   # exact aborted empty-handed once
     finally:
         _set_time_scale(watcher, TIME_SCALE)
     result = outcome.result

@@ -26,7 +26,7 @@ from __future__ import annotations
 import enum
 import math
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Protocol, Sequence
 
 import numpy as np
@@ -150,7 +150,6 @@ class _Run:
     motion_wall_s: float = 0.0
     gripper_wall_s: float = 0.0
     stop_note: str = ''
-    notes: list[str] = field(default_factory=list)
 
 
 class Sequencer:
