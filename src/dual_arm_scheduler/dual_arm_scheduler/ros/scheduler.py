@@ -413,17 +413,18 @@ class SchedulerNode(Node):
         should_stop = lambda: goal_handle.is_cancel_requested  # noqa: E731
         try:
             method = check_method(goal.method or self.method)
+            task_ids = [int(t) for t in goal.task_ids]
+            context = RearrangementContext(self, self.live_state(), task_ids, allow_held=True)
+            model = self.cost_model(context, should_stop)
             if not self.execute_client.wait_for_server(timeout_sec=self.server_wait_s):
                 raise GoalRejected(f'executor unavailable: no executor/execute_joint_action action '
                                    f'server within {self.server_wait_s:.1f} s')
             self.confirm_executor()
-            task_ids = [int(t) for t in goal.task_ids]
-            context = RearrangementContext(self, self.live_state(), task_ids, allow_held=True)
+            allocator = make_allocator(method, self.allocator_model)
             placed = None
             if context.held() != (IDLE, IDLE):
                 placed, context = self.place_held(context, task_ids, should_stop)
-            model = self.cost_model(context, should_stop)
-            allocator = make_allocator(method, self.allocator_model)
+                model = self.cost_model(context, should_stop)
         except (GoalRejected, ValueError, KeyError) as error:
             return self.abort(goal_handle, str(error))
         except (ExecutionAborted, StopRequested) as error:
