@@ -300,6 +300,15 @@ class Sequencer:
         raise _Failed(ErrorCode.INVALID_JOINTS, f'the arms are still moving after {self.config.state_wait_s:.1f} s '
                                                 f'(max {np.max(np.abs(measured.v)):.3f} rad/s)')
 
+    def _await_fresh(self, cell: CellPort) -> Measured | None:
+        """A measurement at most max_state_age_s old, waiting up to that long for one; None if none."""
+        deadline = cell.now_s() + self.config.max_state_age_s
+        measured = cell.measured()
+        while not self._fresh(measured) and cell.now_s() < deadline:
+            cell.sleep(self.config.loop_period_s)
+            measured = cell.measured()
+        return measured if self._fresh(measured) else None
+
     def _fresh(self, measured: Measured | None) -> bool:
         return measured is not None and measurement_fresh(measured.age_s, self.config.max_state_age_s)
 
@@ -312,10 +321,10 @@ class Sequencer:
         phase = phases[k]
         config = self.config.execution
         run.phase = phase.name
-        measured = cell.measured()
-        if not self._fresh(measured):
-            raise _Failed(ErrorCode.INVALID_JOINTS, f'{phase.name} not started: joint_states '
-                                                    f'{measured.age_s if measured else math.inf:.3f} s old')
+        measured = self._await_fresh(cell)
+        if measured is None:
+            raise _Failed(ErrorCode.INVALID_JOINTS, f'{phase.name} not started: no joint_states fresher '
+                                                    f'than {self.config.max_state_age_s} s')
         self._validate(phase.trajectory, measured.q, phase.name)   # where the arms are now
         sent_s = cell.now_s()
         run.cell_moved = True
@@ -364,18 +373,20 @@ class Sequencer:
         """Brake the arms to rest from a FRESH measurement and wait until still; HOLD_UNSAFE (and
         nothing sent) when joint_states stay stale for `max_state_age_s` more."""
         config = self.config
-        deadline = cell.now_s() + config.max_state_age_s
-        measured = cell.measured()
-        while not self._fresh(measured) and cell.now_s() < deadline:
-            cell.sleep(config.loop_period_s)
-            measured = cell.measured()
-        if not self._fresh(measured):
-            age = math.inf if measured is None else measured.age_s
+        measured = self._await_fresh(cell)
+        if measured is None:
+            latest = cell.measured()
+            age = math.inf if latest is None else latest.age_s
             raise _Failed(ErrorCode.HOLD_UNSAFE,
                           f'{run.phase} {why}: cannot hold safely, joint_states are {age:.3f} s old (limit '
                           f'{config.max_state_age_s} s); no hold sent, the arms follow their last trajectory')
         scale = config.execution.time_scale
         hold = hold_trajectory(measured.q, measured.v, self.limits, age_s=measured.age_s * scale)
+        try:
+            validate_planned(hold, self.limits, hold.positions[0], Tolerances(config.start_tolerance_rad))
+        except TrajectoryRejected as error:
+            raise _Failed(ErrorCode.HOLD_UNSAFE, f'{run.phase} {why}: the braking hold failed validation '
+                                                 f'({error}); no hold sent') from None
         sent_s = cell.now_s()
         cell.send(hold)
         wait_until = sent_s + hold.duration_s / scale + config.stop_margin_s
