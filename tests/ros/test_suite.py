@@ -298,17 +298,30 @@ def test_cancel_stops_the_arms(suite):
     assert stopped_s < STOP_WITHIN_S + 1.0
 
 
-def _set_time_scale(watcher, time_scale: float) -> None:
-    """The same time_scale on simulator and executor (both accept it at run time)."""
+def _set_parameter(watcher, node: str, name: str, value) -> None:
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
 
+    client = AsyncParameterClient(watcher.node, node)
+    assert client.wait_for_services(timeout_sec=10.0)
+    results = watcher.call(client.set_parameters([Parameter(name, value=value)]), 10.0,
+                           f'set {node} {name}').results
+    assert results[0].successful, results[0].reason
+
+
+def _set_time_scale(watcher, time_scale: float) -> None:
+    """The same time_scale on simulator and executor (both accept it at run time)."""
     for node in ('simulator', 'executor'):
-        client = AsyncParameterClient(watcher.node, node)
-        assert client.wait_for_services(timeout_sec=10.0)
-        results = watcher.call(client.set_parameters([Parameter('time_scale', value=time_scale)]), 10.0,
-                               f'set {node} time_scale').results
-        assert results[0].successful, results[0].reason
+        _set_parameter(watcher, node, 'time_scale', time_scale)
+
+
+def _reset(watcher) -> None:
+    from std_srvs.srv import Trigger
+
+    assert wait_for(watcher.at_rest, 10.0)
+    reset = watcher.call(watcher.reset.call_async(Trigger.Request()), 10.0, 'simulator/reset')
+    assert reset.success, reset.message
+    assert wait_for(lambda: all(t.status == t.PENDING for t in watcher.states[-1].tasks), 5.0)
 
 
 def test_after_a_cancel_mid_transfer_the_next_goal_places_the_held_box_and_succeeds(suite):
@@ -316,13 +329,9 @@ def test_after_a_cancel_mid_transfer_the_next_goal_places_the_held_box_and_succe
     (exact, which once aborted with an empty message through the node) places them as its first
     joint action and finishes every task."""
     from action_msgs.msg import GoalStatus
-    from std_srvs.srv import Trigger
 
     watcher = suite['watcher']
-    assert wait_for(watcher.at_rest, 10.0)
-    reset = watcher.call(watcher.reset.call_async(Trigger.Request()), 10.0, 'simulator/reset')
-    assert reset.success, reset.message
-    assert wait_for(lambda: all(t.status == t.PENDING for t in watcher.states[-1].tasks), 5.0)
+    _reset(watcher)
     _set_time_scale(watcher, 0.5)          # a transfer of ~2 s wall: the cancel lands inside it
     try:
         handle = watcher.send()
@@ -348,6 +357,31 @@ def test_after_a_cancel_mid_transfer_the_next_goal_places_the_held_box_and_succe
     assert [first.left_task, first.right_task] == held, 'placing the held boxes comes first'
     assert wait_for(lambda: all(t.status == t.DONE for t in watcher.states[-1].tasks), 5.0)
     assert all(arm.holding == -1 for arm in watcher.states[-1].arms)
+
+
+def test_an_executor_timeout_is_reported_truthfully_and_the_next_goal_succeeds(suite):
+    """executor_timeout_s runs out while a joint action moves: the scheduler cancels it and ends
+    the goal with a message saying the cell moved (not a step-back); the next goal starts from the
+    real state (placing a box left held, if any) and finishes every task."""
+    from action_msgs.msg import GoalStatus
+
+    watcher = suite['watcher']
+    _reset(watcher)
+    _set_time_scale(watcher, 0.5)
+    _set_parameter(watcher, 'scheduler', 'executor_timeout_s', 2.5)   # inside the motion, past planning
+    try:
+        outcome = watcher.outcome(watcher.send(), 120.0)
+    finally:
+        _set_parameter(watcher, 'scheduler', 'executor_timeout_s', 120.0)
+        _set_time_scale(watcher, TIME_SCALE)
+    result = outcome.result
+    assert outcome.status == GoalStatus.STATUS_ABORTED and not result.success
+    assert 'did not finish within 2.5 s' in result.message and 'the cell moved' in result.message, result.message
+    assert result.step_backs == 0
+    assert wait_for(watcher.at_rest, 10.0)
+    outcome = watcher.outcome(watcher.send(), 240.0)
+    assert outcome.status == GoalStatus.STATUS_SUCCEEDED, outcome.result.message
+    assert wait_for(lambda: all(t.status == t.DONE for t in watcher.states[-1].tasks), 5.0)
 
 
 def test_the_bag_reads_back_with_the_published_counts(suite):

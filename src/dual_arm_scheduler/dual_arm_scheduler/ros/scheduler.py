@@ -42,6 +42,7 @@ from dual_arm_sim.motion import IDLE, MotionOracle
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 STEP_BACK = ExecuteJointAction.Result.PLANNING_FAILED   # with cell_moved False: mask it, re-decide
+STOP_WAIT_S = 10.0           # wall seconds a canceled joint action may take to hold and answer
 EXECUTOR_PARAMS_WAIT_S = 2.0  # how long confirm_executor looks for the executor's parameter services
 
 
@@ -175,15 +176,15 @@ class RosJointActionExecutor:
             raise ExecutionAborted('the executor rejected the joint action (busy with another goal)',
                                    cell_moved=False)
         what = f'({action.left_task}, {action.right_task})'
+        timeout_s = float(node.get_parameter('executor_timeout_s').value)   # a change applies at once
         try:
-            outcome = wait_future(handle.get_result_async(), node.executor_timeout_s,
-                                  'the executor', self.should_stop)
+            outcome = wait_future(handle.get_result_async(), timeout_s, 'the executor', self.should_stop)
         except StopRequested:
             self._cancel(handle)
             raise
         except GoalRejected:          # executor_timeout_s ran out: stop it, report where the cell is
             result = self._cancel(handle)
-            raise ExecutionAborted(f'joint action {what} did not finish within {node.executor_timeout_s:.1f} s; '
+            raise ExecutionAborted(f'joint action {what} did not finish within {timeout_s:.1f} s; '
                                    f'canceled: {result.message if result else "no answer to the cancel"}',
                                    cell_moved=True if result is None else bool(result.cell_moved)) from None
         result = outcome.result
@@ -202,7 +203,8 @@ class RosJointActionExecutor:
         node = self.node
         try:
             wait_future(handle.cancel_goal_async(), node.server_wait_s, 'the executor (cancel)')
-            return wait_future(handle.get_result_async(), node.executor_timeout_s, 'the executor (cancel)').result
+            return wait_future(handle.get_result_async(), node.server_wait_s + STOP_WAIT_S,
+                               'the executor (cancel)').result
         except GoalRejected:
             return None
 
