@@ -354,6 +354,11 @@ def test_a_stalled_simulator_gets_no_hold_from_stale_joint_states(ros_process, c
     assert result.error_code == ExecuteJointAction.Result.HOLD_UNSAFE, result.message
     assert result.cell_moved and 'cannot hold safely' in result.message
     assert len(client.trajectories) == 2, 'a hold was sent from stale joint_states'
+    # resumed, the simulator finishes the transfer it follows: the arms rest at its end, not back
+    # where they were when the simulator stopped
+    transfer_end = np.asarray(client.trajectories[1].points[-1].positions)
+    assert wait_for(lambda: _still(client) and np.max(np.abs(client.q() - transfer_end)) < 1e-3, 10.0), \
+        f'the arms rest {np.max(np.abs(client.q() - transfer_end)):.3f} rad from the end of the transfer'
 
 
 def test_injected_failure_reports_planning_failed_and_nothing_moves(ros_process, client, actions):
