@@ -6,6 +6,7 @@ One suite serves the whole module (starting it costs seconds); the tests run in 
 """
 from __future__ import annotations
 
+import math
 import os
 import sys
 import threading
@@ -159,6 +160,62 @@ def test_plan_returns_a_valid_schedule_without_moving_the_arms(suite):
     np.testing.assert_allclose(watcher.joint_states[-1][1], q0, atol=1e-6)
 
 
+def _all_methods() -> list[str]:
+    from dual_arm_scheduler.methods import method_names
+    return method_names()
+
+
+@pytest.fixture(scope='module')
+def in_process_plans():
+    """Every method planned in this process on the suite's scenario with the same predictor:
+    what the node must reproduce. {method: (success, predicted cost)}."""
+    from dual_arm_scheduler.core.planning import PlanningConfig, run_planning
+    from dual_arm_scheduler.core.problem import RearrangementInstance
+    from dual_arm_scheduler.learning.predictor.inference import CostPredictor, PredictedCostModel
+    from dual_arm_scheduler.methods import make_allocator
+    from dual_arm_sim.cell import Cell
+    from dual_arm_sim.motion import MotionOracle
+    from dual_arm_sim.scenario import sample_scenario
+
+    cell = Cell()
+    scenario = sample_scenario(cell, N_TASKS, SEED)
+    oracle = MotionOracle(cell, scenario)
+    instance = RearrangementInstance.from_scenario(scenario, cell, oracle)
+    predictor = CostPredictor.load(predictor_model())
+    plans = {}
+    for method in _all_methods():
+        plan = run_planning(instance, PredictedCostModel.from_oracle(predictor, oracle),
+                            make_allocator(method, ''), config=PlanningConfig(time_limit_s=60.0))
+        plans[method] = (plan.success, plan.predicted_cost_s)
+    cell.close()
+    return plans
+
+
+@pytest.mark.parametrize('method', _all_methods())
+def test_every_method_plans_through_the_node_as_in_process(suite, in_process_plans, method):
+    """Each method of the registry through dual_arm/plan on the live state (n = 6) succeeds
+    exactly when it succeeds in-process on the same scenario, with the same predicted cost (a
+    local search, time-budgeted, at most its start plan's), and answers with a message; exact and mtsp enumerate location pairs no arm can rest at, which the
+    node answers as infeasible without asking the predictor."""
+    from dual_arm_msgs.srv import PlanSchedule
+
+    watcher = suite['watcher']
+    response = watcher.call(watcher.plan.call_async(PlanSchedule.Request(method=method)), 120.0, method)
+    success, cost_s = in_process_plans[method]
+    assert response.message, f'{method}: empty message'
+    assert response.success == success, f'{method}: node {response.message!r}, in-process success {success}'
+    if method.endswith('+ls'):     # a time-budgeted search: never worse than the plan it starts from
+        base_success, base_cost_s = in_process_plans[method[:-3]]
+        bound_s = base_cost_s if base_success else math.inf
+        assert 0 < response.schedule.predicted_cost <= bound_s * (1 + 1e-3), method
+    else:
+        assert response.schedule.predicted_cost == pytest.approx(cost_s, rel=1e-3), method
+    if success:
+        taken = [t for s in response.schedule.steps for t in (s.left_task, s.right_task) if t >= 0]
+        assert sorted(taken) == sorted(_task_ids(watcher)), f'{method}: every task exactly once'
+        assert response.schedule.method == method
+
+
 @pytest.mark.parametrize('method, task_ids, message', [
     ('greedy', [999], 'unknown task ids [999]'),
     ('bogus', [], "unknown method 'bogus'"),
@@ -239,6 +296,92 @@ def test_cancel_stops_the_arms(suite):
     assert wait_for(watcher.at_rest, STOP_WITHIN_S), f'arms still moving {STOP_WITHIN_S} s after the cancel'
     stopped_s = time.monotonic() - t_cancel
     assert stopped_s < STOP_WITHIN_S + 1.0
+
+
+def _set_parameter(watcher, node: str, name: str, value) -> None:
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(watcher.node, node)
+    assert client.wait_for_services(timeout_sec=10.0)
+    results = watcher.call(client.set_parameters([Parameter(name, value=value)]), 10.0,
+                           f'set {node} {name}').results
+    assert results[0].successful, results[0].reason
+
+
+def _set_time_scale(watcher, time_scale: float) -> None:
+    """The same time_scale on simulator and executor (both accept it at run time)."""
+    for node in ('simulator', 'executor'):
+        _set_parameter(watcher, node, 'time_scale', time_scale)
+
+
+def _reset(watcher) -> None:
+    from std_srvs.srv import Trigger
+
+    assert wait_for(watcher.at_rest, 10.0)
+    reset = watcher.call(watcher.reset.call_async(Trigger.Request()), 10.0, 'simulator/reset')
+    assert reset.success, reset.message
+    assert wait_for(lambda: all(t.status == t.PENDING for t in watcher.states[-1].tasks), 5.0)
+
+
+def test_after_a_cancel_mid_transfer_the_next_goal_places_the_held_box_and_succeeds(suite):
+    """A cancel while boxes are in the grippers leaves them held (ACTIVE); the next rearrangement
+    (exact, which once aborted with an empty message through the node) places them as its first
+    joint action and finishes every task."""
+    from action_msgs.msg import GoalStatus
+
+    watcher = suite['watcher']
+    _reset(watcher)
+    _set_time_scale(watcher, 0.5)          # a transfer of ~2 s wall: the cancel lands inside it
+    try:
+        handle = watcher.send()
+        def holding() -> bool:
+            return any(arm.holding >= 0 for arm in watcher.states[-1].arms)
+        assert wait_for(holding, 120.0), 'no box was ever grasped'
+        watcher.call(handle.cancel_goal_async(), 10.0, 'cancel')
+        outcome = watcher.outcome(handle, 60.0)
+        assert outcome.status == GoalStatus.STATUS_CANCELED, outcome.result.message
+        assert wait_for(watcher.at_rest, 10.0)
+        held = [arm.holding for arm in watcher.states[-1].arms]
+        assert any(h >= 0 for h in held), f'the cancel landed after the release: {held}'
+        from dual_arm_msgs.srv import PlanSchedule
+        refused = watcher.call(watcher.plan.call_async(PlanSchedule.Request(method=METHOD)), 30.0, 'plan')
+        assert not refused.success and 'holds task id' in refused.message, refused.message
+        outcome = watcher.outcome(watcher.send('exact'), 240.0)   # exact aborted empty-handed once
+    finally:
+        _set_time_scale(watcher, TIME_SCALE)
+    result = outcome.result
+    assert outcome.status == GoalStatus.STATUS_SUCCEEDED and result.success, result.message
+    assert result.step_backs <= 2 and result.message       # the stuck cell spent 21 on refused goals
+    first = result.executed.steps[0]
+    assert [first.left_task, first.right_task] == held, 'placing the held boxes comes first'
+    assert wait_for(lambda: all(t.status == t.DONE for t in watcher.states[-1].tasks), 5.0)
+    assert all(arm.holding == -1 for arm in watcher.states[-1].arms)
+
+
+def test_an_executor_timeout_is_reported_truthfully_and_the_next_goal_succeeds(suite):
+    """executor_timeout_s runs out while a joint action moves: the scheduler cancels it and ends
+    the goal with a message saying the cell moved (not a step-back); the next goal starts from the
+    real state (placing a box left held, if any) and finishes every task."""
+    from action_msgs.msg import GoalStatus
+
+    watcher = suite['watcher']
+    _reset(watcher)
+    _set_time_scale(watcher, 0.5)
+    _set_parameter(watcher, 'scheduler', 'executor_timeout_s', 2.5)   # inside the motion, past planning
+    try:
+        outcome = watcher.outcome(watcher.send(), 120.0)
+    finally:
+        _set_parameter(watcher, 'scheduler', 'executor_timeout_s', 120.0)
+        _set_time_scale(watcher, TIME_SCALE)
+    result = outcome.result
+    assert outcome.status == GoalStatus.STATUS_ABORTED and not result.success
+    assert 'did not finish within 2.5 s' in result.message and 'the cell moved' in result.message, result.message
+    assert result.step_backs == 0
+    assert wait_for(watcher.at_rest, 10.0)
+    outcome = watcher.outcome(watcher.send(), 240.0)
+    assert outcome.status == GoalStatus.STATUS_SUCCEEDED, outcome.result.message
+    assert wait_for(lambda: all(t.status == t.DONE for t in watcher.states[-1].tasks), 5.0)
 
 
 def test_the_bag_reads_back_with_the_published_counts(suite):
