@@ -291,14 +291,15 @@ def _run_rollouts(policy: AllocatorPolicy, cache: TableCache, start: Rearrangeme
         ar = torch.arange(rows.numel())
         cost[rows] += (obs.cell_x[ar, i, j, 0] + obs.cell_x[ar, i, j, 1]).double()   # transit + transfer
         history[rows, t] = act
-        nxt = BatchedState(rows_state.done[rows], rows_state.loc[rows]).update(act)
-        done, loc = rows_state.done.clone(), rows_state.loc.clone()
-        done[rows], loc[rows] = nxt.done, nxt.loc
-        rows_state = BatchedState(done, loc)
-        complete = nxt.done.all(1)
+        stepped = torch.zeros(r, dtype=torch.bool)
+        stepped[rows] = True
+        actions = torch.full((r, 2), n, dtype=torch.long)
+        actions[rows] = act
+        rows_state = rows_state.update(actions, stepped)                              # other rows keep theirs
+        complete = rows_state.done[rows].all(1)
         if bool(complete.any()):
             done_rows = rows[complete]
-            pairs = [(int(a), int(b)) for a, b in loc[done_rows].tolist()]
+            pairs = [(int(a), int(b)) for a, b in rows_state.loc[done_rows].tolist()]
             cache.fetch(pairs)
             home = torch.tensor([cache.tables[p].home_s for p in pairs], dtype=torch.float64)
             cost[done_rows] += home
