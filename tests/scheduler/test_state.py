@@ -165,12 +165,14 @@ def test_local_search_sequence_costs_equal_the_state_rollout(seed):
     assert np.isinf(got[-1]) and np.isinf(got[-2]) and np.isfinite(got[0])
 
 
-@pytest.mark.parametrize("method", ["exact", "matching", "mtsp", "greedy", "greedy+ls", "matching+ls"])
+@pytest.mark.parametrize("method", ["exact", "matching", "mtsp", "greedy", "greedy+ls", "matching+ls",
+                                    "rl", "portfolio+ls"])
 def test_every_method_plan_replays_through_the_state(method):
-    """Each registered classical method's schedule, from a random mid-episode state: legal at
-    every step under the state's mask, and its predicted cost is the state's accumulated cost."""
+    """Each registered method's schedule (the RL ones with the shipped allocator), from a random
+    mid-episode state: legal at every step under the state's mask, and its predicted cost is the
+    state's accumulated cost."""
     from dual_arm_scheduler.core.planning import PlanningConfig, run_planning
-    from dual_arm_scheduler.methods import MethodConfig, MTSPConfig, make_method
+    from dual_arm_scheduler.methods import ALLOCATOR_METHODS, MethodConfig, MTSPConfig, make_allocator, make_method
     from dual_arm_scheduler.methods.local_search import LocalSearchConfig
 
     rng = np.random.default_rng(7)
@@ -179,7 +181,9 @@ def test_every_method_plan_replays_through_the_state(method):
     start = RearrangementState(start.done, start.loc, 0.0)
     config = MethodConfig(mtsp=MTSPConfig(repair="replan"),   # without repair it may abandon
                           local_search=LocalSearchConfig(time_budget_s=0.2, max_iterations=2000))
-    sched = run_planning(inst, model, make_method(method, config), config=PlanningConfig(), start=start)
+    learned = method.partition("+")[0] in ALLOCATOR_METHODS
+    allocator = make_allocator(method) if learned else make_method(method, config)
+    sched = run_planning(inst, model, allocator, config=PlanningConfig(), start=start)
     assert sched.success, sched.reason
     state = start
     for left, right in sched.steps:
