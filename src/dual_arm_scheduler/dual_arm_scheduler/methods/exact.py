@@ -17,6 +17,9 @@ n = 17 14 s, n = 18 36 s, so n = 18 (the `max_n` cap, ~1 GB of tables) is the la
 minute (bench/bench_table1.py measures it).
 
 The whole cost-to-go table is kept, so re-planning from any state after a step-back is immediate.
+The layers apply the state transition (`core.state`) to whole chunks of done bit sets at once;
+`plan_from` walks the table with `RearrangementState.update` and `mask`, and the tests replay its
+plans through the state (tests/scheduler/test_state.py, test_baselines.py's brute force).
 """
 
 from __future__ import annotations
