@@ -335,10 +335,15 @@ def save_scenario(s: Scenario, path: str) -> None:
 
 
 def load_scenario(path: str) -> Scenario:
-    """Read and structurally validate a scenario JSON file (NaN literals fail validation)."""
+    """Read and structurally validate a scenario JSON file (NaN literals fail validation).
+
+    Bad bytes (not UTF-8) and bad JSON are a ScenarioError like any other malformed scenario.
+    """
     with open(path, encoding="utf-8") as f:
         try:
             data = json.load(f)
+        except UnicodeDecodeError as e:
+            raise ScenarioError(f"{path}: not UTF-8 text (byte {e.start}: {e.reason})") from e
         except json.JSONDecodeError as e:
             raise ScenarioError(f"{path}: not valid JSON: {e}") from e
     return scenario_from_dict(data)

@@ -2,12 +2,14 @@
 
 Starts (optionally) the recorder, then simulator, cost_predictor, executor and scheduler, each in its
 own process group, with the same `--params-file` and the bringup's own namespace; waits until each
-one's interface appears on the ROS graph; then watches them. Ctrl-C (or SIGTERM) stops all children
-and exits 0; a child that dies stops the rest and exits 3; a child that never becomes ready exits 2.
+one's interface appears on the ROS graph; then watches them. SIGINT or SIGTERM (also when bringup
+runs as a background job) stops all children and exits 0; a child that dies stops the rest and
+exits 3; a bad parameter of bringup's own, a child that exits 2 during start-up (a bad parameter or
+config: its one line is repeated) or a child that never becomes ready exits 2. The children die
+with bringup even when it is killed (supervisor: PR_SET_PDEATHSIG).
 """
 from __future__ import annotations
 
-import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -15,11 +17,11 @@ from pathlib import Path
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from dual_arm_sim.ros.main import raise_keyboard_interrupt, shut_down_during_wait
+from dual_arm_sim.ros.main import (EXIT_BAD_CONFIGURATION, STARTUP_ERRORS, StopSignals,
+                                   init_without_signal_handlers, shut_down_during_wait)
 from dual_arm_scheduler.paths import package_data_dir
 from dual_arm_scheduler.ros.supervisor import ChildSpec, Supervisor
 
@@ -51,9 +53,18 @@ def default_params_file() -> str:
     return str(package_data_dir('config') / 'suite.yaml')
 
 
+def last_line(path: Path) -> str:
+    """The last non-empty line of a child's log (its one-line start-up error), '' if none."""
+    if not path.is_file():
+        return ''
+    lines = [line for line in path.read_text(errors='replace').splitlines() if line.strip()]
+    return lines[-1].strip() if lines else ''
+
+
 class Bringup(Node):
-    def __init__(self):
+    def __init__(self, stop: StopSignals | None = None):
         super().__init__('bringup')
+        self.stop = stop
         self.declare_parameter('params_file', '', ParameterDescriptor(
             description="parameters YAML given to every child ('' = the package's config/suite.yaml)"))
         self.declare_parameter('record', False, ParameterDescriptor(
@@ -67,6 +78,8 @@ class Bringup(Node):
             raise ValueError(f'params_file {self.params_file} does not exist')
         self.output_dir = Path(self.get_parameter('output_dir').value)
         self.ready_timeout_s = float(self.get_parameter('ready_timeout_s').value)
+        if not self.ready_timeout_s > 0:
+            raise ValueError(f'ready_timeout_s must be > 0, got {self.ready_timeout_s}')
         self.members = [m for m in SUITE
                         if m.name != 'recorder' or self.get_parameter('record').value]
         self.supervisor = Supervisor(log_dir=self.output_dir / 'logs')
@@ -93,16 +106,29 @@ class Bringup(Node):
     def wait_ready(self, member: SuiteMember) -> int:
         deadline = time.monotonic() + self.ready_timeout_s
         while time.monotonic() < deadline:
+            if self.stopping():
+                return EXIT_OK
             exited = self.supervisor.first_exit()
             if exited is not None:
-                self.get_logger().error(f'{exited.name} exited with code {exited.returncode} '
-                                        f'during start-up (log: {self.output_dir}/logs)')
-                return EXIT_CHILD_DIED
+                return self.start_up_failed(exited)
             if self.is_ready(member):
                 return EXIT_OK
             rclpy.spin_once(self, timeout_sec=0.1)
         self.get_logger().error(f'{member.name} not ready after {self.ready_timeout_s:.0f} s')
         return EXIT_NOT_READY
+
+    def start_up_failed(self, exited) -> int:
+        """A child exited before the suite was up: 2 (and its line) for a bad configuration."""
+        log = self.output_dir / 'logs' / f'{exited.name}.log'
+        if exited.returncode == EXIT_BAD_CONFIGURATION:
+            print(f'bringup: {exited.name}: bad configuration: {last_line(log)}', file=sys.stderr)
+            return EXIT_NOT_READY
+        self.get_logger().error(f'{exited.name} exited with code {exited.returncode} '
+                                f'during start-up (log: {log})')
+        return EXIT_CHILD_DIED
+
+    def stopping(self) -> bool:
+        return self.stop is not None and self.stop.is_set()
 
     def is_ready(self, member: SuiteMember) -> bool:
         namespace = self.get_namespace().rstrip('/')
@@ -114,7 +140,7 @@ class Bringup(Node):
 
     def watch(self) -> int:
         """Block until a child dies (EXIT_CHILD_DIED) or the process is interrupted."""
-        while rclpy.ok(context=self.context):
+        while rclpy.ok(context=self.context) and not self.stopping():
             exited = self.supervisor.first_exit()
             if exited is not None:
                 self.get_logger().error(f'{exited.name} exited with code {exited.returncode}; '
@@ -129,11 +155,10 @@ class Bringup(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args if args is not None else sys.argv)
-    signal.signal(signal.SIGTERM, raise_keyboard_interrupt)
+    stop = init_without_signal_handlers(args)
     try:
-        node = Bringup()
-    except ValueError as error:
+        node = Bringup(stop)
+    except STARTUP_ERRORS as error:
         print(f'bringup: {error}', file=sys.stderr)
         rclpy.try_shutdown()
         return EXIT_NOT_READY
@@ -142,9 +167,9 @@ def main(args=None) -> int:
         status = node.start_all()
         if status == EXIT_OK:
             status = node.watch()
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except ExternalShutdownException:
         status = EXIT_OK
-    except RCLError as error:
+    except RuntimeError as error:
         if not shut_down_during_wait(error, node.context):
             raise
         status = EXIT_OK

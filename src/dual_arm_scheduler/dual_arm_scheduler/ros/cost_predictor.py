@@ -16,6 +16,7 @@ import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 
+from dual_arm_sim.ros.guards import guards_of
 from dual_arm_sim.ros.main import STARTUP_ERRORS, run_node
 from dual_arm_msgs.msg import CostMatrix, ObjectTask, WorkspaceState
 from dual_arm_msgs.srv import PredictCosts
@@ -59,7 +60,8 @@ class CostPredictorNode(Node):
             precision=str(self.get_parameter('precision').value))
         self.cell = Cell(load_cell_config(self.get_parameter('cell_config').value or None))
         self._models: dict[tuple, PredictedCostModel] = {}
-        self.service = self.create_service(PredictCosts, 'cost_predictor/predict_costs', self.on_predict)
+        self.service = self.create_service(PredictCosts, 'cost_predictor/predict_costs', guards_of(self).service(
+            self.on_predict, 'cost_predictor/predict_costs'))
         # Startup objects (torch, the model, the cell) are frozen out of the cyclic GC: a full
         # collection would traverse them all and add tens of ms to an unlucky request.
         gc.freeze()

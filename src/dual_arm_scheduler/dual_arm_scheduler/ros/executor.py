@@ -36,6 +36,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
 from trajectory_msgs.msg import JointTrajectory
 
+from dual_arm_sim.ros.guards import guards_of
 from dual_arm_sim.ros.main import run_node
 from dual_arm_msgs.action import ExecuteJointAction
 from dual_arm_msgs.msg import WorkspaceState
@@ -201,7 +202,9 @@ class ExecutorNode(Node):
                           for name in ARM_NAMES]
         self._action_server = ActionServer(
             self, ExecuteJointAction, 'executor/execute_joint_action',
-            execute_callback=self._execute, goal_callback=self._on_goal,
+            execute_callback=guards_of(self).execute(self._execute, ExecuteJointAction.Result,
+                                                     'executor/execute_joint_action'),
+            goal_callback=self._on_goal,
             cancel_callback=self._on_cancel, callback_group=group)
 
     def _on_joint_states(self, msg: JointState) -> None:

@@ -23,6 +23,7 @@ from rclpy.node import Node
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
+from dual_arm_sim.ros.guards import guards_of
 from dual_arm_sim.ros.main import run_node
 from dual_arm_msgs.action import ExecuteJointAction, Rearrange
 from dual_arm_msgs.msg import JointAction, ObjectTask, Schedule, WorkspaceState
@@ -190,10 +191,13 @@ class SchedulerNode(Node):
         self.executor_params = AsyncParameterClient(self, 'executor', callback_group=clients)
         self.schedule_pub = self.create_publisher(Schedule, 'scheduler/schedule', LATCHED)
         self.status_pub = self.create_publisher(DiagnosticStatus, 'scheduler/status', 10)
-        self.plan_service = self.create_service(PlanSchedule, 'dual_arm/plan', self.on_plan,
+        guards = guards_of(self)
+        self.plan_service = self.create_service(PlanSchedule, 'dual_arm/plan',
+                                                guards.service(self.on_plan, 'dual_arm/plan'),
                                                 callback_group=servers)
         self.rearrange_server = ActionServer(
-            self, Rearrange, 'dual_arm/rearrange', execute_callback=self.execute_rearrange,
+            self, Rearrange, 'dual_arm/rearrange',
+            execute_callback=guards.execute(self.execute_rearrange, Rearrange.Result, 'dual_arm/rearrange'),
             goal_callback=lambda goal: GoalResponse.ACCEPT,
             cancel_callback=lambda goal_handle: CancelResponse.ACCEPT, callback_group=servers)
         self.publish_status(DiagnosticStatus.OK, 'idle')

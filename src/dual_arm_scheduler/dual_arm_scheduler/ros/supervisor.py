@@ -2,17 +2,38 @@
 
 ROS-free on purpose: what "ready" means for a child is the caller's business (bringup asks the ROS
 graph); this module only owns the processes. Each child runs in its own process group so a stop
-reaches whatever the child started too.
+reaches whatever the child started too, and dies with the supervisor: the kernel sends it SIGTERM
+when the supervising process ends, even by SIGKILL (Linux PR_SET_PDEATHSIG, set between fork and
+exec). Children start with SIGINT and SIGTERM at their default disposition, whatever the supervisor
+inherited (a background job of a script starts with SIGINT ignored).
 """
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
 import os
 import signal
 import subprocess
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
+
+
+PR_SET_PDEATHSIG = 1   # linux/prctl.h
+_LIBC = ctypes.CDLL(ctypes.util.find_library('c') or 'libc.so.6', use_errno=True)
+
+
+def _child_preexec(parent_pid: int) -> Callable[[], None]:
+    """Runs in the child between fork and exec: die with the parent, default stop signals."""
+    def preexec() -> None:
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, signal.SIG_DFL)
+        _LIBC.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        if os.getppid() != parent_pid:   # the parent died before prctl took effect
+            os._exit(1)
+    return preexec
 
 
 @dataclass(frozen=True)
@@ -31,10 +52,13 @@ class ChildExit:
 
 @dataclass
 class Supervisor:
-    """Starts children in order, reports the first that exits, stops all (SIGINT, then SIGKILL)."""
+    """Starts children in order, reports the first that exits, stops all in reverse order (SIGINT,
+    then SIGKILL after stop_grace_s each): a client (the scheduler) ends its goals while the
+    servers it waits on (executor, simulator) still answer, and the recorder, started first,
+    records the last results."""
 
     log_dir: Path | None = None
-    stop_grace_s: float = 10.0
+    stop_grace_s: float = 3.0
     _children: dict[str, subprocess.Popen] = field(default_factory=dict)
 
     def start(self, spec: ChildSpec) -> subprocess.Popen:
@@ -46,7 +70,8 @@ class Supervisor:
             stdout = open(self.log_dir / f'{spec.name}.log', 'wb')
         try:
             child = subprocess.Popen(list(spec.argv), stdout=stdout, stderr=subprocess.STDOUT
-                                     if stdout else None, start_new_session=True)
+                                     if stdout else None, start_new_session=True,
+                                     preexec_fn=_child_preexec(os.getpid()))
         finally:
             if stdout is not None:
                 stdout.close()
@@ -77,11 +102,10 @@ class Supervisor:
     def stop_all(self) -> dict[str, int]:
         """Stop every child in reverse start order; returns each one's exit code."""
         for child in reversed(list(self._children.values())):
-            _signal_group(child, signal.SIGINT)
-        deadline = time.monotonic() + self.stop_grace_s
-        for child in self._children.values():
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                child.wait(timeout=max(0.0, deadline - time.monotonic()))
+            if child.poll() is None:
+                _signal_group(child, signal.SIGINT)
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    child.wait(timeout=self.stop_grace_s)
         for child in self._children.values():
             _signal_group(child, signal.SIGKILL)  # stragglers and grandchildren
             child.wait()

@@ -29,6 +29,7 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
+from dual_arm_sim.ros.guards import guards_of
 from dual_arm_sim.ros.main import run_node
 from dual_arm_msgs.msg import ArmState, ObjectTask, WorkspaceState
 from dual_arm_msgs.srv import LoadScenario
@@ -172,11 +173,14 @@ class SimulatorNode(Node):
         self.status_pub = self.create_publisher(DiagnosticStatus, 'arm_controller/status', 10)
         self.create_subscription(JointTrajectory, 'arm_controller/joint_trajectory',
                                  self._on_trajectory, 10)
+        guard = guards_of(self).service
         for arm in (LEFT, RIGHT):
-            self.create_service(SetBool, f'gripper/{ARM_NAMES[arm]}/command',
-                                lambda req, res, arm=arm: self._on_gripper(arm, req, res))
-        self.create_service(LoadScenario, 'simulator/load_scenario', self._on_load_scenario)
-        self.create_service(Trigger, 'simulator/reset', self._on_reset)
+            name = f'gripper/{ARM_NAMES[arm]}/command'
+            self.create_service(SetBool, name, guard(
+                lambda req, res, arm=arm: self._on_gripper(arm, req, res), name))
+        self.create_service(LoadScenario, 'simulator/load_scenario',
+                            guard(self._on_load_scenario, 'simulator/load_scenario'))
+        self.create_service(Trigger, 'simulator/reset', guard(self._on_reset, 'simulator/reset'))
         self.create_timer(1.0 / float(p['publish_rate_hz']), self._on_tick)
         self._started = True
         self._publish_world()
