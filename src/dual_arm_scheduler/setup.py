@@ -49,6 +49,7 @@ setup(
             'dual-arm-eval = dual_arm_scheduler.tools.evaluation:main',
             'dual-arm-demo = dual_arm_scheduler.ros.demo:main',
             'dual-arm-cell-controller = dual_arm_scheduler.ros.cell_controller:main',
+            'dual-arm-bag = dual_arm_scheduler.tools.bag:main',
         ],
     },
 )

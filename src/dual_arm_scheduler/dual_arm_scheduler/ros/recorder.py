@@ -4,13 +4,14 @@ Discovers the wanted topics periodically; once a topic has publishers it subscri
 and the QoS those publishers offer (transient-local when they all are, so latched samples published
 before the recorder joined are captured), and writes the CDR bytes unchanged through
 `dual_arm_scheduler.tools.bag` (rosbags, metadata version 9, the publishers' offered QoS profiles and the
-dual_arm_msgs definitions registered). On SIGINT / SIGTERM it stops taking new work, drains what
+dual_arm_msgs definitions registered). Every `flush_period_s` the pending MCAP chunk goes to the
+file, so a killed recorder loses at most that much: `dual-arm-bag recover BAG` then rebuilds a
+finished bag and its metadata.yaml. On SIGINT / SIGTERM it stops taking new work, drains what
 has already arrived, closes the bag and prints how many messages each topic got.
 """
 from __future__ import annotations
 
 import importlib
-import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -25,8 +26,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
                        ReliabilityPolicy)
-from rclpy.signals import SignalHandlerOptions
 
+from dual_arm_sim.ros.main import EXIT_BAD_CONFIGURATION, STARTUP_ERRORS, init_without_signal_handlers
 from dual_arm_scheduler.tools.bag import (BagTypes, BagWriter, QosOffer, SubscriptionQos,
                                     adapted_subscription_qos, matches_every_offer)
 
@@ -98,6 +99,9 @@ class Recorder(Node):
                         "empty = the suite's topics and action feedback/status"))
         self.declare_parameter('discovery_period_s', 0.5, ParameterDescriptor(
             description='how often the ROS graph is searched for the topics [s], > 0'))
+        self.declare_parameter('flush_period_s', 1.0, ParameterDescriptor(
+            description='how often written messages are flushed to the MCAP file [s], > 0: what a '
+                        'crash of the recorder can lose', read_only=True))
         given = self.get_parameter_or('topics', Parameter('topics', Parameter.Type.STRING_ARRAY, []))
         wanted = [t for t in (given.value or []) if t] or suite_topics()
         self.wanted = sorted({self.resolve_topic_name(t) for t in wanted})
@@ -107,14 +111,16 @@ class Recorder(Node):
         self.last_message_s = time.monotonic()
         self._recorded = {}
         self.create_timer(float(self.get_parameter('discovery_period_s').value), self.discover)
+        self.create_timer(float(self.get_parameter('flush_period_s').value), self.bag.flush)
         self.discover()
         self.get_logger().info(f'recording {len(self.wanted)} topics into {path}')
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         for p in params:
-            if p.name == 'discovery_period_s' and not (isinstance(p.value, float) and p.value > 0):
+            if p.name in ('discovery_period_s', 'flush_period_s') and not (
+                    isinstance(p.value, float) and p.value > 0):
                 return SetParametersResult(successful=False,
-                                           reason=f'discovery_period_s must be > 0, got {p.value!r}')
+                                           reason=f'{p.name} must be > 0, got {p.value!r}')
         return SetParametersResult(successful=True)
 
     def discover(self) -> None:
@@ -184,26 +190,23 @@ def _drain(executor: SingleThreadedExecutor, node: Recorder) -> None:
 
 
 def main(args=None) -> int:
-    # the recorder handles SIGINT/SIGTERM itself: rclpy's handler would shut the context down
-    # before the last messages are taken and the bag is closed
-    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
-    stop = []
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.append(True))
+    # the recorder handles SIGINT/SIGTERM itself (main.StopSignals): rclpy's handler would shut the
+    # context down before the last messages are taken and the bag is closed
+    stop = init_without_signal_handlers(args)
     try:
         node = Recorder()
-    except (ValueError, PackageNotFoundError) as error:
+    except STARTUP_ERRORS + (PackageNotFoundError,) as error:
         print(f'recorder: {error}', file=sys.stderr)
         rclpy.try_shutdown()
-        return 2
+        return EXIT_BAD_CONFIGURATION
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        while not stop and rclpy.ok():
+        while not stop.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
         if rclpy.ok():
             _drain(executor, node)
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except ExternalShutdownException:
         pass
     finally:
         node.bag.close()

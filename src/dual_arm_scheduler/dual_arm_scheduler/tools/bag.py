@@ -7,18 +7,29 @@ bag: a Jazzy typestore with every interface of an interface package registered f
 profiles its publishers offered (so `ros2 bag play` can offer the same, latched topics included),
 and a clean close. It also decides the QoS a recorder subscribes with from those offers, the way
 rosbag2 adapts its request.
+
+A recording that was never closed (the recorder killed) stays readable up to its last flush:
+`BagWriter.flush` ends the pending MCAP chunk and pushes it to the file (the recorder calls it on a
+period), and `recover_bag` (`dual-arm-bag recover BAG`, what `ros2 bag reindex` is for rosbag2)
+rewrites every complete record of the MCAP into a finished bag with its metadata.yaml.
 """
 from __future__ import annotations
 
+import argparse
+import os
 import re
+import shutil
+import sys
+import tempfile
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Sequence
 
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
                                 QosTime)
 from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.metadata import parse_qos
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 from rosbags.typesys.store import Typestore
 
@@ -255,6 +266,18 @@ class BagWriter:
             self._writer.write(self._connections[topic], int(timestamp_ns), cdr)
             self.counts[topic] += 1
 
+    def flush(self) -> None:
+        """Put every message written so far into the file: end the pending MCAP chunk (rosbags
+        ends one only at 1 MiB) and flush it to the OS, so a crash loses only what came after."""
+        with self._lock:
+            if self._closed:
+                return
+            storage = self._writer.storage
+            if storage.chunk.msgs:
+                storage.close_chunk()
+            storage.bio.flush()
+            os.fsync(storage.bio.fileno())
+
     def close(self) -> None:
         """Finish the bag (idempotent)."""
         with self._lock:
@@ -289,3 +312,161 @@ def mcap_ros2_schema(schema_name: str, schema_text: str) -> tuple[str, str]:
         lines.append(line)
     return _DERIVED_NAME.sub(strip, schema_name), '\n'.join(lines)
 
+
+
+# ---------------------------------------------------------------------- recovery
+MCAP_MAGIC = b'\x89MCAP0\r\n'
+
+
+class BagError(ValueError):
+    """A bag directory that cannot be read or recovered; the message says why."""
+
+
+@dataclass
+class RecoveryReport:
+    """What recover_bag found: messages per topic kept, and whether the MCAP's tail was cut."""
+
+    bag: Path
+    counts: dict[str, int] = field(default_factory=dict)
+    truncated: bool = False
+    kept_original: Path | None = None
+
+    def summary(self) -> str:
+        if self.kept_original is None:
+            return f'{self.bag}: complete already (closed by its recorder), nothing to recover'
+        total = sum(self.counts.values())
+        tail = 'truncated tail dropped' if self.truncated else 'complete'
+        return (f'{self.bag}: {total} messages on {len(self.counts)} topics recovered ({tail}); '
+                f'original kept as {self.kept_original}')
+
+
+def mcap_file(bag: Path) -> Path:
+    """The one MCAP file of a bag directory."""
+    files = sorted(bag.glob('*.mcap'))
+    if not bag.is_dir() or len(files) != 1:
+        raise BagError(f'{bag} is not a bag directory with one .mcap file')
+    return files[0]
+
+
+def is_finished(path: Path) -> bool:
+    """True when the MCAP ends with its footer magic (its writer closed it)."""
+    size = path.stat().st_size
+    if size < 2 * len(MCAP_MAGIC):
+        return False
+    with path.open('rb') as f:
+        f.seek(-len(MCAP_MAGIC), os.SEEK_END)
+        return f.read() == MCAP_MAGIC
+
+
+def readable_records(path: Path):
+    """(schemas, channels, messages, truncated) of every complete record, in file order.
+
+    The stream reader walks the records one by one (chunks decompressed) and stops where the
+    file was cut: a record that runs past the end, or nothing after the last complete one.
+    """
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    schemas, channels, messages = {}, {}, []
+    truncated = False
+    with path.open('rb') as f:
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Message):
+                    messages.append(record)
+        except Exception:  # noqa: BLE001 - whatever the cut looks like, the prefix is kept
+            truncated = True
+    if not truncated and not is_finished(path):
+        truncated = True
+    return schemas, channels, messages, truncated
+
+
+def _offered_qos(channel) -> list:
+    text = channel.metadata.get('offered_qos_profiles', '')
+    return parse_qos(text) if text.strip() else []
+
+
+def recover_bag(bag: Path | str, types: BagTypes | None = None) -> RecoveryReport:
+    """Rewrite the readable part of a bag's MCAP into a finished bag with metadata.yaml.
+
+    The original file is kept beside it as `<name>.mcap.truncated`. `types` (the recorder's)
+    supplies each type's RIHS01 hash for metadata.yaml; without it the hash is left empty.
+    """
+    bag = Path(bag)
+    source = mcap_file(bag)
+    if (bag / 'metadata.yaml').is_file() and is_finished(source):
+        return RecoveryReport(bag)
+    schemas, channels, messages, truncated = readable_records(source)
+    if not channels:
+        raise BagError(f'{source} holds no complete channel record: nothing to recover')
+    staging = Path(tempfile.mkdtemp(prefix=f'.{bag.name}-', dir=bag.parent))
+    try:
+        out = staging / bag.name
+        writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP)
+        writer.open()
+        connections, counts = {}, {}
+        for cid, channel in channels.items():
+            schema = schemas.get(channel.schema_id)
+            if schema is None:
+                continue
+            rihs01 = types.typestore.hash_rihs01(schema.name) if types and schema.name in types else ''
+            connections[cid] = writer.add_connection(
+                channel.topic, schema.name, msgdef=schema.data.decode(), rihs01=rihs01,
+                serialization_format=channel.message_encoding,
+                offered_qos_profiles=_offered_qos(channel))
+            counts[channel.topic] = 0
+        for message in messages:
+            if message.channel_id in connections:
+                writer.write(connections[message.channel_id], message.log_time, message.data)
+                counts[channels[message.channel_id].topic] += 1
+        writer.close()
+        kept = source.with_name(source.name + '.truncated')
+        source.rename(kept)
+        (bag / 'metadata.yaml').unlink(missing_ok=True)
+        for produced in out.iterdir():
+            shutil.move(str(produced), bag / produced.name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return RecoveryReport(bag, counts, truncated, kept)
+
+
+def check_readable(bag: Path | str) -> None:
+    """BagError naming the fix when a bag was not closed (no metadata.yaml or no MCAP footer)."""
+    bag = Path(bag)
+    source = mcap_file(bag)
+    if not (bag / 'metadata.yaml').is_file() or not is_finished(source):
+        raise BagError(f'{bag} was not closed by its recorder (crashed?): run '
+                       f'`dual-arm-bag recover {bag}` to make its complete part readable')
+
+
+def _installed_types() -> BagTypes | None:
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return BagTypes([(get_package_share_directory('dual_arm_msgs'), 'dual_arm_msgs')])
+    except Exception:  # noqa: BLE001 - hashes are optional
+        return None
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """dual-arm-bag recover BAG: make a crashed recording readable (exit 2 and one line on error)."""
+    parser = argparse.ArgumentParser(prog='dual-arm-bag', description=main.__doc__)
+    sub = parser.add_subparsers(dest='command', required=True)
+    recover = sub.add_parser('recover', help='rewrite the complete part of an unclosed bag, with '
+                                             'metadata.yaml (as ros2 bag reindex)')
+    recover.add_argument('bag', type=Path, help='the bag directory')
+    args = parser.parse_args(argv)
+    try:
+        report = recover_bag(args.bag, _installed_types())
+    except (BagError, OSError) as error:
+        print(f'dual-arm-bag: {error}', file=sys.stderr)
+        return 2
+    print(report.summary())
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
