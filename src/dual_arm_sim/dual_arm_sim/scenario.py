@@ -228,14 +228,26 @@ def _check_overlaps(tasks: tuple[Task, ...]) -> None:
                 raise ScenarioError(f"{_pose_name(ia, ta, wa)} overlaps {_pose_name(ib, tb, wb)}")
 
 
-def _check_against_cell(tasks: tuple[Task, ...], cell: Cell) -> None:
-    top = cell.config.table.top_z_m
+def check_on_table(tasks: tuple[Task, ...], table, footprint: bool = True) -> None:
+    """ScenarioError naming the first box centre off the table top (footprint, when asked) or not
+    resting on it (z = top + half its height); `table` is the cell's TableConfig."""
+    half_x, half_y = 0.5 * table.size_xy[0], 0.5 * table.size_xy[1]
     for i, task in enumerate(tasks):
         for which in ("pick", "place"):
             pose = getattr(task, which)
-            if abs(pose.z - (top + 0.5 * task.size_m[2])) > _Z_TOLERANCE_M:
+            if footprint and (abs(pose.x - table.centre_xy[0]) > half_x
+                    or abs(pose.y - table.centre_xy[1]) > half_y):
+                raise ScenarioError(f"{_pose_name(i, task, which)} ({pose.x:.3f}, {pose.y:.3f}) is "
+                                    "outside the table")
+            rest_z = table.top_z_m + 0.5 * task.size_m[2]
+            if abs(pose.z - rest_z) > _Z_TOLERANCE_M:
                 raise ScenarioError(f"{_pose_name(i, task, which)} does not rest on the table "
-                                    f"(z = {pose.z}, expected {top + 0.5 * task.size_m[2]})")
+                                    f"(z = {pose.z:.3f} m, expected {rest_z:.3f} m)")
+
+
+def _check_against_cell(tasks: tuple[Task, ...], cell: Cell) -> None:
+    check_on_table(tasks, cell.config.table, footprint=False)   # off the table = unreachable
+    for i, task in enumerate(tasks):
         if not arms_reaching(cell, task):
             raise ScenarioError(f"task {i} (id {task.id}) is unreachable: no arm has pre-grasp and "
                                 f"pre-place IK solutions")

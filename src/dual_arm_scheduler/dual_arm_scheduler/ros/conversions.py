@@ -20,6 +20,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from dual_arm_msgs.msg import ArmState, JointAction, ObjectTask, WorkspaceState
 from dual_arm_scheduler.core.execution import ARM_NAMES, WorkspaceSnapshot, positions_in_order
+from dual_arm_scheduler.core.validation import WorkspaceRules, validate_workspace_state
 from dual_arm_sim.motion import IDLE, Trajectory
 from dual_arm_sim.scenario import BoxPose, Scenario, Task
 
@@ -85,6 +86,16 @@ def snapshot_from_workspace_state(msg: WorkspaceState) -> WorkspaceSnapshot:
         joint_names=tuple(names), positions=np.concatenate(positions),
         holding=(int(msg.arms[0].holding), int(msg.arms[1].holding)),
         location=(int(msg.arms[0].location), int(msg.arms[1].location)), stamp_s=stamp_s)
+
+
+def validated_snapshot(msg: WorkspaceState, rules: WorkspaceRules) -> WorkspaceSnapshot:
+    """The snapshot of an incoming request's state, validated (core.validation); ValueError with
+    one line naming what is wrong. Every node that plans from a request's state calls this."""
+    if any(arm.holding < -1 or arm.location < -1 for arm in msg.arms):
+        raise ValueError('workspace state: an arm\'s holding / location must be a task id or -1')
+    snapshot = snapshot_from_workspace_state(msg)
+    validate_workspace_state(snapshot, rules)
+    return snapshot
 
 
 def scenario_from_workspace_state(msg: WorkspaceState, cell_hash: str) -> Scenario:

@@ -8,7 +8,7 @@ answered with `success = false` and a message; the node keeps serving.
 from __future__ import annotations
 
 import gc
-import math
+import pickle
 import sys
 import time
 
@@ -20,7 +20,8 @@ from dual_arm_sim.ros.guards import guards_of
 from dual_arm_sim.ros.main import STARTUP_ERRORS, run_node
 from dual_arm_msgs.msg import CostMatrix, ObjectTask, WorkspaceState
 from dual_arm_msgs.srv import PredictCosts
-from dual_arm_scheduler.ros.conversions import snapshot_from_workspace_state
+from dual_arm_scheduler.core.validation import WorkspaceRules
+from dual_arm_scheduler.ros.conversions import validated_snapshot
 from dual_arm_scheduler.paths import shipped_model
 from dual_arm_scheduler.learning.predictor.inference import (CostPredictor, InferenceInputError,
                                                     PredictedCostModel)
@@ -28,10 +29,6 @@ from dual_arm_sim.cell import Cell, load_cell_config
 from dual_arm_sim.motion import MotionOracle
 
 _GEOMETRY_CACHE_SIZE = 8
-
-
-class StateError(ValueError):
-    """A WorkspaceState the predictor cannot answer for; the message names what is wrong."""
 
 
 class CostPredictorNode(Node):
@@ -53,11 +50,10 @@ class CostPredictorNode(Node):
             read_only=True))
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.max_tasks = int(self.get_parameter('max_tasks').value)
-        self.predictor = CostPredictor.load(
-            self.get_parameter('model_path').value or shipped_model('cost_predictor.pt'),
-            threads=int(self.get_parameter('torch_threads').value),
-            threshold=float(self.get_parameter('feasibility_threshold').value),
-            precision=str(self.get_parameter('precision').value))
+        if not 1 <= self.max_tasks <= 200:   # the set-parameters callback does not see start-up values
+            raise ValueError(f'max_tasks must be in 1..200, got {self.max_tasks}')
+        self.predictor = self.load_predictor(
+            self.get_parameter('model_path').value or str(shipped_model('cost_predictor.pt')))
         self.cell = Cell(load_cell_config(self.get_parameter('cell_config').value or None))
         self._models: dict[tuple, PredictedCostModel] = {}
         self.service = self.create_service(PredictCosts, 'cost_predictor/predict_costs', guards_of(self).service(
@@ -66,6 +62,16 @@ class CostPredictorNode(Node):
         # collection would traverse them all and add tens of ms to an unlucky request.
         gc.freeze()
         self.get_logger().info(f'ready (inference in {self.predictor.precision})')
+
+    def load_predictor(self, path: str) -> CostPredictor:
+        """The checkpoint at `path`; ValueError in one line when it is not a predictor's."""
+        try:
+            return CostPredictor.load(path, threads=int(self.get_parameter('torch_threads').value),
+                                      threshold=float(self.get_parameter('feasibility_threshold').value),
+                                      precision=str(self.get_parameter('precision').value))
+        except (pickle.UnpicklingError, EOFError, RuntimeError, KeyError, AttributeError) as error:
+            raise ValueError(f'model_path {path}: not a cost predictor checkpoint '
+                             f'({type(error).__name__})') from None
 
     def destroy_node(self) -> None:
         gc.unfreeze()  # let the startup objects be freed at exit again
@@ -83,7 +89,7 @@ class CostPredictorNode(Node):
         t0 = time.perf_counter()
         try:
             response.matrix = self.predict(request.state)
-        except (StateError, InferenceInputError, ValueError, KeyError) as error:
+        except (InferenceInputError, ValueError, KeyError) as error:
             response.success = False
             response.message = str(error)
             self.get_logger().warning(f'predict_costs rejected: {error}')
@@ -95,42 +101,13 @@ class CostPredictorNode(Node):
         return response
 
     def predict(self, state: WorkspaceState) -> CostMatrix:
-        self.check_state(state)
-        snapshot = snapshot_from_workspace_state(state)
+        snapshot = validated_snapshot(state, WorkspaceRules.from_cell(self.cell, self.max_tasks))
         model = self.model_for(snapshot)
         q = snapshot.configuration(self.cell.all_joint_names)
         unavailable = np.array([s != ObjectTask.PENDING for s in snapshot.status], bool)
         matrices = model.matrices(q, unavailable)
         home_s, home_ok = model.return_home(*snapshot.location_indices())
         return self.to_msg(state, matrices, home_s, home_ok)
-
-    def check_state(self, state: WorkspaceState) -> None:
-        n = len(state.tasks)
-        if n == 0:
-            raise StateError('the state has no tasks')
-        if n > self.max_tasks:
-            raise StateError(f'{n} tasks is more than max_tasks = {self.max_tasks}')
-        if len(state.arms) != 2:
-            raise StateError(f'expected 2 arms (left, right), got {len(state.arms)}')
-        ids = [t.id for t in state.tasks]
-        if len(set(ids)) != n:
-            raise StateError(f'task id {next(i for i in ids if ids.count(i) > 1)} appears twice')
-        for task in state.tasks:
-            for which in ('pick_pose', 'place_pose'):
-                self.check_pose(task.id, which, getattr(task, which))
-        for arm in state.arms:
-            if not np.all(np.isfinite(np.asarray(arm.positions, float))):
-                raise StateError(f'{arm.name} arm positions contain NaN or inf')
-
-    def check_pose(self, task_id: int, which: str, pose) -> None:
-        p, o = pose.position, pose.orientation
-        values = [p.x, p.y, p.z, o.x, o.y, o.z, o.w]
-        if not all(math.isfinite(v) for v in values):
-            raise StateError(f'task {task_id}: {which} contains NaN or inf')
-        table = self.cell.config.table
-        half_x, half_y = 0.5 * table.size_xy[0], 0.5 * table.size_xy[1]
-        if abs(p.x - table.centre_xy[0]) > half_x or abs(p.y - table.centre_xy[1]) > half_y:
-            raise StateError(f'task {task_id}: {which} ({p.x:.3f}, {p.y:.3f}) is outside the table')
 
     def model_for(self, snapshot) -> PredictedCostModel:
         """The cost model of this scenario's geometry (IK once per scenario, LRU-cached)."""

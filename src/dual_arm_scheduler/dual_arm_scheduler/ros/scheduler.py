@@ -30,7 +30,8 @@ from dual_arm_msgs.msg import JointAction, ObjectTask, Schedule, WorkspaceState
 from dual_arm_msgs.srv import PlanSchedule, PredictCosts
 from dual_arm_scheduler.methods import check_method, make_allocator, method_names
 from dual_arm_scheduler.ros.action_client import RaceFreeActionClient
-from dual_arm_scheduler.ros.conversions import snapshot_from_workspace_state
+from dual_arm_scheduler.core.validation import WorkspaceRules
+from dual_arm_scheduler.ros.conversions import validated_snapshot
 from dual_arm_scheduler.core.online import (ExecutionAborted, OnlineConfig, OnlineResult, StopRequested,
                                        run_online)
 from dual_arm_scheduler.core.planning import PlanningConfig, StepOutcome, run_planning
@@ -67,7 +68,7 @@ class RearrangementContext:
 
     def __init__(self, node: 'SchedulerNode', state: WorkspaceState, task_ids: list[int]):
         self.state_msg = state
-        self.snapshot = snapshot_from_workspace_state(state)
+        self.snapshot = validated_snapshot(state, node.workspace_rules)
         self.oracle = node.oracle_for(self.snapshot)
         self.instance = RearrangementInstance.from_scenario(self.oracle.scenario, node.cell, self.oracle)
         self.start = self._start_state(task_ids)
@@ -174,6 +175,7 @@ class SchedulerNode(Node):
         self.method = check_method(self.get_parameter('method').value)
         self.read_limits()
         self.cell = Cell(load_cell_config(self.get_parameter('cell_config').value or None))
+        self.workspace_rules = WorkspaceRules.from_cell(self.cell)
         self._oracles: dict[tuple, MotionOracle] = {}
         self._state_lock = threading.Lock()
         self._latest_state: WorkspaceState | None = None
