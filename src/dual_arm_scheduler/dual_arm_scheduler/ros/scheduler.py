@@ -9,6 +9,7 @@ executor could not plan is masked at the state where it failed and the method re
 """
 from __future__ import annotations
 
+import contextlib
 import sys
 import threading
 import time
@@ -44,22 +45,34 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 NOTHING_MOVED = (ExecuteJointAction.Result.PLANNING_FAILED, ExecuteJointAction.Result.INVALID_GOAL)
 EXECUTOR_PARAMS_WAIT_S = 2.0  # how long confirm_executor looks for the executor's parameter services
+SERVER_LOST_S = 1.0           # a server missing from the graph this long during a wait is gone
 
 
 class GoalRejected(ValueError):
     """A plan request or rearrange goal that cannot be served; the message says why."""
 
 
-def wait_future(future, timeout_s: float, what: str, should_stop=None):
-    """Block this (worker) thread until `future` is done; GoalRejected naming `what` on timeout."""
+class ServerLost(GoalRejected):
+    """The server a wait depends on left the ROS graph (its process died)."""
+
+
+def wait_future(future, timeout_s: float, what: str, should_stop=None, server_ready=None):
+    """Block this (worker) thread until `future` is done; GoalRejected naming `what` on timeout,
+    ServerLost when `server_ready()` stays false for SERVER_LOST_S (a dead server never answers)."""
     done = threading.Event()
     future.add_done_callback(lambda _: done.set())
     deadline = time.monotonic() + timeout_s
+    last_seen = time.monotonic()
     while not done.wait(timeout=0.05):
+        now = time.monotonic()
         if should_stop is not None and should_stop():
             raise StopRequested()
-        if time.monotonic() > deadline:
+        if now > deadline:
             raise GoalRejected(f'{what} did not answer within {timeout_s:.1f} s')
+        if server_ready is None or server_ready():
+            last_seen = now
+        elif now - last_seen > SERVER_LOST_S:
+            raise ServerLost(f'{what} went away (its server left the ROS graph) before answering')
     return future.result()
 
 
@@ -137,10 +150,16 @@ class RosJointActionExecutor:
             raise ExecutionAborted('the executor rejected the joint action')
         try:
             outcome = wait_future(handle.get_result_async(), node.executor_timeout_s,
-                                  'the executor', self.should_stop)
+                                  'the executor', self.should_stop, node.execute_client.server_is_ready)
+        except ServerLost as lost:
+            raise ExecutionAborted(f'{lost}; the cell may have moved') from None
         except StopRequested:
-            wait_future(handle.cancel_goal_async(), node.server_wait_s, 'the executor (cancel)')
-            wait_future(handle.get_result_async(), node.executor_timeout_s, 'the executor (cancel)')
+            ready = node.execute_client.server_is_ready
+            with contextlib.suppress(ServerLost):   # a dead executor has stopped already
+                wait_future(handle.cancel_goal_async(), node.server_wait_s, 'the executor (cancel)',
+                            server_ready=ready)
+                wait_future(handle.get_result_async(), node.executor_timeout_s, 'the executor (cancel)',
+                            server_ready=ready)
             raise
         result = outcome.result
         if outcome.status == GoalStatus.STATUS_SUCCEEDED and result.success:
@@ -282,7 +301,7 @@ class SchedulerNode(Node):
         def query(loc_left: int, loc_right: int) -> RemoteMatrices:
             request = PredictCosts.Request(state=context.hypothetical_state(loc_left, loc_right))
             response = wait_future(self.predict_client.call_async(request), self.predictor_timeout_s,
-                                   'the cost predictor', should_stop)
+                                   'the cost predictor', should_stop, self.predict_client.service_is_ready)
             if not response.success:
                 raise GoalRejected(f'cost predictor: {response.message}')
             m = response.matrix
