@@ -28,12 +28,15 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float, period_s: float = 
     return predicate()
 
 
-def start_child(args: list[str], log_path: Path, env: dict | None = None) -> subprocess.Popen:
-    """A child process in its own process group, output to log_path; always stopped at session end."""
+def start_child(args: list[str], log_path: Path, env: dict | None = None,
+                preexec_fn: Callable[[], None] | None = None) -> subprocess.Popen:
+    """A child process in its own process group, output to log_path; always stopped at session end.
+
+    preexec_fn runs in the child before exec (e.g. to start it with a signal ignored)."""
     log = open(log_path, 'wb')
     child = subprocess.Popen(
         args, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, **(env or {})},
-        start_new_session=True, cwd=REPO_ROOT)
+        start_new_session=True, cwd=REPO_ROOT, preexec_fn=preexec_fn)
     log.close()
     child.log_path = log_path  # type: ignore[attr-defined]
     _children.append(child)

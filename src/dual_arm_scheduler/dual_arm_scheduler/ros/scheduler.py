@@ -10,6 +10,7 @@ executor could not plan is masked at the state where it failed and the method re
 from __future__ import annotations
 
 import contextlib
+import math
 import sys
 import threading
 import time
@@ -46,6 +47,8 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 NOTHING_MOVED = (ExecuteJointAction.Result.PLANNING_FAILED, ExecuteJointAction.Result.INVALID_GOAL)
 EXECUTOR_PARAMS_WAIT_S = 2.0  # how long confirm_executor looks for the executor's parameter services
 SERVER_LOST_S = 1.0           # a server missing from the graph this long during a wait is gone
+HEARTBEAT_PERIOD_S = 0.5      # how often a long wait pings the executor's parameter service
+HEARTBEAT_LOST_S = 3.0        # no ping answered for this long = the executor process is gone
 
 
 class GoalRejected(ValueError):
@@ -72,8 +75,32 @@ def wait_future(future, timeout_s: float, what: str, should_stop=None, server_re
         if server_ready is None or server_ready():
             last_seen = now
         elif now - last_seen > SERVER_LOST_S:
-            raise ServerLost(f'{what} went away (its server left the ROS graph) before answering')
+            raise ServerLost(f'{what} went away before answering (left the ROS graph or stopped '
+                             'answering pings)')
     return future.result()
+
+
+class Heartbeat:
+    """Whether a server process still answers, for waits longer than a ping.
+
+    DDS drops a SIGKILLed participant from the graph only when its lease expires (20 s by
+    default), so `server_is_ready()` stays true that long after the executor died; a ping (one
+    parameter request, any answer) every HEARTBEAT_PERIOD_S tells within HEARTBEAT_LOST_S.
+    """
+
+    def __init__(self, ping, period_s: float = HEARTBEAT_PERIOD_S, lost_s: float = HEARTBEAT_LOST_S):
+        self._ping, self._period_s, self._lost_s = ping, period_s, lost_s
+        self._pending = None
+        self._sent_s = -math.inf
+        self._answered_s = time.monotonic()
+
+    def alive(self) -> bool:
+        now = time.monotonic()
+        if self._pending is not None and self._pending.done():
+            self._answered_s, self._pending = now, None
+        if self._pending is None and now - self._sent_s >= self._period_s:
+            self._pending, self._sent_s = self._ping(), now
+        return now - self._answered_s < self._lost_s
 
 
 class RearrangementContext:
@@ -148,13 +175,14 @@ class RosJointActionExecutor:
                              'the executor', self.should_stop)
         if not handle.accepted:
             raise ExecutionAborted('the executor rejected the joint action')
+        heartbeat = Heartbeat(lambda: node.executor_params.get_parameters(['use_sim_time']))
+        ready = lambda: node.execute_client.server_is_ready() and heartbeat.alive()  # noqa: E731
         try:
             outcome = wait_future(handle.get_result_async(), node.executor_timeout_s,
-                                  'the executor', self.should_stop, node.execute_client.server_is_ready)
+                                  'the executor', self.should_stop, ready)
         except ServerLost as lost:
             raise ExecutionAborted(f'{lost}; the cell may have moved') from None
         except StopRequested:
-            ready = node.execute_client.server_is_ready
             with contextlib.suppress(ServerLost):   # a dead executor has stopped already
                 wait_future(handle.cancel_goal_async(), node.server_wait_s, 'the executor (cancel)',
                             server_ready=ready)

@@ -135,8 +135,8 @@ def run_node(make_node: Callable[[], Node], name: str, args=None, threads: int =
     try:
         node = make_node()
     except startup_errors as error:
-        print(f'{name}: {str(error).strip().splitlines()[0] if str(error).strip() else error!r}',
-              file=sys.stderr)
+        lines = str(error).strip().splitlines()
+        print(f'{name}: {lines[0] if lines else type(error).__name__}', file=sys.stderr)
         rclpy.try_shutdown()
         if args is None:
             exit_process(EXIT_BAD_CONFIGURATION)
