@@ -67,11 +67,11 @@ def test_matrix_from_the_shipped_model(predictor_client):
 
 
 @pytest.mark.parametrize('corrupt, message', [
-    (lambda s: setattr(s.tasks[0].pick_pose.position, 'x', float('nan')), 'pick_pose contains NaN'),
+    (lambda s: setattr(s.tasks[0].pick_pose.position, 'x', float('nan')), 'pick.x is not a finite number: nan'),
     (lambda s: setattr(s.tasks[1].place_pose.position, 'y', 5.0), 'outside the table'),
     (lambda s: setattr(s.tasks[1], 'id', s.tasks[0].id), 'appears twice'),
     (lambda s: s.arms.pop(), 'expected 2 arms'),
-    (lambda s: s.tasks.extend(copy.deepcopy(s.tasks[:1]) * 10), 'more than max_tasks = 12'),
+    (lambda s: s.tasks.extend(copy.deepcopy(s.tasks[:1]) * 10), '14 tasks is more than the 12 allowed (max_tasks)'),
     (lambda s: s.tasks.clear(), 'no tasks'),
 ])
 def test_each_bad_state_gets_its_message_and_the_node_keeps_serving(predictor_client, corrupt, message):

@@ -42,17 +42,21 @@ class WorkspaceRules:
 
 def validate_workspace_state(snapshot: WorkspaceSnapshot, rules: WorkspaceRules) -> None:
     """InvalidWorkspaceState naming the first problem; None when the state is fit to plan from."""
-    n = len(snapshot.tasks)
-    if n == 0:
-        raise InvalidWorkspaceState('workspace state: it has no tasks')
-    if n > rules.max_tasks:
-        raise InvalidWorkspaceState(f'workspace state: {n} tasks is more than the {rules.max_tasks} '
-                                    'allowed (max_tasks)')
+    check_task_count(len(snapshot.tasks), rules)
     problem = _tasks_problem(snapshot.tasks, rules.table)
     if problem:
         raise InvalidWorkspaceState(f'workspace state: {problem}')
     _check_joints(snapshot, rules.limits)
     _check_held(snapshot)
+
+
+def check_task_count(n: int, rules: WorkspaceRules) -> None:
+    """InvalidWorkspaceState unless 1 <= n <= rules.max_tasks."""
+    if n == 0:
+        raise InvalidWorkspaceState('workspace state: it has no tasks')
+    if n > rules.max_tasks:
+        raise InvalidWorkspaceState(f'workspace state: {n} tasks is more than the {rules.max_tasks} '
+                                    'allowed (max_tasks)')
 
 
 @functools.lru_cache(maxsize=16)

@@ -20,7 +20,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from dual_arm_msgs.msg import ArmState, JointAction, ObjectTask, WorkspaceState
 from dual_arm_scheduler.core.execution import ARM_NAMES, WorkspaceSnapshot, positions_in_order
-from dual_arm_scheduler.core.validation import WorkspaceRules, validate_workspace_state
+from dual_arm_scheduler.core.validation import WorkspaceRules, check_task_count, validate_workspace_state
 from dual_arm_sim.motion import IDLE, Trajectory
 from dual_arm_sim.scenario import BoxPose, Scenario, Task
 
@@ -91,6 +91,7 @@ def snapshot_from_workspace_state(msg: WorkspaceState) -> WorkspaceSnapshot:
 def validated_snapshot(msg: WorkspaceState, rules: WorkspaceRules) -> WorkspaceSnapshot:
     """The snapshot of an incoming request's state, validated (core.validation); ValueError with
     one line naming what is wrong. Every node that plans from a request's state calls this."""
+    check_task_count(len(msg.tasks), rules)   # before the snapshot, whose checks cost O(n^2)
     if any(arm.holding < -1 or arm.location < -1 for arm in msg.arms):
         raise ValueError('workspace state: an arm\'s holding / location must be a task id or -1')
     snapshot = snapshot_from_workspace_state(msg)
