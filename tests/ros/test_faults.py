@@ -44,12 +44,13 @@ def _pids_with(marker: str) -> list[int]:
     return [int(pid) for pid in out.split() if int(pid) != os.getpid()]
 
 
-def _params_file(directory: Path, **overrides) -> Path:
+def _params_file(directory: Path, n_tasks: int = N_TASKS, time_scale: float = TIME_SCALE,
+                 **overrides) -> Path:
     from dual_arm_scheduler.paths import package_data_dir, shipped_model
 
     params = yaml.safe_load((package_data_dir('config') / 'suite.yaml').read_text())
-    params['/**']['ros__parameters']['time_scale'] = TIME_SCALE
-    params['/**/simulator']['ros__parameters'].update(n_tasks=N_TASKS, seed=SEED)
+    params['/**']['ros__parameters']['time_scale'] = time_scale
+    params['/**/simulator']['ros__parameters'].update(n_tasks=n_tasks, seed=SEED)
     model = os.environ.get('DUAL_ARM_PREDICTOR_MODEL') or str(shipped_model('cost_predictor.pt'))
     params['/**/cost_predictor']['ros__parameters']['model_path'] = model
     params['/**/scheduler']['ros__parameters'].update(
@@ -64,7 +65,7 @@ def _params_file(directory: Path, **overrides) -> Path:
 class Cell:
     """The four nodes as separate processes, and the test's controller node talking to them."""
 
-    def __init__(self, context, out: Path):
+    def __init__(self, context, out: Path, params: Path | None = None):
         from rclpy.executors import MultiThreadedExecutor
         from rclpy.node import Node
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -77,7 +78,7 @@ class Cell:
         from dual_arm_scheduler.ros.action_client import RaceFreeActionClient
 
         self.out = out
-        self.params = _params_file(out)
+        self.params = params or _params_file(out)
         self.processes: dict[str, subprocess.Popen] = {}
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)

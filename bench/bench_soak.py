@@ -1,0 +1,190 @@
+"""Soak: N rearrangements back to back on one running suite, with faults injected at random.
+
+    python bench/bench_soak.py [--quick] [--goals 20] [--n 6] [--seed 0] [--time-scale 3]
+
+The four nodes run as separate processes (as bringup starts them, but unsupervised, so that the
+cost predictor can be killed and restarted mid-soak); each goal starts from `simulator/reset`
+and draws one fault: none, a failing first joint action (the executor's `fail_actions`), a cancel
+once the arms move, or a kill -9 + restart of the cost predictor before the goal. Printed: each
+goal's final state, cost and its ratio to the first fault-free goal's cost (the baseline measured
+in this run: the scenario and method are the same, so the ratio shows drift), the fastest joint
+motion seen on joint_states as a ratio to its velocity limit (> 1 = a commanded jump), and each
+node's RSS growth after the first goal (warm-up). Targets (issue 17): every goal ends with a
+final state, no joint above its limit, RSS growth within a few MB.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path[:0] = [str(HERE.parent / 'tests'), str(HERE.parent / 'tests' / 'ros')]
+
+FAULTS = ('none', 'fail_actions', 'cancel', 'predictor_restart')
+
+
+def rss_mb(pid: int) -> float:
+    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
+        if line.startswith('VmRSS:'):
+            return int(line.split()[1]) / 1024.0
+    return float('nan')
+
+
+class JointSpeed:
+    """The largest |dq/dt| / limit between consecutive joint_states (wall time x time_scale)."""
+
+    def __init__(self, node, limits: np.ndarray, time_scale: float):
+        from rclpy.qos import qos_profile_sensor_data
+        from sensor_msgs.msg import JointState
+        self.limits, self.time_scale = limits, time_scale
+        self.worst = 0.0
+        self._last = None
+        node.create_subscription(JointState, 'joint_states', self._on, qos_profile_sensor_data)
+
+    def _on(self, msg) -> None:
+        t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        q = np.asarray(msg.position, float)
+        if self._last is not None and t > self._last[0]:
+            speed = np.abs(q - self._last[1]) / ((t - self._last[0]) * self.time_scale)
+            self.worst = max(self.worst, float(np.max(speed / self.limits)))
+        self._last = (t, q)
+
+
+def inject_fail_first_step(cell) -> None:
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    from dual_arm_msgs.srv import PlanSchedule
+
+    plan = cell.call(cell.plan.call_async(PlanSchedule.Request(method='greedy')), 60.0, 'plan')
+    first = plan.schedule.steps[0]
+    client = AsyncParameterClient(cell.node, 'executor')
+    client.wait_for_services(timeout_sec=10.0)
+    parameter = Parameter('fail_actions', Parameter.Type.STRING_ARRAY,
+                          [f'{first.left_task},{first.right_task}'])
+    cell.call(client.set_parameters([parameter]), 10.0, 'set fail_actions')
+
+
+def run_goal(cell, fault: str, restart) -> tuple[str, float, int, str]:
+    from action_msgs.msg import GoalStatus
+
+    if fault == 'predictor_restart':
+        restart('cost_predictor')
+    cell.fresh_scenario()
+    if fault == 'fail_actions':
+        inject_fail_first_step(cell)
+    before = len(cell.trajectories)
+    handle = cell.send_goal()
+    if fault == 'cancel':
+        cell.wait_moving(before)
+        cell.call(handle.cancel_goal_async(), 10.0, 'cancel')
+    outcome = cell.call(handle.get_result_async(), 300.0, 'rearrange result')
+    names = {GoalStatus.STATUS_SUCCEEDED: 'SUCCEEDED', GoalStatus.STATUS_CANCELED: 'CANCELED',
+             GoalStatus.STATUS_ABORTED: 'ABORTED'}
+    return (names.get(outcome.status, f'status {outcome.status}'), float(outcome.result.total_cost),
+            int(outcome.result.step_backs), outcome.result.message)
+
+
+def soak(args, out: Path) -> int:
+    import rclpy
+    from rclpy.context import Context
+
+    from harness import stop_child, wait_for
+    from test_faults import NODES, READY_WORDS, Cell, _params_file
+    from dual_arm_sim.cell import Cell as CellModel
+
+    model = CellModel()
+    limits = np.asarray(model.velocity_limits, float)
+    model.close()
+    context = Context()
+    rclpy.init(context=context)
+    params = _params_file(out, n_tasks=args.n, time_scale=args.time_scale)
+    cell = Cell(context, out, params)
+    speed = JointSpeed(cell.node, limits, args.time_scale)
+
+    def restart(name: str) -> None:
+        cell.processes[name].kill()
+        cell.processes[name].wait(timeout=10.0)
+        child = cell.start(name)
+        assert wait_for(lambda: any(w in child.log_path.read_text() for w in READY_WORDS), 120.0)
+        cell.wait_up()
+
+    rng = random.Random(args.seed)
+    rows, rss_start = [], {}
+    try:
+        for name in NODES:
+            cell.start(name)
+        cell.wait_up()
+        for k in range(args.goals):
+            fault = 'none' if k == 0 else rng.choice(FAULTS)
+            t0 = time.monotonic()
+            status, cost, step_backs, message = run_goal(cell, fault, restart)
+            rows.append((k, fault, status, cost, step_backs, time.monotonic() - t0, message))
+            if k == 0:
+                rss_start = {n: rss_mb(p.pid) for n, p in cell.processes.items()}
+            print(f'goal {k:2d} {fault:17s} {status:9s} cost {cost:7.2f} s  step-backs {step_backs}  '
+                  f'{rows[-1][5]:5.1f} s wall', flush=True)
+        rss_end = {n: rss_mb(p.pid) for n, p in cell.processes.items()}
+    finally:
+        for child in cell.processes.values():
+            stop_child(child)
+        cell.close()
+        rclpy.try_shutdown(context=context)
+    return report(rows, rss_start, rss_end, speed.worst)
+
+
+def report(rows, rss_start, rss_end, worst_speed: float) -> int:
+    baseline = rows[0][3]
+    clean = [r for r in rows if r[1] in ('none', 'predictor_restart', 'fail_actions') and r[2] == 'SUCCEEDED']
+    expected = {'none': 'SUCCEEDED', 'predictor_restart': 'SUCCEEDED', 'fail_actions': 'SUCCEEDED',
+                'cancel': 'CANCELED'}
+    as_expected = sum(r[2] == expected[r[1]] for r in rows)
+    final = all(r[2] in ('SUCCEEDED', 'CANCELED', 'ABORTED') and r[6] for r in rows)
+    drift = [r[3] / baseline for r in clean[1:]] or [1.0]
+    print(f'\ngoals: {len(rows)}, ended as expected: {as_expected}/{len(rows)}, every goal a final state '
+          f'and a message: {final}')
+    print(f'cost / first goal (fault-free and fail_actions goals that succeeded): '
+          f'min {min(drift):.3f}  max {max(drift):.3f}')
+    print(f'fastest joint motion seen / its velocity limit: {worst_speed:.3f} (> 1.05 = a jump)')
+    print('RSS after the first goal -> at the end [MB]  (growth)')
+    for name in rss_end:
+        start = rss_start.get(name, float('nan'))
+        note = ' (restarted during the soak)' if name == 'cost_predictor' and any(
+            r[1] == 'predictor_restart' for r in rows) else ''
+        print(f'  {name:15s} {start:8.1f} -> {rss_end[name]:8.1f}  ({rss_end[name] - start:+.1f}){note}')
+    for r in rows:
+        if r[2] != expected[r[1]]:
+            print(f'  goal {r[0]} ({r[1]}): {r[2]}: {r[6]}')
+    return 0 if final else 1
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--quick', action='store_true', help='6 goals of 4 tasks')
+    parser.add_argument('--goals', type=int, default=20)
+    parser.add_argument('--n', type=int, default=6, help='tasks in the scenario')
+    parser.add_argument('--seed', type=int, default=0, help='seed of the fault draw')
+    parser.add_argument('--time-scale', type=float, default=3.0)
+    args = parser.parse_args()
+    if args.quick:
+        args.goals, args.n = 6, 4
+    from domain_coordinator import domain_id
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
+    with domain_id() as domain, tempfile.TemporaryDirectory(prefix='soak-') as out:
+        os.environ['ROS_DOMAIN_ID'] = str(domain)
+        print(f'soak: {args.goals} goals, n = {args.n}, time_scale {args.time_scale}, '
+              f'ROS_DOMAIN_ID {domain}', flush=True)
+        return soak(args, Path(out))
+
+
+if __name__ == '__main__':
+    sys.exit(main())
