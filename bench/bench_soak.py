@@ -47,12 +47,19 @@ class JointSpeed:
         self.limits, self.time_scale = limits, time_scale
         self.worst = 0.0
         self._last = None
+        self._teleport = (0.0, 0.0)   # wall interval of a simulator/reset: its jump home is no motion
         node.create_subscription(JointState, 'joint_states', self._on, qos_profile_sensor_data)
+
+    def around_reset(self, reset) -> None:
+        start = time.time()
+        reset()
+        self._teleport = (start, time.time())
 
     def _on(self, msg) -> None:
         t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
         q = np.asarray(msg.position, float)
-        if self._last is not None and t > self._last[0]:
+        straddles = self._last is not None and self._last[0] < self._teleport[1] and t > self._teleport[0]
+        if self._last is not None and t > self._last[0] and not straddles:
             speed = np.abs(q - self._last[1]) / ((t - self._last[0]) * self.time_scale)
             self.worst = max(self.worst, float(np.max(speed / self.limits)))
         self._last = (t, q)
@@ -73,12 +80,12 @@ def inject_fail_first_step(cell) -> None:
     cell.call(client.set_parameters([parameter]), 10.0, 'set fail_actions')
 
 
-def run_goal(cell, fault: str, restart) -> tuple[str, float, int, str]:
+def run_goal(cell, fault: str, restart, speed: JointSpeed) -> tuple[str, float, int, str]:
     from action_msgs.msg import GoalStatus
 
     if fault == 'predictor_restart':
         restart('cost_predictor')
-    cell.fresh_scenario()
+    speed.around_reset(cell.fresh_scenario)
     if fault == 'fail_actions':
         inject_fail_first_step(cell)
     before = len(cell.trajectories)
@@ -118,20 +125,25 @@ def soak(args, out: Path) -> int:
         cell.wait_up()
 
     rng = random.Random(args.seed)
+    draws = [fault for _ in range(args.goals // len(FAULTS) + 1)   # shuffled rounds: every fault
+             for fault in rng.sample(FAULTS, len(FAULTS))]          # appears in the first 1 + 4 goals
+    faults = ['none'] + draws[:args.goals - 1]
     rows, rss_start = [], {}
     try:
         for name in NODES:
             cell.start(name)
         cell.wait_up()
         for k in range(args.goals):
-            fault = 'none' if k == 0 else rng.choice(FAULTS)
+            fault = faults[k]
             t0 = time.monotonic()
-            status, cost, step_backs, message = run_goal(cell, fault, restart)
+            worst_before, speed.worst = speed.worst, 0.0
+            status, cost, step_backs, message = run_goal(cell, fault, restart, speed)
+            goal_speed, speed.worst = speed.worst, max(worst_before, speed.worst)
             rows.append((k, fault, status, cost, step_backs, time.monotonic() - t0, message))
             if k == 0:
                 rss_start = {n: rss_mb(p.pid) for n, p in cell.processes.items()}
             print(f'goal {k:2d} {fault:17s} {status:9s} cost {cost:7.2f} s  step-backs {step_backs}  '
-                  f'{rows[-1][5]:5.1f} s wall', flush=True)
+                  f'{rows[-1][5]:5.1f} s wall  fastest joint / limit {goal_speed:.2f}', flush=True)
         rss_end = {n: rss_mb(p.pid) for n, p in cell.processes.items()}
     finally:
         for child in cell.processes.values():
