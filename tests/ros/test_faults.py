@@ -9,6 +9,7 @@ small suite of their own.
 from __future__ import annotations
 
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -229,9 +230,11 @@ def _run(args: list[str], timeout_s: float = 120.0) -> subprocess.CompletedProce
     return subprocess.run(args, capture_output=True, text=True, timeout=timeout_s)
 
 
-def test_a_garbage_model_path_is_one_line_and_exit_2(tmp_path):
+@pytest.mark.parametrize('content', [b'not a checkpoint\n', random.Random(2).randbytes(4096)],
+                         ids=['text', 'random bytes (IndexError in torch.load)'])
+def test_a_garbage_model_path_is_one_line_and_exit_2(tmp_path, content):
     garbage = tmp_path / 'garbage.pt'
-    garbage.write_bytes(os.urandom(4096))
+    garbage.write_bytes(content)
     done = _run(node_command(NODES['cost_predictor'], '-p', f'model_path:={garbage}'))
     assert done.returncode == 2, done.stderr[-2000:]
     assert 'Traceback' not in done.stderr

@@ -8,7 +8,6 @@ answered with `success = false` and a message; the node keeps serving.
 from __future__ import annotations
 
 import gc
-import pickle
 import sys
 import time
 
@@ -69,7 +68,9 @@ class CostPredictorNode(Node):
             return CostPredictor.load(path, threads=int(self.get_parameter('torch_threads').value),
                                       threshold=float(self.get_parameter('feasibility_threshold').value),
                                       precision=str(self.get_parameter('precision').value))
-        except (pickle.UnpicklingError, EOFError, RuntimeError, KeyError, AttributeError) as error:
+        except FileNotFoundError:
+            raise ValueError(f'model_path {path} does not exist') from None
+        except Exception as error:  # noqa: BLE001 - whatever unpickling garbage raises
             raise ValueError(f'model_path {path}: not a cost predictor checkpoint '
                              f'({type(error).__name__})') from None
 
