@@ -15,6 +15,7 @@ final state, no joint above its limit, RSS growth within a few MB.
 from __future__ import annotations
 
 import argparse
+import collections
 import os
 import random
 import sys
@@ -38,15 +39,19 @@ def rss_mb(pid: int) -> float:
     return float('nan')
 
 
+WINDOW_S = 0.05   # joint_states compared this far apart: a stamp taken late by a starved simulator
+                  # (stamp and sample are not atomic) would otherwise read as a huge speed
+
+
 class JointSpeed:
-    """The largest |dq/dt| / limit between consecutive joint_states (wall time x time_scale)."""
+    """The largest |dq/dt| / limit between joint_states WINDOW_S apart (stamp time x time_scale)."""
 
     def __init__(self, node, limits: np.ndarray, time_scale: float):
         from rclpy.qos import qos_profile_sensor_data
         from sensor_msgs.msg import JointState
         self.limits, self.time_scale = limits, time_scale
         self.worst = 0.0
-        self._last = None
+        self._recent = collections.deque(maxlen=200)
         self._teleport = (0.0, 0.0)   # wall interval of a simulator/reset: its jump home is no motion
         node.create_subscription(JointState, 'joint_states', self._on, qos_profile_sensor_data)
 
@@ -58,11 +63,14 @@ class JointSpeed:
     def _on(self, msg) -> None:
         t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
         q = np.asarray(msg.position, float)
-        straddles = self._last is not None and self._last[0] < self._teleport[1] and t > self._teleport[0]
-        if self._last is not None and t > self._last[0] and not straddles:
-            speed = np.abs(q - self._last[1]) / ((t - self._last[0]) * self.time_scale)
-            self.worst = max(self.worst, float(np.max(speed / self.limits)))
-        self._last = (t, q)
+        earlier = [(t0, q0) for t0, q0 in self._recent if t - t0 >= WINDOW_S]
+        if earlier:
+            t0, q0 = earlier[-1]
+            straddles = t0 < self._teleport[1] and t > self._teleport[0]
+            if not straddles:
+                speed = np.abs(q - q0) / ((t - t0) * self.time_scale)
+                self.worst = max(self.worst, float(np.max(speed / self.limits)))
+        self._recent.append((t, q))
 
 
 def inject_fail_first_step(cell) -> None:

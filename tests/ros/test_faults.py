@@ -354,6 +354,26 @@ def test_a_killed_cost_predictor_ends_the_goal_and_the_next_goal_works_once_it_i
 
 
 # ---------------------------------------------------------------------- item 4: shutdown
+def test_sigterm_of_the_executor_mid_motion_ends_both_goals_with_its_reason(cell):
+    from action_msgs.msg import GoalStatus
+
+    cell.fresh_scenario()
+    before = len(cell.trajectories)
+    handle = cell.send_goal()
+    cell.wait_moving(before)
+    executor = cell.processes['executor']
+    sent_s = time.monotonic()
+    executor.send_signal(signal.SIGTERM)
+    executor.wait(timeout=10.0)
+    assert time.monotonic() - sent_s < STOP_BOUND_S + 0.5 and executor.returncode == 0
+    outcome = cell.call(handle.get_result_async(), GOAL_END_BOUND_S, 'the goal of a stopped executor')
+    assert outcome.status == GoalStatus.STATUS_ABORTED
+    assert 'executor stopping (SIGTERM) while the goal ran' in outcome.result.message, \
+        outcome.result.message
+    assert cell.processes['scheduler'].poll() is None
+    _restart(cell, 'executor')
+
+
 def test_sigint_while_a_goal_runs_aborts_it_with_a_message_and_stops_the_scheduler(cell):
     from action_msgs.msg import GoalStatus
 
