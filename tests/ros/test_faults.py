@@ -100,9 +100,11 @@ class Cell:
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)
         self.thread.start()
 
-    def start(self, name: str, **kwargs) -> subprocess.Popen:
+    def start(self, name: str) -> subprocess.Popen:
+        """Start a node as a script's background job would (SIGINT ignored at start)."""
         args = node_command(NODES[name], '--params-file', str(self.params))
-        child = start_child(args, self.out / f'{name}-{time.monotonic_ns()}.log', **kwargs)
+        child = start_child(args, self.out / f'{name}-{time.monotonic_ns()}.log',
+                            preexec_fn=_ignore_sigint)
         self.processes[name] = child
         return child
 
@@ -157,12 +159,35 @@ def cell(tmp_path_factory):
             cell.start(name)
         cell.wait_up()
         yield cell
+        slow = _stop_with(signal.SIGINT, cell.processes)   # started with SIGINT ignored
+        assert not slow, f'nodes not stopped cleanly by SIGINT within {STOP_BOUND_S} s: {slow}'
     finally:
         for child in cell.processes.values():
             stop_child(child)
         cell.close()
         rclpy.try_shutdown(context=context)
         assert wait_for(lambda: not _pids_with(str(cell.params)), 10.0), 'a node process outlived the test'
+
+
+def _stop_with(signum: int, children: dict[str, subprocess.Popen]) -> dict[str, str]:
+    """Signal every running child at once; {name: what went wrong} for those that did not exit 0
+    within STOP_BOUND_S."""
+    running = {name: child for name, child in children.items() if child.poll() is None}
+    sent_s = {}
+    for name, child in running.items():
+        sent_s[name] = time.monotonic()
+        child.send_signal(signum)
+    problems = {}
+    for name, child in running.items():
+        try:
+            child.wait(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            problems[name] = 'still running after 10 s'
+            continue
+        took_s = time.monotonic() - sent_s[name]
+        if child.returncode != 0 or took_s >= STOP_BOUND_S:
+            problems[name] = f'exit {child.returncode} after {took_s:.2f} s'
+    return problems
 
 
 READY_WORDS = ('ready', 'joint_states at')   # each node's start-up line
@@ -182,9 +207,9 @@ def _one_line(message: str) -> bool:
 
 # ---------------------------------------------------------------------- item 4: stops, item 7: start-up
 # (first in the file: they start nodes of their own, before the module's cell is up)
-@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
-def test_every_node_started_as_a_background_job_stops_on_a_signal_within_2_s(tmp_path, signum):
-    """SIGINT ignored at start (a background job of a script) must not keep a node alive."""
+def test_every_node_started_as_a_background_job_stops_on_sigterm_within_2_s(tmp_path):
+    """SIGINT ignored at start (a background job of a script) must not matter; SIGINT itself is
+    checked on the module's cell, whose nodes start the same way, when the module ends."""
     params = _params_file(tmp_path)
     children = {name: start_child(node_command(module, '--params-file', str(params), '-r', '__ns:=/bg'),
                                   tmp_path / f'{name}.log', preexec_fn=_ignore_sigint)
@@ -194,15 +219,8 @@ def test_every_node_started_as_a_background_job_stops_on_a_signal_within_2_s(tmp
             assert wait_for(lambda c=child: any(word in c.log_path.read_text() for word in READY_WORDS),
                             START_TIMEOUT_S), \
                 f'{name} never became ready'
-        sent_s = {}
-        for name, child in children.items():
-            sent_s[name] = time.monotonic()
-            child.send_signal(signum)
-        for name, child in children.items():
-            child.wait(timeout=10.0)
-            took_s = time.monotonic() - sent_s[name]
-            assert child.returncode == 0, f'{name} exited {child.returncode}'
-            assert took_s < STOP_BOUND_S, f'{name} took {took_s:.2f} s to stop'
+        slow = _stop_with(signal.SIGTERM, children)
+        assert not slow, f'nodes not stopped cleanly by SIGTERM within {STOP_BOUND_S} s: {slow}'
     finally:
         for child in children.values():
             stop_child(child)
