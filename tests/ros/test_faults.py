@@ -226,21 +226,36 @@ def test_every_node_started_as_a_background_job_stops_on_sigterm_within_2_s(tmp_
             stop_child(child)
 
 
-def test_kill_9_of_bringup_takes_its_children_with_it(tmp_path):
-    bringup_params = _params_file(tmp_path)
-    bringup = start_child([sys.executable, '-m', 'dual_arm_scheduler.ros.bringup', '--ros-args',
-                           '-r', '__ns:=/orphans', '-p', f'params_file:={bringup_params}',
-                           '-p', f'output_dir:={tmp_path}'], tmp_path / 'bringup.log')
+def test_bringup_dies_with_its_children_on_kill_9_and_stops_them_on_sigint_as_a_background_job(tmp_path):
+    """Two suites side by side (their start-ups overlap): one bringup is SIGKILLed, the other, a
+    background job (SIGINT ignored at start), gets SIGINT."""
+    bringups = {}
+    for name in ('killed', 'interrupted'):
+        directory = tmp_path / name
+        directory.mkdir()
+        params = _params_file(directory)
+        child = start_child([sys.executable, '-m', 'dual_arm_scheduler.ros.bringup', '--ros-args',
+                             '-r', f'__ns:=/{name}', '-p', f'params_file:={params}',
+                             '-p', f'output_dir:={directory}'], directory / 'bringup.log',
+                            preexec_fn=_ignore_sigint)
+        bringups[name] = (child, params, directory / 'bringup.log')
     try:
-        assert wait_for(lambda: 'suite ready' in (tmp_path / 'bringup.log').read_text(), START_TIMEOUT_S)
-        children = [pid for pid in _pids_with(str(bringup_params)) if pid != bringup.pid]
-        assert len(children) == 4, children
-        bringup.kill()
-        bringup.wait(timeout=10.0)
-        assert wait_for(lambda: not _pids_with(str(bringup_params)), 5.0), \
-            f'children outlived bringup: {_pids_with(str(bringup_params))}'
+        for name, (child, params, log) in bringups.items():
+            assert wait_for(lambda log=log: 'suite ready' in log.read_text(), START_TIMEOUT_S), name
+            children = [pid for pid in _pids_with(str(params)) if pid != child.pid]
+            assert len(children) == 4, (name, children)
+        killed, killed_params, _ = bringups['killed']
+        killed.kill()
+        killed.wait(timeout=10.0)
+        assert wait_for(lambda: not _pids_with(str(killed_params)), 5.0), \
+            f'children outlived bringup: {_pids_with(str(killed_params))}'
+        interrupted, interrupted_params, log = bringups['interrupted']
+        assert not _stop_with(signal.SIGINT, {'bringup': interrupted}), log.read_text()[-2000:]
+        assert not _pids_with(str(interrupted_params)), 'bringup exited before its children'
+        assert 'bringup: stopped simulator=0, cost_predictor=0, executor=0, scheduler=0' in log.read_text()
     finally:
-        stop_child(bringup)
+        for child, _, _ in bringups.values():
+            stop_child(child)
 
 
 # ---------------------------------------------------------------------- item 7: start-up contracts
