@@ -27,7 +27,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
                        ReliabilityPolicy)
 
-from dual_arm_sim.ros.main import EXIT_BAD_CONFIGURATION, STARTUP_ERRORS, init_without_signal_handlers
+from dual_arm_sim.ros.main import (EXIT_BAD_CONFIGURATION, STARTUP_ERRORS, exit_process,
+                                   init_without_signal_handlers)
 from dual_arm_scheduler.tools.bag import (BagTypes, BagWriter, QosOffer, SubscriptionQos,
                                     adapted_subscription_qos, matches_every_offer)
 
@@ -38,7 +39,7 @@ SUITE_TOPICS = ('joint_states', 'workspace/state', 'workspace/markers',
 SUITE_ACTIONS = ('executor/execute_joint_action', 'dual_arm/rearrange')
 INTERFACE_PACKAGES = ('dual_arm_msgs',)
 DRAIN_QUIET_S = 0.3       # at shutdown: stop once nothing arrived for this long
-DRAIN_MAX_S = 3.0
+DRAIN_MAX_S = 1.0         # with the close and the exit, inside every node's 2 s stop bound
 
 
 def suite_topics() -> list[str]:
@@ -214,6 +215,8 @@ def main(args=None) -> int:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
+    if args is None:
+        exit_process(0)
     return 0
 
 
