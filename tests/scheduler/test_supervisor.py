@@ -42,3 +42,40 @@ def test_stop_all_ends_stubborn_children_and_their_children(tmp_path):
     time.sleep(0.2)
     assert not any(_alive(pid) for pid in group), 'a process outlived stop_all'
     assert supervisor.wait_any(timeout_s=0.1).name == 'stubborn'
+
+
+# a supervisor in a process of its own, with SIGINT ignored (a background job of a script),
+# printing the pid of its one child and then waiting to be killed
+SUPERVISOR_PROCESS = (
+    'import signal, sys, time\n'
+    'signal.signal(signal.SIGINT, signal.SIG_IGN)\n'
+    'from dual_arm_scheduler.ros.supervisor import ChildSpec, Supervisor\n'
+    f'child = Supervisor().start(ChildSpec("sleeper", {SLEEPER!r}))\n'
+    'print(child.pid, flush=True)\n'
+    'time.sleep(60)\n')
+
+
+def _sigint_ignored(pid: int) -> bool:
+    with open(f'/proc/{pid}/status') as status:
+        mask = next(line for line in status if line.startswith('SigIgn:')).split()[1]
+    return bool(int(mask, 16) & (1 << (2 - 1)))
+
+
+def test_children_die_with_a_killed_supervisor_and_start_with_sigint_at_its_default():
+    import subprocess
+
+    supervisor = subprocess.Popen([sys.executable, '-c', SUPERVISOR_PROCESS], stdout=subprocess.PIPE,
+                                  text=True, env={**os.environ, 'PYTHONPATH': os.pathsep.join(sys.path)})
+    try:
+        child_pid = int(supervisor.stdout.readline())
+        assert _alive(child_pid)
+        assert _sigint_ignored(supervisor.pid) and not _sigint_ignored(child_pid)
+        supervisor.kill()                                   # no chance to stop its children
+        supervisor.wait(timeout=10)
+        deadline = time.monotonic() + 5.0
+        while _alive(child_pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _alive(child_pid), 'the child outlived its SIGKILLed supervisor'
+    finally:
+        supervisor.kill()
+        supervisor.wait(timeout=10)
