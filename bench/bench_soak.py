@@ -5,7 +5,8 @@
 The four nodes run as separate processes (as bringup starts them, but unsupervised, so that the
 cost predictor can be killed and restarted mid-soak); each goal starts from `simulator/reset`
 and draws one fault: none, a failing first joint action (the executor's `fail_actions`), a cancel
-once the arms move, or a kill -9 + restart of the cost predictor before the goal. Printed: each
+once the arms move, a kill -9 + restart of the cost predictor before the goal, or a stall of the
+simulator (SIGSTOP for STALL_S while the arms move, then SIGCONT). Printed: each
 goal's final state, cost and its ratio to the first fault-free goal's cost (the baseline measured
 in this run: the scenario and method are the same, so the ratio shows drift), the fastest joint
 motion seen on joint_states as a ratio to its velocity limit (> 1 = a commanded jump), and each
@@ -18,6 +19,7 @@ import argparse
 import collections
 import os
 import random
+import signal
 import sys
 import tempfile
 import threading
@@ -29,7 +31,8 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path[:0] = [str(HERE.parent / 'tests'), str(HERE.parent / 'tests' / 'ros')]
 
-FAULTS = ('none', 'fail_actions', 'cancel', 'predictor_restart')
+FAULTS = ('none', 'fail_actions', 'cancel', 'predictor_restart', 'stall')
+STALL_S = 1.5   # how long the simulator is stopped (SIGSTOP) while the arms move
 
 
 def rss_mb(pid: int) -> float:
@@ -101,6 +104,12 @@ def run_goal(cell, fault: str, restart, speed: JointSpeed) -> tuple[str, float, 
     if fault == 'cancel':
         cell.wait_moving(before)
         cell.call(handle.cancel_goal_async(), 10.0, 'cancel')
+    if fault == 'stall':
+        cell.wait_moving(before)
+        simulator = cell.processes['simulator']
+        simulator.send_signal(signal.SIGSTOP)
+        time.sleep(STALL_S)     # the fault is a stall of this length
+        simulator.send_signal(signal.SIGCONT)
     outcome = cell.call(handle.get_result_async(), 300.0, 'rearrange result')
     names = {GoalStatus.STATUS_SUCCEEDED: 'SUCCEEDED', GoalStatus.STATUS_CANCELED: 'CANCELED',
              GoalStatus.STATUS_ABORTED: 'ABORTED'}
@@ -134,7 +143,7 @@ def soak(args, out: Path) -> int:
 
     rng = random.Random(args.seed)
     draws = [fault for _ in range(args.goals // len(FAULTS) + 1)   # shuffled rounds: every fault
-             for fault in rng.sample(FAULTS, len(FAULTS))]          # appears in the first 1 + 4 goals
+             for fault in rng.sample(FAULTS, len(FAULTS))]          # appears in the first 1 + 5 goals
     faults = ['none'] + draws[:args.goals - 1]
     rows, rss_start = [], {}
     try:
@@ -164,9 +173,10 @@ def soak(args, out: Path) -> int:
 def report(rows, rss_start, rss_end, worst_speed: float) -> int:
     baseline = rows[0][3]
     clean = [r for r in rows if r[1] in ('none', 'predictor_restart', 'fail_actions') and r[2] == 'SUCCEEDED']
-    expected = {'none': 'SUCCEEDED', 'predictor_restart': 'SUCCEEDED', 'fail_actions': 'SUCCEEDED',
-                'cancel': 'CANCELED'}
-    as_expected = sum(r[2] == expected[r[1]] for r in rows)
+    expected = {'none': ('SUCCEEDED',), 'predictor_restart': ('SUCCEEDED',),
+                'fail_actions': ('SUCCEEDED',), 'cancel': ('CANCELED',),
+                'stall': ('SUCCEEDED', 'ABORTED')}   # the executor may time out while stalled
+    as_expected = sum(r[2] in expected[r[1]] for r in rows)
     final = all(r[2] in ('SUCCEEDED', 'CANCELED', 'ABORTED') and r[6] for r in rows)
     drift = [r[3] / baseline for r in clean[1:]] or [1.0]
     print(f'\ngoals: {len(rows)}, ended as expected: {as_expected}/{len(rows)}, every goal a final state '
@@ -181,21 +191,21 @@ def report(rows, rss_start, rss_end, worst_speed: float) -> int:
             r[1] == 'predictor_restart' for r in rows) else ''
         print(f'  {name:15s} {start:8.1f} -> {rss_end[name]:8.1f}  ({rss_end[name] - start:+.1f}){note}')
     for r in rows:
-        if r[2] != expected[r[1]]:
+        if r[2] not in expected[r[1]] or r[2] == 'ABORTED':
             print(f'  goal {r[0]} ({r[1]}): {r[2]}: {r[6]}')
     return 0 if final else 1
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--quick', action='store_true', help='6 goals of 4 tasks')
+    parser.add_argument('--quick', action='store_true', help='7 goals of 4 tasks')
     parser.add_argument('--goals', type=int, default=20)
     parser.add_argument('--n', type=int, default=6, help='tasks in the scenario')
     parser.add_argument('--seed', type=int, default=0, help='seed of the fault draw')
     parser.add_argument('--time-scale', type=float, default=3.0)
     args = parser.parse_args()
     if args.quick:
-        args.goals, args.n = 6, 4
+        args.goals, args.n = 7, 4
     from domain_coordinator import domain_id
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
