@@ -9,6 +9,7 @@ executor could not plan is masked at the state where it failed and the method re
 """
 from __future__ import annotations
 
+import math
 import sys
 import threading
 import time
@@ -24,13 +25,15 @@ from rclpy.node import Node
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
+from dual_arm_sim.ros.guards import guards_of
 from dual_arm_sim.ros.main import run_node
 from dual_arm_msgs.action import ExecuteJointAction, Rearrange
 from dual_arm_msgs.msg import JointAction, ObjectTask, Schedule, WorkspaceState
 from dual_arm_msgs.srv import PlanSchedule, PredictCosts
 from dual_arm_scheduler.methods import check_method, make_allocator, method_names
 from dual_arm_scheduler.ros.action_client import RaceFreeActionClient
-from dual_arm_scheduler.ros.conversions import snapshot_from_workspace_state
+from dual_arm_scheduler.core.validation import WorkspaceRules
+from dual_arm_scheduler.ros.conversions import validated_snapshot
 from dual_arm_scheduler.core.online import (ExecutionAborted, OnlineConfig, OnlineResult, OnlineStep,
                                             StopRequested, run_online)
 from dual_arm_scheduler.core.planning import PlanningConfig, StepOutcome, run_planning
@@ -45,23 +48,61 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 STEP_BACK = ExecuteJointAction.Result.PLANNING_FAILED   # with cell_moved False: mask it, re-decide
 STOP_WAIT_S = 10.0           # wall seconds a canceled joint action may take to hold and answer
 EXECUTOR_PARAMS_WAIT_S = 2.0  # how long confirm_executor looks for the executor's parameter services
+SERVER_LOST_S = 1.0           # a server missing from the graph this long during a wait is gone
+HEARTBEAT_PERIOD_S = 0.5      # how often a long wait pings the executor's parameter service
+HEARTBEAT_LOST_S = 3.0        # no ping answered for this long = the executor process is gone
 
 
 class GoalRejected(ValueError):
     """A plan request or rearrange goal that cannot be served; the message says why."""
 
 
-def wait_future(future, timeout_s: float, what: str, should_stop=None):
-    """Block this (worker) thread until `future` is done; GoalRejected naming `what` on timeout."""
+class ServerLost(GoalRejected):
+    """The server a wait depends on left the ROS graph (its process died)."""
+
+
+def wait_future(future, timeout_s: float, what: str, should_stop=None, server_ready=None):
+    """Block this (worker) thread until `future` is done; GoalRejected naming `what` on timeout,
+    ServerLost when `server_ready()` stays false for SERVER_LOST_S (a dead server never answers)."""
     done = threading.Event()
     future.add_done_callback(lambda _: done.set())
     deadline = time.monotonic() + timeout_s
+    last_seen = time.monotonic()
     while not done.wait(timeout=0.05):
+        now = time.monotonic()
         if should_stop is not None and should_stop():
             raise StopRequested()
-        if time.monotonic() > deadline:
+        if now > deadline:
             raise GoalRejected(f'{what} did not answer within {timeout_s:.1f} s')
+        if server_ready is None or server_ready():
+            last_seen = now
+        elif now - last_seen > SERVER_LOST_S:
+            raise ServerLost(f'{what} went away before answering (left the ROS graph or stopped '
+                             'answering pings)')
     return future.result()
+
+
+class Heartbeat:
+    """Whether a server process still answers, for waits longer than a ping.
+
+    DDS drops a SIGKILLed participant from the graph only when its lease expires (20 s by
+    default), so `server_is_ready()` stays true that long after the executor died; a ping (one
+    parameter request, any answer) every HEARTBEAT_PERIOD_S tells within HEARTBEAT_LOST_S.
+    """
+
+    def __init__(self, ping, period_s: float = HEARTBEAT_PERIOD_S, lost_s: float = HEARTBEAT_LOST_S):
+        self._ping, self._period_s, self._lost_s = ping, period_s, lost_s
+        self._pending = None
+        self._sent_s = -math.inf
+        self._answered_s = time.monotonic()
+
+    def alive(self) -> bool:
+        now = time.monotonic()
+        if self._pending is not None and self._pending.done():
+            self._answered_s, self._pending = now, None
+        if self._pending is None and now - self._sent_s >= self._period_s:
+            self._pending, self._sent_s = self._ping(), now
+        return now - self._answered_s < self._lost_s
 
 
 class RearrangementContext:
@@ -72,7 +113,7 @@ class RearrangementContext:
         """allow_held: an arm may hold a box (rearrange places it first); else the state must
         have empty grippers for its start state to mean anything."""
         self.state_msg = state
-        self.snapshot = snapshot_from_workspace_state(state)
+        self.snapshot = validated_snapshot(state, node.workspace_rules)
         self.oracle = node.oracle_for(self.snapshot)
         self.instance = RearrangementInstance.from_scenario(self.oracle.scenario, node.cell, self.oracle)
         if allow_held and self.held() != (IDLE, IDLE):
@@ -178,10 +219,14 @@ class RosJointActionExecutor:
                                    cell_moved=False)
         what = f'({action.left_task}, {action.right_task})'
         timeout_s = float(node.get_parameter('executor_timeout_s').value)   # a change applies at once
+        heartbeat = Heartbeat(lambda: node.executor_params.get_parameters(['use_sim_time']))
+        ready = lambda: node.execute_client.server_is_ready() and heartbeat.alive()  # noqa: E731
         try:
-            outcome = wait_future(handle.get_result_async(), timeout_s, 'the executor', self.should_stop)
+            outcome = wait_future(handle.get_result_async(), timeout_s, 'the executor', self.should_stop, ready)
+        except ServerLost as lost:
+            raise ExecutionAborted(f'{lost}; the cell may have moved', cell_moved=True) from None
         except StopRequested:
-            self._cancel(handle)
+            self._cancel(handle, ready)
             raise
         except GoalRejected:          # executor_timeout_s ran out: stop it, report where the cell is
             result = self._cancel(handle)
@@ -199,13 +244,15 @@ class RosJointActionExecutor:
         raise ExecutionAborted(f'executor error {result.error_code}: {result.message}',
                                cell_moved=bool(result.cell_moved))
 
-    def _cancel(self, handle):
-        """Cancel a running goal and wait for its result (None when the executor does not answer)."""
+    def _cancel(self, handle, server_ready=None):
+        """Cancel a running goal and wait for its result (None when the executor does not answer or
+        has gone: a dead executor has stopped already)."""
         node = self.node
         try:
-            wait_future(handle.cancel_goal_async(), node.server_wait_s, 'the executor (cancel)')
+            wait_future(handle.cancel_goal_async(), node.server_wait_s, 'the executor (cancel)',
+                        server_ready=server_ready)
             return wait_future(handle.get_result_async(), node.server_wait_s + STOP_WAIT_S,
-                               'the executor (cancel)').result
+                               'the executor (cancel)', server_ready=server_ready).result
         except GoalRejected:
             return None
 
@@ -233,6 +280,7 @@ class SchedulerNode(Node):
         self.method = check_method(self.get_parameter('method').value)
         self.read_limits()
         self.cell = Cell(load_cell_config(self.get_parameter('cell_config').value or None))
+        self.workspace_rules = WorkspaceRules.from_cell(self.cell)
         self._oracles: dict[tuple, MotionOracle] = {}
         self._state_lock = threading.Lock()
         self._latest_state: WorkspaceState | None = None
@@ -250,10 +298,13 @@ class SchedulerNode(Node):
         self.executor_params = AsyncParameterClient(self, 'executor', callback_group=clients)
         self.schedule_pub = self.create_publisher(Schedule, 'scheduler/schedule', LATCHED)
         self.status_pub = self.create_publisher(DiagnosticStatus, 'scheduler/status', 10)
-        self.plan_service = self.create_service(PlanSchedule, 'dual_arm/plan', self.on_plan,
+        guards = guards_of(self)
+        self.plan_service = self.create_service(PlanSchedule, 'dual_arm/plan',
+                                                guards.service(self.on_plan, 'dual_arm/plan'),
                                                 callback_group=servers)
         self.rearrange_server = ActionServer(
-            self, Rearrange, 'dual_arm/rearrange', execute_callback=self.execute_rearrange,
+            self, Rearrange, 'dual_arm/rearrange',
+            execute_callback=guards.execute(self.execute_rearrange, Rearrange.Result, 'dual_arm/rearrange'),
             goal_callback=lambda goal: GoalResponse.ACCEPT,
             cancel_callback=lambda goal_handle: CancelResponse.ACCEPT, callback_group=servers)
         self.publish_status(DiagnosticStatus.OK, 'idle')
@@ -338,7 +389,7 @@ class SchedulerNode(Node):
                 return context.nowhere_to_go()
             request = PredictCosts.Request(state=context.hypothetical_state(loc_left, loc_right))
             response = wait_future(self.predict_client.call_async(request), self.predictor_timeout_s,
-                                   'the cost predictor', should_stop)
+                                   'the cost predictor', should_stop, self.predict_client.service_is_ready)
             if not response.success:
                 raise GoalRejected(f'cost predictor: {response.message}')
             m = response.matrix
