@@ -45,7 +45,7 @@ class Watcher:
         from visualization_msgs.msg import MarkerArray
 
         from dual_arm_msgs.action import Rearrange
-        from dual_arm_msgs.msg import WorkspaceState
+        from dual_arm_msgs.msg import Schedule, WorkspaceState
         from dual_arm_msgs.srv import PlanSchedule
         from dual_arm_scheduler.ros.action_client import RaceFreeActionClient
 
@@ -57,10 +57,12 @@ class Watcher:
         self.markers: list = []
         self.trajectories: list = []
         self.feedback: list = []
+        self.schedules: list = []
         n = self.node
         n.create_subscription(JointState, 'joint_states', self._on_joint_state, qos_profile_sensor_data)
         n.create_subscription(WorkspaceState, 'workspace/state', self.states.append, latched)
         n.create_subscription(MarkerArray, 'workspace/markers', self.markers.append, latched)
+        n.create_subscription(Schedule, 'scheduler/schedule', self.schedules.append, latched)
         n.create_subscription(JointTrajectory, 'arm_controller/joint_trajectory', self.trajectories.append,
                               QoSProfile(depth=50))
         self.rearrange = RaceFreeActionClient(n, Rearrange, 'dual_arm/rearrange')
@@ -419,10 +421,13 @@ def test_the_bag_reads_back_with_the_published_counts(suite):
     assert mcap_counts == counts
     plain = [topic for topic in counts if '/_action/' not in topic]
     decoded_counts: dict[str, int] = {}
+    recorded_methods: list[str] = []
     with open(mcap_file, 'rb') as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
         for _, channel, _, decoded in reader.iter_decoded_messages(topics=plain):
             decoded_counts[channel.topic] = decoded_counts.get(channel.topic, 0) + 1
             if channel.topic == '/scheduler/schedule':
-                assert decoded.method == METHOD
+                recorded_methods.append(decoded.method)
     assert decoded_counts == {topic: counts[topic] for topic in plain}
+    # the methods of the schedules published during the run (the cancel test plans with exact)
+    assert recorded_methods and set(recorded_methods) == {s.method for s in watcher.schedules}

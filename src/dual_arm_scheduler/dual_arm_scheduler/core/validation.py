@@ -15,10 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dual_arm_scheduler.core.execution import (ACTIVE, ARM_NAMES, STATUS_NAMES, WorkspaceSnapshot,
-                                               JointLimits)
+from dual_arm_scheduler.core.execution import ACTIVE, ARM_NAMES, STATUS_NAMES, WorkspaceSnapshot
 from dual_arm_sim.motion import IDLE
 from dual_arm_sim.scenario import Scenario, ScenarioError, Task, check_on_table, validate_scenario
+from dual_arm_sim.trajectory import JointLimits
 
 JOINT_LIMIT_SLACK_RAD = 0.01   # a measured position may sit this far beyond a limit (sensor noise)
 
@@ -72,14 +72,14 @@ def _tasks_problem(tasks: tuple[Task, ...], table) -> str:
 
 def _check_joints(snapshot: WorkspaceSnapshot, limits: JointLimits) -> None:
     names = set(snapshot.joint_names)
-    missing = [name for name in limits.names if name not in names]
+    missing = [name for name in limits.joint_names if name not in names]
     if missing:
         raise InvalidWorkspaceState(f'workspace state: joint {missing[0]} missing')
-    unknown = sorted(names - set(limits.names))
+    unknown = sorted(names - set(limits.joint_names))
     if unknown:
         raise InvalidWorkspaceState(f'workspace state: joint {unknown[0]} is not a joint of this cell')
-    q = snapshot.configuration(limits.names)
-    for k, name in enumerate(limits.names):
+    q = snapshot.configuration(limits.joint_names)
+    for k, name in enumerate(limits.joint_names):
         if not np.isfinite(q[k]):
             raise InvalidWorkspaceState(f'workspace state: joint {name} position is {q[k]}')
         if not limits.lower[k] - JOINT_LIMIT_SLACK_RAD <= q[k] <= limits.upper[k] + JOINT_LIMIT_SLACK_RAD:
