@@ -79,3 +79,36 @@ def test_children_die_with_a_killed_supervisor_and_start_with_sigint_at_its_defa
     finally:
         supervisor.kill()
         supervisor.wait(timeout=10)
+
+
+def _stamping_child(path, linger_s: float) -> tuple[str, ...]:
+    """A child that, on SIGINT, writes when it got it and when it exits (after linger_s)."""
+    return (sys.executable, '-c',
+            'import signal, sys, time\n'
+            'def stop(*_):\n'
+            '    got = time.monotonic()\n'
+            f'    time.sleep({linger_s})\n'
+            f'    open({str(path)!r}, "w").write(f"{{got}} {{time.monotonic()}}")\n'
+            '    sys.exit(0)\n'
+            'signal.signal(signal.SIGINT, stop)\n'
+            f'open({str(path)!r} + ".ready", "w").close()\n'
+            'time.sleep(60)\n')
+
+
+def test_stop_all_stops_the_last_started_first_the_first_started_last_and_the_rest_at_once(tmp_path):
+    supervisor = Supervisor(log_dir=tmp_path, stop_grace_s=5.0)
+    names = ['recorder', 'simulator', 'executor', 'scheduler']
+    for name in names:
+        supervisor.start(ChildSpec(name, _stamping_child(tmp_path / name, linger_s=0.3)))
+    deadline = time.monotonic() + 30.0
+    while not all((tmp_path / f'{name}.ready').exists() for name in names):
+        assert time.monotonic() < deadline, 'children did not start'
+        time.sleep(0.05)
+    assert supervisor.stop_all() == {name: 0 for name in names}
+    got, left = {}, {}
+    for name in names:
+        got[name], left[name] = map(float, (tmp_path / name).read_text().split())
+    assert got['scheduler'] < left['scheduler'] <= min(got['simulator'], got['executor'])
+    # the middle wave is interrupted at once: each got SIGINT before the other one had left
+    assert got['simulator'] < left['executor'] and got['executor'] < left['simulator']
+    assert max(left['simulator'], left['executor']) <= got['recorder']

@@ -52,10 +52,12 @@ class ChildExit:
 
 @dataclass
 class Supervisor:
-    """Starts children in order, reports the first that exits, stops all in reverse order (SIGINT,
-    then SIGKILL after stop_grace_s each): a client (the scheduler) ends its goals while the
-    servers it waits on (executor, simulator) still answer, and the recorder, started first,
-    records the last results."""
+    """Starts children in order, reports the first that exits, and stops all in three waves (SIGINT,
+    then SIGKILL after stop_grace_s a wave): the last started (the scheduler, the client) alone
+    first, so it ends its goals while the servers it waits on still answer; then every child
+    between at once; the first started (the recorder, or the simulator that owns the clock) last,
+    so it records the last results. Waves keep that order and stop the suite in about three
+    node stop times instead of one per child."""
 
     log_dir: Path | None = None
     stop_grace_s: float = 3.0
@@ -100,16 +102,25 @@ class Supervisor:
         return self.first_exit()
 
     def stop_all(self) -> dict[str, int]:
-        """Stop every child in reverse start order; returns each one's exit code."""
-        for child in reversed(list(self._children.values())):
-            if child.poll() is None:
-                _signal_group(child, signal.SIGINT)
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    child.wait(timeout=self.stop_grace_s)
+        """Stop every child in waves (see the class); returns each one's exit code."""
+        children = list(self._children.values())
+        waves = [children[-1:], children[1:-1], children[:1]] if len(children) > 2 else [children[::-1]]
+        for wave in waves:
+            self._interrupt(wave)
         for child in self._children.values():
             _signal_group(child, signal.SIGKILL)  # stragglers and grandchildren
             child.wait()
         return {name: child.returncode for name, child in self._children.items()}
+
+    def _interrupt(self, wave: list[subprocess.Popen]) -> None:
+        """SIGINT to each running child of the wave at once, then wait up to stop_grace_s for all."""
+        running = [child for child in wave if child.poll() is None]
+        for child in running:
+            _signal_group(child, signal.SIGINT)
+        deadline = time.monotonic() + self.stop_grace_s
+        for child in running:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                child.wait(timeout=max(0.0, deadline - time.monotonic()))
 
 
 def _signal_group(child: subprocess.Popen, sig: int) -> None:
