@@ -134,3 +134,31 @@ def test_ray_runs_the_same_benchmark(small_set, tmp_path):
         return sorted((rec["seed"], r["method"], r["success"], [tuple(s) for s in r["steps"]])
                       for rec in records for r in rec["results"])
     assert steps("ray") == steps("pool") and len(steps("ray")) == 6
+
+
+def test_bound_adds_the_gap_to_the_lower_bound(small_set, tmp_path, capsys):
+    """`dual-arm-eval bound`: a certified bound per instance on the run's cost model, every method's
+    executed plan priced on that model at or above it, the gap table in the regenerated report."""
+    d, _ = small_set
+    out = tmp_path / "run"
+    assert main(["run", "--n", "3", "--sets-dir", str(d), "--cost-model", "euclidean", "--methods", "exact",
+                 "matching", "greedy", "--workers", "1", "--loss-instances", "0", "--out", str(out), "--quiet"]) == 0
+    assert main(["bound", "--out", str(out), "--n", "3", "--sets-dir", str(d), "--quiet"]) == 0
+    bounds = [json.loads(line) for line in (out / "bounds.jsonl").read_text().splitlines()]
+    assert sorted(b["index"] for b in bounds) == [0, 1, 2]
+    for b in bounds:
+        assert b["cost_model"] == "euclidean" and 0 < b["root_bound_s"] <= b["bound_s"]
+        priced = [c for c in b["model_cost_s"].values() if c is not None]
+        assert priced and min(priced) >= b["bound_s"] * (1 - 1e-9)
+    report = (out / "report.md").read_text()
+    assert "## Gap to the certified lower bound" in report and "on the `euclidean` cost model" in report
+    assert "| `exact` |" in report.split("## Gap to the certified lower bound")[1]
+    assert "Bounds computed by `dual-arm-eval bound" in report
+    # resumable: bounded instances are not bounded again
+    assert main(["bound", "--out", str(out), "--n", "3", "--sets-dir", str(d), "--quiet"]) == 0
+    assert len((out / "bounds.jsonl").read_text().splitlines()) == 3
+    # no run there: exit 2 and one line
+    capsys.readouterr()
+    assert main(["bound", "--out", str(tmp_path / "nothing"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "holds no run" in err and len(err.strip().splitlines()) == 1

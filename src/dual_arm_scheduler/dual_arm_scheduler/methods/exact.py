@@ -43,6 +43,26 @@ class ExactConfig:
     chunk_elements: int = 4_000_000
 
 
+def joint_cost_tables(instance: RearrangementInstance, model: CostModel) -> tuple[np.ndarray, np.ndarray]:
+    """Every step cost of an instance under a model, in one batched model call.
+
+    Returns (cost [L, L, A, A], home_s [L, L]) with L = A = n + 1 (location index n = home, action
+    index n = idle): cost[l, r, i, j] = c_mv + c_tf of joint action (i, j) from locations (l, r),
+    inf where the hard rules or the model forbid it; home_s[l, r] = the return home, inf where
+    infeasible. The DP and the lower bound read the same tables, so they price the same problem.
+    """
+    n = instance.n
+    L = A = n + 1
+    locs = index_locs(np.arange(L), n)
+    ll, rr = np.meshgrid(locs, locs, indexing="ij")
+    t_s, t_ok, f_s, f_ok = model.step_costs_batch(ll.ravel(), rr.ravel())
+    legal = (np.asarray(t_ok, bool) & np.asarray(f_ok, bool)).reshape(L, L, A, A) & instance.static_mask[None, None]
+    cost = np.where(legal, (np.asarray(t_s) + np.asarray(f_s)).reshape(L, L, A, A), np.inf)
+    home = [model.return_home(int(a), int(b)) for a, b in zip(ll.ravel(), rr.ravel())]
+    home_s = np.array([c if ok else np.inf for c, ok in home], float).reshape(L, L)
+    return cost, home_s
+
+
 class ExactValueTable:
     """The optimal cost-to-go of every state of one instance under one cost model."""
 
@@ -52,14 +72,8 @@ class ExactValueTable:
             raise ValueError(f"exact search refuses n={n}: above ExactConfig.max_n={config.max_n} (2^n n^4 work)")
         t0 = time.perf_counter()
         self.n, self.instance = n, instance
-        L = A = n + 1  # locations: index n = home; actions: index n = idle
-        locs = index_locs(np.arange(L), n)
-        ll, rr = np.meshgrid(locs, locs, indexing="ij")
-        t_s, t_ok, f_s, f_ok = model.step_costs_batch(ll.ravel(), rr.ravel())
-        legal = (np.asarray(t_ok, bool) & np.asarray(f_ok, bool)).reshape(L, L, A, A) & instance.static_mask[None, None]
-        self.cost = np.where(legal, (np.asarray(t_s) + np.asarray(f_s)).reshape(L, L, A, A), np.inf)  # [L, L, A, A]
-        home = np.array([model.return_home(int(a), int(b)) for a, b in zip(ll.ravel(), rr.ravel())], dtype=object)
-        home_s = np.array([c if ok else np.inf for c, ok in home], float).reshape(L, L)
+        L = n + 1  # locations: index n = home
+        self.cost, home_s = joint_cost_tables(instance, model)
 
         full = (1 << n) - 1
         self.value = np.full((1 << n, L, L), np.inf)

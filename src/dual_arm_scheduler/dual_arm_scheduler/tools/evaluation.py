@@ -325,6 +325,142 @@ def load_records(path: Path) -> list[dict]:
 
 
 # ---------------------------------------------------------------------------------------------
+# Lower bound per instance (the yardstick where exact search does not reach)
+# ---------------------------------------------------------------------------------------------
+BOUND_SIZES = (20, 30, 40)
+BOUNDS_FILE = "bounds.jsonl"
+
+
+@dataclass
+class BoundJob:
+    """One recorded instance to bound: its scenario, its record (the methods' executed steps) and
+    the cost model the methods planned on."""
+
+    scenario: dict
+    record: dict
+    cost_model: str
+    predictor_path: str
+    iterations: int
+    time_budget_s: float
+
+
+def bound_instance(job: BoundJob) -> dict:
+    """The certified lower bound (`methods.lower_bound`) of one instance on the cost model its
+    methods planned on, and each method's executed joint actions priced on that same model (the
+    numerator of a ratio that is >= 1 by construction). Returns a JSON-ready record."""
+    from dual_arm_sim.motion import MotionOracle, OracleConfig
+    from dual_arm_sim.scenario import scenario_from_dict
+
+    from dual_arm_scheduler.core.problem import RearrangementInstance, initial_state, task_to_cell
+    from dual_arm_scheduler.methods.common import LocationCosts, sequence_cost
+    from dual_arm_scheduler.methods.exact import joint_cost_tables
+    from dual_arm_scheduler.methods.lower_bound import LowerBoundConfig, bound_from_tables
+
+    t0 = time.perf_counter()
+    cell = _cell()
+    scenario = scenario_from_dict(job.scenario)
+    oracle = MotionOracle(cell, scenario, OracleConfig(build_trajectories=False))
+    instance = RearrangementInstance.from_scenario(scenario, cell, oracle)
+    model = make_cost_model(job.cost_model, oracle, cell, job.predictor_path)
+    costs = LocationCosts(instance, model)
+    n = instance.n
+    model_cost: dict[str, float | None] = {}
+    for r in job.record["results"]:
+        if r.get("status") == "ok" and r.get("success"):
+            cells = [(task_to_cell(a, n), task_to_cell(b, n)) for a, b in r["steps"]]
+            c = sequence_cost(costs, cells, initial_state(instance))
+            model_cost[r["method"]] = float(c) if math.isfinite(c) else None
+    t_tables = time.perf_counter()
+    cost, home_s = joint_cost_tables(instance, model)
+    tables_time_s = time.perf_counter() - t_tables
+    known = [c for c in model_cost.values() if c is not None]
+    res = bound_from_tables(cost, home_s, LowerBoundConfig(iterations=job.iterations, time_budget_s=job.time_budget_s),
+                            min(known) if known else float("inf"))
+    return {"n": job.record["n"], "index": job.record["index"], "seed": job.record["seed"],
+            "cost_model": job.cost_model, "bound_s": res.bound_s, "root_bound_s": res.root_bound_s,
+            "iterations": res.iterations, "bound_time_s": res.time_s, "tables_time_s": tables_time_s,
+            "model_cost_s": model_cost, "wall_s": time.perf_counter() - t0}
+
+
+def cmd_bound(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    """Add the lower bound of every recorded instance of sizes --n to the run in --out
+    (`bounds.jsonl`, resumable), then regenerate its report with the gap-to-bound table."""
+    out = Path(args.out)
+    if not (out / "results.jsonl").is_file() or not (out / "meta.json").is_file():
+        raise BenchmarkError(f"{out} holds no run (results.jsonl and meta.json are written by `dual-arm-eval run`)")
+    if args.iterations < 0 or args.time_budget_s <= 0:
+        raise BenchmarkError(f"--iterations must be >= 0 and --time-budget-s > 0, got {args.iterations}, {args.time_budget_s}")
+    meta = json.loads((out / "meta.json").read_text())
+    cost_model = meta.get("cost_model", "predicted")
+    if cost_model not in COST_MODELS:
+        raise BenchmarkError(f"{out}/meta.json names cost model {cost_model!r}: expected one of {COST_MODELS}")
+    config = json.loads((out / "config.json").read_text()).get("config", {}) if (out / "config.json").is_file() else {}
+    predictor_path = config.get("predictor_path", "")
+    if cost_model == "predicted":
+        _check_same_predictor(meta, predictor_path)
+    records = [r for r in load_records(out / "results.jsonl") if r["n"] in set(args.n)]
+    if args.instances is not None:
+        records = [r for r in records if r["index"] < args.instances]
+    sets: dict[int, list[dict]] = {}
+    jobs = []
+    for rec in records:
+        if rec["n"] not in sets:
+            sets[rec["n"]] = load_set(set_path(Path(args.sets_dir), rec["n"]))
+        scenario = sets[rec["n"]][rec["index"]]
+        if scenario.get("seed") != rec["seed"]:
+            raise BenchmarkError(f"n = {rec['n']} instance {rec['index']}: the set's seed {scenario.get('seed')} is not "
+                                 f"the record's {rec['seed']} (other sets)")
+        jobs.append(BoundJob(scenario, rec, cost_model, predictor_path, args.iterations, args.time_budget_s))
+    jobs.sort(key=lambda j: (j.record["index"], j.record["n"]))
+    bounds_path = out / BOUNDS_FILE
+    done = _done_keys(bounds_path)
+    todo = [j for j in jobs if (j.record["n"], j.record["index"]) not in done]
+    _map_to_jsonl(bound_instance, todo, bounds_path, args.workers, progress=not args.quiet)
+    meta["bound_command"] = "dual-arm-eval " + " ".join(argv)
+    (out / "meta.json").write_text(json.dumps(meta, indent=2))
+    return cmd_report(args)
+
+
+def _check_same_predictor(meta: dict, predictor_path: str) -> None:
+    """The bound must be computed on the predictor the methods planned on: its sha256 prefix must
+    be the one the run's header names."""
+    import hashlib
+
+    from dual_arm_scheduler.paths import shipped_model
+
+    file = Path(predictor_path) if predictor_path else shipped_model("cost_predictor.pt")
+    digest = hashlib.sha256(file.read_bytes()).hexdigest()[:12] if file.is_file() else "missing"
+    named = meta.get("models", "")
+    if named and f"sha256 {digest}" not in named.split("RL allocator")[0]:
+        raise BenchmarkError(f"the cost predictor here (sha256 {digest}) is not the one the run planned on ({named.split(',')[0]})")
+
+
+def _map_to_jsonl(fn, jobs: list, path: Path, workers: int, progress: bool = True) -> None:
+    """Run `fn` on every job (a process pool when workers > 1), appending each JSON-ready result to
+    `path` as it finishes, so an interrupted run keeps what it did."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(jobs), desc="instances", unit="inst", disable=not progress)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as fh:
+        def write(rec: dict) -> None:
+            fh.write(json.dumps(rec) + "\n")
+            fh.flush()
+            bar.update(1)
+
+        if workers <= 1:
+            for j in jobs:
+                write(fn(j))
+        else:
+            import multiprocessing as mp
+
+            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+                for f in as_completed([pool.submit(fn, j) for j in jobs]):
+                    write(f.result())
+    bar.close()
+
+
+# ---------------------------------------------------------------------------------------------
 # Report
 # ---------------------------------------------------------------------------------------------
 @dataclass
@@ -412,6 +548,56 @@ def loss_section(records: list[dict], cost_model: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def bound_section(records: list[dict], bounds: list[dict], cost_model: str) -> str:
+    """Table I's lower-bound column: per method and n, the mean ratio of its executed plan's cost to
+    the instance's certified lower bound, both on the cost model the methods planned on (>= 1 by
+    construction; the gap to the optimum is at most ratio - 1), and the oracle-measured cost over
+    the same bound (the two models mixed: read it with the predicted-vs-oracle section)."""
+    by_key = {(b["n"], b["index"]): b for b in bounds if math.isfinite(b.get("bound_s", math.inf))}
+    sizes = sorted({k[0] for k in by_key})
+    if not sizes:
+        return ""
+    methods: list[str] = []
+    model_ratios: dict[tuple[str, int], list[float]] = {}
+    oracle_ratios: dict[tuple[str, int], list[float]] = {}
+    for rec in records:
+        b = by_key.get((rec["n"], rec["index"]))
+        if b is None:
+            continue
+        for r in rec["results"]:
+            if r["method"] not in methods:
+                methods.append(r["method"])
+            priced = b["model_cost_s"].get(r["method"])
+            if r.get("status") == "ok" and r.get("success") and priced is not None:
+                model_ratios.setdefault((r["method"], rec["n"]), []).append(priced / b["bound_s"])
+                oracle_ratios.setdefault((r["method"], rec["n"]), []).append(r["cost_s"] / b["bound_s"])
+    counts = {n: sum(1 for k in by_key if k[0] == n) for n in sizes}
+    lines = [
+        "## Gap to the certified lower bound", "",
+        f"A lower bound on the optimal cumulative cost of each instance on the `{cost_model}` cost model the "
+        "methods plan on (`methods/lower_bound.py`: a state-space relaxation over (tasks taken, left location, "
+        "right location) with Lagrange multipliers on taking each task once; proof in its docstring; within "
+        "about 1 % of the exact DP's optimum on small instances, see the benchmarks README). "
+        "model / LB: the method's executed joint actions priced on that model, over the bound (>= 1 by "
+        "construction: the method is at most this far from the optimum on its own model). "
+        "oracle / LB: the oracle-measured cost over the same bound (mixes the two models). "
+        "Instances bounded: " + ", ".join(f"n = {n}: {counts[n]}" for n in sizes) + ".", "",
+        "| method | " + " | ".join(f"n={n} model / LB | oracle / LB" for n in sizes) + " |",
+        "|---|" + "---|---|" * len(sizes),
+    ]
+    for m in methods:
+        row = [f"`{m}`"]
+        for n in sizes:
+            row += [_fmt(_mean(model_ratios.get((m, n), [])), 3), _fmt(_mean(oracle_ratios.get((m, n), [])), 3)]
+        lines.append("| " + " | ".join(row) + " |")
+    row = ["mean bound (s), time (s)"]
+    for n in sizes:
+        bs = [b for k, b in by_key.items() if k[0] == n]
+        row += [_fmt(_mean([b["bound_s"] for b in bs])), _fmt(_mean([b["bound_time_s"] + b["tables_time_s"] for b in bs]), 1)]
+    lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def write_plot(cells: dict, methods: list[str], sizes: list[int], path: Path) -> None:
     """2 x 2 panels against n: mean oracle cost, mean cost ratio to the best, success rate,
     planning time (log scale)."""
@@ -478,6 +664,10 @@ def write_report(records: list[dict], out_dir: Path, meta: dict) -> Path:
             row += [f"{100 * c.successes / c.attempted:.0f} %", _fmt(_mean(c.costs)), _fmt(_mean(c.ratios), 3),
                     _fmt(_mean(c.times), 3)]
         lines.append("| " + " | ".join(row) + " |")
+    bounds_path = out_dir / BOUNDS_FILE
+    if bounds_path.is_file():
+        lines += ["", bound_section(records, load_records(bounds_path), meta["cost_model"]).rstrip(),
+                  *([f"Bounds computed by `{meta['bound_command']}`."] if meta.get("bound_command") else [])]
     lines += ["", "Mean step-backs and oracle time per planning run:", "",
               "| method | " + " | ".join(f"n={n} step-backs | oracle time (s)" for n in sizes) + " |",
               "|---|" + "---|---|" * len(sizes)]
@@ -675,6 +865,15 @@ def build_parser() -> argparse.ArgumentParser:
     j.add_argument("--base", required=True, help="the full run")
     j.add_argument("--update", required=True, help="a run of some methods on the same instances")
     j.add_argument("--out", required=True)
+    b = sub.add_parser("bound", help="add each instance's certified lower bound to a run's report (gap to the optimum)")
+    b.add_argument("--out", default="out/table1", help="the run (results.jsonl, meta.json) to bound")
+    b.add_argument("--n", type=int, nargs="+", default=list(BOUND_SIZES), help="set sizes to bound")
+    b.add_argument("--instances", type=int, default=None, help="first K instances per set")
+    b.add_argument("--iterations", type=int, default=60, help="multiplier steps per instance")
+    b.add_argument("--time-budget-s", type=float, default=30.0, help="per instance, tables excluded")
+    b.add_argument("--workers", type=int, default=1)
+    b.add_argument("--sets-dir", default=str(default_sets_dir()))
+    b.add_argument("--quiet", action="store_true")
     m = sub.add_parser("make-sets", help="(re)build the benchmark sets from their recorded seeds")
     m.add_argument("--n", type=int, nargs="+", default=list(SET_SIZES))
     m.add_argument("--count", type=int, default=SET_COUNT)
@@ -694,6 +893,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_report(args)
         if args.command == "merge":
             return cmd_merge(args)
+        if args.command == "bound":
+            return cmd_bound(args, argv)
         return cmd_run(args, argv)
     except BenchmarkError as exc:
         print(f"dual-arm-eval: {exc}", file=sys.stderr)
