@@ -352,15 +352,111 @@ class EnvState:
     success: torch.Tensor          # bool [B], all tasks done
 
 
+class PairCostTables:
+    """The cost tables of B instances, indexed by the arms' location pair (tensor form, n = home).
+
+    eager: every instance's model is queried once for all L^2 location pairs (L = n+1) at
+        construction: [B, L, L, n+1, n+1] tensors, about 10 B (n+1)^4 bytes (n = 10: 146 kB an
+        instance; n = 40: 28 MB an instance, 3.6 GB for a batch of 128).
+    lazy: a pair is tabulated when an episode first stands on it (one `step_costs_batch` call per
+        instance that needs one, per step) and kept for later episodes: about 10 (n+1)^2 bytes per
+        visited pair, and an episode visits at most n pairs per instance, so n = 40 batches fit.
+    Both give the same numbers (the same model call per pair); a test checks it.
+    """
+
+    def __init__(self, cost_models: Sequence[CostModel], n: int, device: torch.device, lazy: bool = False) -> None:
+        self.n, self.device, self.lazy = n, device, lazy
+        self.models = list(cost_models) if lazy else []  # eager tables need no model after construction
+        B, L = len(cost_models), n + 1
+        self._rows = torch.arange(B, device=device)
+        if lazy:
+            self._slot = torch.full((B, L, L), -1, dtype=torch.long, device=device)  # -1 = not yet tabulated
+            self._used = 0
+            self._transit = torch.zeros((0, L, L), device=device)
+            self._transfer = torch.zeros((0, L, L), device=device)
+            self._ok = torch.zeros((0, L, L), dtype=torch.bool, device=device)
+            self._home: list[dict[tuple[int, int], float]] = [{} for _ in range(B)]
+            return
+        grid_l, grid_r = np.meshgrid(np.arange(L), np.arange(L), indexing="ij")
+        model_l, model_r = index_locs(grid_l.ravel(), n), index_locs(grid_r.ravel(), n)
+        tables = {"transit_s": [], "ok": [], "transfer_s": [], "home_s": []}
+        shape = (L, L, L, L)
+        for model in cost_models:
+            t_s, t_ok, f_s, f_ok = model.step_costs_batch(model_l, model_r)
+            tables["transit_s"].append(np.nan_to_num(t_s, nan=0.0).reshape(shape))
+            tables["transfer_s"].append(np.nan_to_num(f_s, nan=0.0).reshape(shape))
+            tables["ok"].append((np.asarray(t_ok, bool) & np.asarray(f_ok, bool)).reshape(shape))
+            tables["home_s"].append(np.array([model.return_home(a, b)[0] for a, b in zip(model_l, model_r)]).reshape(L, L))
+        f32 = torch.float32
+        self._transit = torch.as_tensor(np.stack(tables["transit_s"]), dtype=f32, device=device)
+        self._transfer = torch.as_tensor(np.stack(tables["transfer_s"]), dtype=f32, device=device)
+        self._ok = torch.as_tensor(np.stack(tables["ok"]), device=device)
+        self._home_s = torch.as_tensor(np.nan_to_num(np.stack(tables["home_s"]), nan=0.0), dtype=f32, device=device)
+
+    @property
+    def tabulated_pairs(self) -> int:
+        """Location pairs held in memory over all instances."""
+        return int(self._used) if self.lazy else int(self._rows.numel()) * (self.n + 1) ** 2
+
+    def _tabulate(self, loc: torch.Tensor) -> torch.Tensor:
+        """Slots [B] of the current pairs, tabulating the missing ones."""
+        b = self._rows
+        slot = self._slot[b, loc[:, 0], loc[:, 1]]
+        missing = (slot < 0).nonzero().squeeze(1).tolist()
+        if missing:
+            need = self._used + len(missing)
+            if need > self._transit.shape[0]:  # grow by doubling: amortized O(1) per pair
+                cap = max(need, 2 * self._transit.shape[0], 16)
+                grow = cap - self._transit.shape[0]
+                L = self.n + 1
+                self._transit = torch.cat([self._transit, torch.zeros((grow, L, L), device=self.device)])
+                self._transfer = torch.cat([self._transfer, torch.zeros((grow, L, L), device=self.device)])
+                self._ok = torch.cat([self._ok, torch.zeros((grow, L, L), dtype=torch.bool, device=self.device)])
+            for k in missing:
+                l, r = (int(x) for x in loc[k])
+                t_s, t_ok, f_s, f_ok = self.models[k].step_costs_batch(index_locs(np.array([l]), self.n),
+                                                                      index_locs(np.array([r]), self.n))
+                at = self._used
+                self._transit[at] = torch.as_tensor(np.nan_to_num(t_s[0], nan=0.0), dtype=torch.float32)
+                self._transfer[at] = torch.as_tensor(np.nan_to_num(f_s[0], nan=0.0), dtype=torch.float32)
+                self._ok[at] = torch.as_tensor(np.asarray(t_ok[0], bool) & np.asarray(f_ok[0], bool))
+                self._slot[k, l, r] = at
+                self._used += 1
+            slot = self._slot[b, loc[:, 0], loc[:, 1]]
+        return slot
+
+    def at(self, loc: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(transit_s, transfer_s, feasible), each [B, n+1, n+1], at locations loc long [B, 2]."""
+        if self.lazy:
+            slot = self._tabulate(loc)
+            return self._transit[slot], self._transfer[slot], self._ok[slot]
+        b = self._rows
+        return self._transit[b, loc[:, 0], loc[:, 1]], self._transfer[b, loc[:, 0], loc[:, 1]], self._ok[b, loc[:, 0], loc[:, 1]]
+
+    def home_at(self, loc: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        """[B] return-home durations at loc for the instances where `rows` (bool [B]), 0 elsewhere."""
+        if not self.lazy:
+            return self._home_s[self._rows, loc[:, 0], loc[:, 1]] * rows
+        out = torch.zeros(len(self.models), device=self.device)
+        for k in rows.nonzero().squeeze(1).tolist():
+            key = (int(loc[k, 0]), int(loc[k, 1]))
+            if key not in self._home[k]:
+                cost, _ = self.models[k].return_home(*(int(x) for x in index_locs(np.array(key), self.n)))
+                self._home[k][key] = float(np.nan_to_num(cost, nan=0.0))
+            out[k] = self._home[k][key]
+        return out
+
+
 class BatchedRearrangementEnv:
     """B instances of equal n stepped together in torch, for training allocators. The transition
     and the mask are `core.state.BatchedState`'s (the rule code of the scalar state).
 
-    At construction every instance's cost model is queried once for every pair of locations
-    (`step_costs_batch`), giving per-instance tables `[B, L, L, n+1, n+1]` (L = n+1 locations,
-    index n = home) of transit and transfer durations and feasibility. `step` is then pure tensor
-    indexing: no Python loop over instances and no cost-model call. Memory is about
-    10 * B * (n+1)^4 bytes (n = 10: 146 kB per instance; n = 40: 28 MB per instance).
+    The cost tables (`PairCostTables`): by default every instance's cost model is queried once for
+    every pair of locations at construction, and `step` is then pure tensor indexing (no Python
+    loop over instances, no cost-model call), at about 10 * B * (n+1)^4 bytes (n = 40: 28 MB per
+    instance). `lazy_tables=True` tabulates a location pair when an episode first stands on it
+    and keeps it: memory grows with the pairs visited (at most n per instance and episode), which
+    is what lets n = 40 batches fit; a step then calls the model for the instances on new pairs.
 
     Semantics equal `problem.step` per instance (a test checks it): reward
     R_t = -(c_mv + c_tf)/2 - c_p with c_p = n_undone/n when an episode ends early (no legal action
@@ -370,7 +466,7 @@ class BatchedRearrangementEnv:
     """
 
     def __init__(self, instances: Sequence[RearrangementInstance], cost_models: Sequence[CostModel],
-                 device: str | torch.device = "cpu") -> None:
+                 device: str | torch.device = "cpu", lazy_tables: bool = False) -> None:
         if len(instances) == 0 or len(instances) != len(cost_models):
             raise ValueError(f"need one cost model per instance and at least one: got {len(instances)} instances, {len(cost_models)} models")
         n = instances[0].n
@@ -379,25 +475,9 @@ class BatchedRearrangementEnv:
                 raise ValueError(f"instance {k} has n={inst.n} (model n={model.n}); every instance must have n={n}")
         self.n, self.batch_size, self.device = n, len(instances), torch.device(device)
         self.instances = list(instances)
-        L = n + 1
-        grid_l, grid_r = np.meshgrid(np.arange(L), np.arange(L), indexing="ij")
-        model_l = index_locs(grid_l.ravel(), n)
-        model_r = index_locs(grid_r.ravel(), n)
-        tables = {"transit_s": [], "transit_ok": [], "transfer_s": [], "transfer_ok": [], "home_s": []}
-        for model in cost_models:
-            t_s, t_ok, f_s, f_ok = model.step_costs_batch(model_l, model_r)
-            shape = (L, L, n + 1, n + 1)
-            tables["transit_s"].append(np.nan_to_num(t_s, nan=0.0).reshape(shape))
-            tables["transit_ok"].append(np.asarray(t_ok, bool).reshape(shape))
-            tables["transfer_s"].append(np.nan_to_num(f_s, nan=0.0).reshape(shape))
-            tables["transfer_ok"].append(np.asarray(f_ok, bool).reshape(shape))
-            tables["home_s"].append(np.array([model.return_home(a, b)[0] for a, b in zip(model_l, model_r)]).reshape(L, L))
         dev = self.device
         f32 = torch.float32
-        self._transit_s = torch.as_tensor(np.stack(tables["transit_s"]), dtype=f32, device=dev)
-        self._transfer_s = torch.as_tensor(np.stack(tables["transfer_s"]), dtype=f32, device=dev)
-        self._model_ok = torch.as_tensor(np.stack(tables["transit_ok"]) & np.stack(tables["transfer_ok"]), device=dev)
-        self._home_s = torch.as_tensor(np.nan_to_num(np.stack(tables["home_s"]), nan=0.0), dtype=f32, device=dev)
+        self.tables = PairCostTables(cost_models, n, dev, lazy=lazy_tables)
         self._static_mask = torch.as_tensor(np.stack([i.static_mask for i in instances]), device=dev)
         self._task_base = torch.as_tensor(np.stack([task_node_features(i) for i in instances]), dtype=f32, device=dev)
         self._ee_pos = torch.as_tensor(np.stack([i.ee_pos for i in instances]), dtype=f32, device=dev)      # [B, 2, L, 3]
@@ -409,7 +489,7 @@ class BatchedRearrangementEnv:
     def _mask(self, state: BatchedState) -> torch.Tensor:
         """The global mask of each row: `BatchedState.mask` with the model's feasibility there."""
         loc = state.loc
-        return state.mask(self._static_mask, self._model_ok[self._arange, loc[:, 0], loc[:, 1]])
+        return state.mask(self._static_mask, self.tables.at(loc)[2])
 
     @staticmethod
     def _relative(base: torch.Tensor, ee_pos: torch.Tensor, ee_euler: torch.Tensor) -> torch.Tensor:
@@ -430,10 +510,11 @@ class BatchedRearrangementEnv:
         return torch.cat(t_parts, dim=-1), torch.cat(d_parts, dim=-1)
 
     def _make_state(self, state: BatchedState, finished, cost_s, success) -> EnvState:
-        b, done, loc = self._arange, state.done, state.loc
+        done, loc = state.done, state.loc
         mask = self._mask(state) & ~finished[:, None, None]
-        transit = torch.where(mask, self._transit_s[b, loc[:, 0], loc[:, 1]], 0.0)
-        transfer = torch.where(mask, self._transfer_s[b, loc[:, 0], loc[:, 1]], 0.0)
+        transit_s, transfer_s, _ = self.tables.at(loc)
+        transit = torch.where(mask, transit_s, 0.0)
+        transfer = torch.where(mask, transfer_s, 0.0)
         task_f, depot_f = self._features(loc)
         return EnvState(task_f, depot_f, done, loc, transit, transfer, mask, finished, cost_s, success)
 
@@ -466,7 +547,7 @@ class BatchedRearrangementEnv:
         cost = (s.transit_s[b, i, j] + s.transfer_s[b, i, j]) * active
         nxt = BatchedState(s.done, s.loc).update(torch.stack([i, j], dim=1), active)
         complete = active & nxt.done.all(1)
-        home = self._home_s[b, nxt.loc[:, 0], nxt.loc[:, 1]] * complete
+        home = self.tables.home_at(nxt.loc, complete)
         dead = active & ~complete & ~self._mask(nxt).flatten(1).any(1)
         penalty = (~nxt.done).sum(1).float() / n * dead
         reward = -(cost + home) / 2 - penalty
