@@ -2,6 +2,7 @@
 
 import csv
 
+import pytest
 import torch
 
 from dual_arm_scheduler.learning.allocator import ppo
@@ -81,3 +82,38 @@ def test_cli_tiny_run_checkpoints_and_resumes(tmp_path):
         policy, meta = load_policy(out)
         assert meta["iterations"] == iterations and meta["checkpoint"] == str(checkpoint or tmp_path / ppo.CHECKPOINT)
         assert "optimizer" not in torch.load(out, weights_only=False)
+
+
+def test_cli_mixture_over_sizes_takes_each_size_in_turn_and_resumes(tmp_path):
+    """Training across sizes: one pool per size, iterations rotate through them, lazy tables."""
+    argv = ["--run-dir", str(tmp_path), "--n-tasks", "4", "--mix-sizes", "3,6", "--lazy-tables", "true",
+            "--num-envs", "4", "--pool-size", "4", "--pool-refresh", "0", "--eval-instances", "4",
+            "--eval-every", "1", "--checkpoint-every", "1", "--d-model", "16", "--n-heads", "2",
+            "--d-coop", "8", "--total-iterations", "3"]
+    ppo.main(argv)
+    rows = list(csv.DictReader((tmp_path / ppo.LOG).open()))
+    assert [int(r["n_tasks"]) for r in rows] == [3, 6, 3]
+    assert all(r["eval/ratio_to_greedy"] not in ("", "nan") for r in rows)  # held out at n = 4
+    assert (tmp_path / "pool_n03.pt").is_file() and (tmp_path / "pool_n06.pt").is_file()
+    argv[argv.index("--total-iterations") + 1] = "4"
+    ppo.main(argv)                                            # resumes: the next size in turn
+    rows = list(csv.DictReader((tmp_path / ppo.LOG).open()))
+    assert [int(r["n_tasks"]) for r in rows] == [3, 6, 3, 6]
+    with pytest.raises(ValueError, match="mix_sizes"):
+        ppo.Args(mix_sizes="6,ten")
+
+
+def test_cli_mixture_reaches_n40_on_predicted_costs_with_lazy_tables(tmp_path):
+    """The real use: real scenarios and the shipped predictor up to n = 40, a tiny budget."""
+    argv = ["--run-dir", str(tmp_path), "--costs", "predicted", "--n-tasks", "6", "--mix-sizes", "6,40",
+            "--lazy-tables", "true", "--num-envs", "2", "--pool-size", "2", "--pool-refresh", "0",
+            "--eval-instances", "2", "--eval-every", "2", "--checkpoint-every", "2", "--d-model", "16",
+            "--n-heads", "2", "--d-coop", "8", "--total-iterations", "2"]
+    ppo.main(argv)
+    rows = list(csv.DictReader((tmp_path / ppo.LOG).open()))
+    assert [int(r["n_tasks"]) for r in rows] == [6, 40]
+    assert float(rows[1]["charts/episode_cost_s"]) > 0
+    pool = torch.load(tmp_path / "pool_n40.pt", weights_only=False)
+    env = pool["envs"][0]
+    # cached before any episode: the lazy tables cost nothing up front
+    assert env.n == 40 and env.tables.lazy and env.tables.tabulated_pairs == 0

@@ -62,7 +62,14 @@ class Args:
     init_from: str | None = None
     """Start a new run from these policy weights (e.g. a synthetic pre-training checkpoint)."""
     n_tasks: int = 10
-    """Tasks per training instance (the paper trains at n = 10)."""
+    """Tasks per training instance (the paper trains at n = 10); the held-out evaluation's size."""
+    mix_sizes: str = ""
+    """Train across sizes: comma-separated task counts (e.g. '6,10,20,30,40'), one size per iteration
+    in turn, each with its own pool of ``pool_size`` instances ('' = ``n_tasks`` alone). Sizes above
+    about 25 need ``--costs predicted``: the synthetic source cannot pack more boxes in its region."""
+    lazy_tables: bool = False
+    """Tabulate an instance's costs per location pair when an episode first stands on it, instead of
+    all (n+1)^4 cells up front (the batched environment's ``lazy_tables``): n = 40 pools fit."""
     pool_size: int = 1024
     """Training instances held at once; their cost tables are built once."""
     pool_refresh: int = 128
@@ -122,12 +129,26 @@ class Args:
     """Size of the held-out evaluation set (seeds disjoint from training)."""
 
     def __post_init__(self) -> None:
+        sizes = self.train_sizes  # raises on a malformed list
+        if any(n < 1 for n in sizes):
+            raise ValueError(f"mix_sizes must be positive task counts, got {self.mix_sizes!r}")
         if self.num_envs > self.pool_size:
             raise ValueError(f"num_envs ({self.num_envs}) must not exceed pool_size ({self.pool_size})")
         if self.pool_size % self.num_envs:
             raise ValueError(f"pool_size ({self.pool_size}) must be a multiple of num_envs ({self.num_envs})")
         if self.pool_refresh % self.num_envs and self.pool_refresh:
             raise ValueError(f"pool_refresh ({self.pool_refresh}) must be 0 or a multiple of num_envs")
+
+
+    @property
+    def train_sizes(self) -> tuple[int, ...]:
+        """The task counts trained on, in the order iterations take them."""
+        if not self.mix_sizes.strip():
+            return (self.n_tasks,)
+        try:
+            return tuple(int(x) for x in self.mix_sizes.split(","))
+        except ValueError:
+            raise ValueError(f"mix_sizes must be comma-separated integers like '6,10,20', got {self.mix_sizes!r}") from None
 
 
 EVAL_SEED_OFFSET = 10_000_000  # evaluation instances use seeds from here: never seen in training
@@ -162,8 +183,9 @@ def policy_config(args: Args, f_task: int, f_depot: int) -> PolicyConfig:
 class EnvPool:
     """``pool_size / num_envs`` batched environments; ``refresh`` rebuilds the oldest ones."""
 
-    def __init__(self, source: InstanceSource, n: int, num_envs: int, pool_size: int, first_seed: int):
-        self.source, self.n, self.num_envs = source, n, num_envs
+    def __init__(self, source: InstanceSource, n: int, num_envs: int, pool_size: int, first_seed: int,
+                 lazy_tables: bool = False):
+        self.source, self.n, self.num_envs, self.lazy_tables = source, n, num_envs, lazy_tables
         self.next_seed = first_seed
         self.envs = [self._build() for _ in range(pool_size // num_envs)]
         self.cursor = 0
@@ -171,7 +193,7 @@ class EnvPool:
     def _build(self) -> BatchedRearrangementEnv:
         pairs = [self.source(self.n, self.next_seed + k) for k in range(self.num_envs)]
         self.next_seed += self.num_envs
-        return BatchedRearrangementEnv([p[0] for p in pairs], [p[1] for p in pairs])
+        return BatchedRearrangementEnv([p[0] for p in pairs], [p[1] for p in pairs], lazy_tables=self.lazy_tables)
 
     def next_env(self) -> BatchedRearrangementEnv:
         env = self.envs[self.cursor]
@@ -188,30 +210,51 @@ class EnvPool:
 POOL_CACHE = "pool.pt"
 
 
-def _load_or_build_pools(run_dir: Path, args: Args, source: InstanceSource, first_seed: int):
-    """The training pool and the evaluation environment, cached in the run directory: tabulating
-    predicted costs takes minutes, and a resumed run should not pay it again."""
-    key = {"costs": args.costs, "predictor_path": args.predictor_path, "n": args.n_tasks,
-           "num_envs": args.num_envs, "pool_size": args.pool_size, "eval_instances": args.eval_instances,
-           "seed": args.seed}
-    path = run_dir / POOL_CACHE
+def _pool_key(args: Args, n: int) -> dict:
+    """What a cached pool of size n was built with (a cache made otherwise is rebuilt)."""
+    return {"costs": args.costs, "predictor_path": args.predictor_path, "n": n,
+            "num_envs": args.num_envs, "pool_size": args.pool_size, "eval_instances": args.eval_instances,
+            "seed": args.seed, **({"lazy_tables": True} if args.lazy_tables else {})}
+
+
+def _load_or_build_pool(run_dir: Path, args: Args, source: InstanceSource, n: int, first_seed: int) -> EnvPool:
+    """The training pool of size n, cached in the run directory: tabulating predicted costs takes
+    minutes, and a resumed run should not pay it again."""
+    key = _pool_key(args, n)
+    path = run_dir / (POOL_CACHE if args.train_sizes == (args.n_tasks,) else f"pool_n{n:02d}.pt")
     if path.exists():
         blob = torch.load(str(path), weights_only=False)
         if blob["key"] == key:
             old = blob.get("pool")                     # the first format pickled the EnvPool itself
             cached_next = blob["next_seed"] if old is None else old.next_seed
             # a resumed run has drawn further seeds since the cache was written: never reuse them
-            pool = EnvPool(source, args.n_tasks, args.num_envs, 0, max(cached_next, first_seed))
+            pool = EnvPool(source, n, args.num_envs, 0, max(cached_next, first_seed), args.lazy_tables)
             pool.envs = blob["envs"] if old is None else old.envs
             print(f"loaded the instance pool from {path}")
-            return pool, blob["eval_env"]
-    pool = EnvPool(source, args.n_tasks, args.num_envs, args.pool_size, first_seed)
+            return pool
+    pool = EnvPool(source, n, args.num_envs, args.pool_size, first_seed, args.lazy_tables)
+    # plain environments only (EnvPool holds a closure, and may live in __main__ under python -m)
+    torch.save({"key": key, "envs": pool.envs, "next_seed": pool.next_seed}, str(path))
+    return pool
+
+
+def _load_or_build_pools(run_dir: Path, args: Args, source: InstanceSource, first_seed: int):
+    """One training pool per trained size, and the held-out evaluation environment at n_tasks."""
+    pools = {n: _load_or_build_pool(run_dir, args, source, n, first_seed) for n in args.train_sizes}
+    legacy = run_dir / POOL_CACHE  # runs from before the mixture kept the evaluation set in the pool's file
+    if args.train_sizes == (args.n_tasks,) and legacy.exists():
+        blob = torch.load(str(legacy), weights_only=False)
+        if blob["key"] == _pool_key(args, args.n_tasks) and "eval_env" in blob:
+            return pools, blob["eval_env"]
+    eval_path = run_dir / f"eval_n{args.n_tasks:02d}.pt"
+    eval_key = {"costs": args.costs, "predictor_path": args.predictor_path, "n": args.n_tasks,
+                "eval_instances": args.eval_instances, "seed": args.seed}
+    if eval_path.exists() and (blob := torch.load(str(eval_path), weights_only=False))["key"] == eval_key:
+        return pools, blob["eval_env"]
     eval_env = EnvPool(source, args.n_tasks, args.eval_instances, args.eval_instances,
                        EVAL_SEED_OFFSET + args.seed * 1000).envs[0]
-    # plain environments only (EnvPool holds a closure, and may live in __main__ under python -m)
-    torch.save({"key": key, "envs": pool.envs, "next_seed": pool.next_seed, "eval_env": eval_env},
-               str(path))
-    return pool, eval_env
+    torch.save({"key": eval_key, "eval_env": eval_env}, str(eval_path))
+    return pools, eval_env
 
 
 # --------------------------------------------------------------------------------------------------
@@ -433,7 +476,9 @@ def plot_curve(run_dir: Path) -> None:
     ax2.axhline(1.0, color="grey", ls="--", lw=0.8)
     ax2.set_xlabel("training episodes")
     ax2.set_ylabel("greedy-decoding cost / greedy rule")
-    ax2.set_title(f"held-out n = {rows[-1].get('n_tasks', '?')}")
+    args_path = run_dir / "args.json"  # a mixture's rows carry the trained size; the held-out one is n_tasks
+    held_out = json.loads(args_path.read_text()).get("n_tasks", "?") if args_path.exists() else rows[-1].get("n_tasks", "?")
+    ax2.set_title(f"held-out n = {held_out}")
     fig.tight_layout()
     fig.savefig(run_dir / CURVE, dpi=110)
     plt.close(fig)
@@ -465,7 +510,8 @@ def train(args: Args) -> Path:
                 "next_seed": args.seed * 1_000_000}
     if resume is not None:
         counters.update(resume["meta"])
-    pool, eval_env = _load_or_build_pools(run_dir, args, source, int(counters["next_seed"]))
+    pools, eval_env = _load_or_build_pools(run_dir, args, source, int(counters["next_seed"]))
+    sizes = args.train_sizes
     greedy_eval = greedy_cell_costs(eval_env)
     probe = eval_env.reset()
     policy = AllocatorPolicy(policy_config(args, probe.task_features.shape[-1] + 1,
@@ -489,18 +535,20 @@ def train(args: Args) -> Path:
         if args.max_minutes and time.time() - start > args.max_minutes * 60:
             break
         it_start = time.time()
+        size = sizes[counters["iteration"] % len(sizes)]
+        pool = pools[size]
         policy.eval()
         rollout = collect_rollout(policy, pool.next_env(), failure_penalty=args.failure_penalty)
         policy.train()
         metrics = ppo_update(policy, optimizer, rollout, args)
         if (counters["iteration"] + 1) % max(args.refresh_every, 1) == 0:
             pool.refresh(args.pool_refresh)
-        counters["next_seed"] = pool.next_seed
+        counters["next_seed"] = max(p.next_seed for p in pools.values())
         counters["iteration"] += 1
         counters["episodes"] += args.num_envs
         counters["global_step"] += int(rollout.alive.sum())
         counters["wall_s"] = wall0 + time.time() - start
-        row = {"run_name": run_name, "n_tasks": args.n_tasks, "iteration": counters["iteration"],
+        row = {"run_name": run_name, "n_tasks": size, "iteration": counters["iteration"],
                "charts/episodes": counters["episodes"], "global_step": counters["global_step"],
                "wall_s": round(counters["wall_s"], 1),
                "charts/SPS": round(int(rollout.alive.sum()) / (time.time() - it_start), 1),
