@@ -55,7 +55,7 @@ def test_bound_never_exceeds_the_dp_optimum_and_is_tight(n, seed, crowded):
     assert res.root_bound_s <= res.bound_s
     # measured: >= 0.985 x optimum on these instances; the multipliers do real work
     assert res.bound_s >= 0.97 * opt
-    assert res.iterations >= 1 and res.time_s > 0
+    assert (res.iterations > 0 or res.bound_s == res.root_bound_s) and res.time_s > 0
 
 
 @pytest.mark.parametrize("n,seed", [(2, 20), (3, 21), (4, 22), (5, 23), (6, 24), (7, 25)])

@@ -176,14 +176,15 @@ def bound_from_tables(cost: np.ndarray, home_s: np.ndarray, config: LowerBoundCo
     value, grad = relax.evaluate(pi, np.float32)
     root_s = relax.evaluate(pi)[0]
     best_s, best_pi = value, pi.copy()
-    theta, stale, k = config.step_scale, 0, 0
-    for k in range(1, config.iterations + 1):
+    theta, stale, steps = config.step_scale, 0, 0
+    for _ in range(config.iterations):
         norm2 = float(grad @ grad)
         if not np.isfinite(value) or norm2 == 0.0 or time.perf_counter() - t0 > config.time_budget_s:
             break  # infeasible, or every task taken once on the relaxed path (it is optimal), or out of time
         target = upper_bound_s if np.isfinite(upper_bound_s) else best_s + 0.05 * abs(best_s) + 1e-9
         pi = pi + theta * max(target - value, 1e-6 * abs(target)) / norm2 * grad
         value, grad = relax.evaluate(pi, np.float32)
+        steps += 1
         if value > best_s:
             best_s, best_pi, stale = value, pi.copy(), 0
         else:
@@ -191,7 +192,7 @@ def bound_from_tables(cost: np.ndarray, home_s: np.ndarray, config: LowerBoundCo
             if stale >= config.patience:
                 theta, stale = theta / 2.0, 0
     bound_s = max(root_s, relax.evaluate(best_pi)[0])  # certified in float64
-    return BoundResult(float(bound_s), float(root_s), k, time.perf_counter() - t0)
+    return BoundResult(float(bound_s), float(root_s), steps, time.perf_counter() - t0)
 
 
 def lower_bound(instance: RearrangementInstance, model: CostModel, config: LowerBoundConfig = LowerBoundConfig(),
