@@ -27,7 +27,8 @@ for sub in ("src/dual_arm_sim", "src/dual_arm_scheduler"):
 
 import numpy as np  # noqa: E402
 
-from dual_arm_scheduler.core.problem import RearrangementInstance, initial_state  # noqa: E402
+from dual_arm_scheduler.core.problem import RearrangementInstance  # noqa: E402
+from dual_arm_scheduler.core.state import initial_state  # noqa: E402
 from dual_arm_scheduler.methods.exact import ExactValueTable, joint_cost_tables  # noqa: E402
 from dual_arm_scheduler.methods.lower_bound import bound_from_tables  # noqa: E402
 from dual_arm_scheduler.tools import evaluation  # noqa: E402

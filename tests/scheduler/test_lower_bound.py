@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dual_arm_scheduler.core.costs import HOME, BatchedCostViews, EuclideanCostModel
-from dual_arm_scheduler.core.problem import RearrangementInstance, initial_state, sample_geometric_instance
+from dual_arm_scheduler.core.costs import BatchedCostViews, EuclideanCostModel
+from dual_arm_scheduler.core.problem import RearrangementInstance, sample_geometric_instance
+from dual_arm_scheduler.core.state import HOME, initial_state
 from dual_arm_scheduler.methods.exact import ExactValueTable, joint_cost_tables
 from dual_arm_scheduler.methods.lower_bound import (
     LowerBoundConfig, QPathRelaxation, bound_from_tables, lower_bound,

@@ -351,7 +351,8 @@ def bound_instance(job: BoundJob) -> dict:
     from dual_arm_sim.motion import MotionOracle, OracleConfig
     from dual_arm_sim.scenario import scenario_from_dict
 
-    from dual_arm_scheduler.core.problem import RearrangementInstance, initial_state, task_to_cell
+    from dual_arm_scheduler.core.problem import RearrangementInstance
+    from dual_arm_scheduler.core.state import initial_state, task_to_cell
     from dual_arm_scheduler.methods.common import LocationCosts, sequence_cost
     from dual_arm_scheduler.methods.exact import joint_cost_tables
     from dual_arm_scheduler.methods.lower_bound import LowerBoundConfig, bound_from_tables
