@@ -47,7 +47,9 @@ def test_small_report(small_set, tmp_path, capsys):
                 assert r["cost_s"] > 0 and r["planning_time_s"] >= 0
                 assert sum((a >= 0) + (b >= 0) for a, b in r["steps"]) == 3
     report = (out / "report.md").read_text()
-    assert f"Reduced run, not the full benchmark: n = 3: 3 of {SET_COUNT} instances" in report
+    assert (f"Reduced run, not the full benchmark: n = 3: 3 of 3 instances (sets smaller than the "
+            f"protocol's {SET_COUNT} instances)") in report
+    assert f"sets from recorded seeds in `{d}`" in report
     for m in ("exact", "matching", "mtsp", "greedy"):
         assert f"| `{m}` |" in report
     assert "Planning on predicted vs oracle costs" in report and "/3 |" in report

@@ -452,7 +452,7 @@ class RLSolver:
         return self.last.actions
 
 
-_POLICY_CACHE: dict[str, AllocatorPolicy] = {}
+_POLICY_CACHE: dict[str, tuple[AllocatorPolicy, dict]] = {}
 
 
 def default_model_path() -> Path:
@@ -462,12 +462,24 @@ def default_model_path() -> Path:
     return shipped_model("allocator.pt")
 
 
-def load_cached_policy(path: str | Path | None = None) -> AllocatorPolicy:
-    """Load (once per process) the allocator at ``path`` (default: the shipped one)."""
+def _cached(path: str | Path | None) -> tuple[AllocatorPolicy, dict]:
     key = str(Path(path) if path else default_model_path())
     if key not in _POLICY_CACHE:
-        _POLICY_CACHE[key] = load_policy(key)[0]
+        _POLICY_CACHE[key] = load_policy(key)
     return _POLICY_CACHE[key]
+
+
+def load_cached_policy(path: str | Path | None = None) -> AllocatorPolicy:
+    """Load (once per process) the allocator at ``path`` (default: the shipped one)."""
+    return _cached(path)[0]
+
+
+def allocator_cell_warning(path: str | Path | None, cell_hash: str) -> str | None:
+    """The warning to log when the allocator at ``path`` was trained on another cell's costs
+    (``learning.cell_binding.check_allocator_cell``: allowed, but said), else None."""
+    from dual_arm_scheduler.learning.cell_binding import check_allocator_cell
+
+    return check_allocator_cell(Path(path) if path else default_model_path(), _cached(path)[1], cell_hash)
 
 
 def rl_allocator(policy: AllocatorPolicy, config: SearchConfig = SearchConfig(),

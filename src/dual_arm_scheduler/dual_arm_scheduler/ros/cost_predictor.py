@@ -22,6 +22,7 @@ from dual_arm_msgs.srv import PredictCosts
 from dual_arm_scheduler.core.validation import WorkspaceRules
 from dual_arm_scheduler.ros.conversions import validated_snapshot
 from dual_arm_scheduler.paths import shipped_model
+from dual_arm_scheduler.learning.cell_binding import check_predictor_cell
 from dual_arm_scheduler.learning.predictor.inference import (CostPredictor, InferenceInputError,
                                                     PredictedCostModel)
 from dual_arm_sim.cell import Cell, load_cell_config
@@ -47,6 +48,9 @@ class CostPredictorNode(Node):
         self.declare_parameter('feasibility_threshold', 0.5, ParameterDescriptor(
             description='predicted feasibility probability above which a motion counts as feasible',
             read_only=True))
+        self.declare_parameter('allow_cell_mismatch', False, ParameterDescriptor(
+            description='serve a predictor trained for another cell (experts: its costs may be wrong)',
+            read_only=True))
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.max_tasks = int(self.get_parameter('max_tasks').value)
         if not 1 <= self.max_tasks <= 200:   # the set-parameters callback does not see start-up values
@@ -54,6 +58,7 @@ class CostPredictorNode(Node):
         self.predictor = self.load_predictor(
             self.get_parameter('model_path').value or str(shipped_model('cost_predictor.pt')))
         self.cell = Cell(load_cell_config(self.get_parameter('cell_config').value or None))
+        self.check_cell()
         self._models: dict[tuple, PredictedCostModel] = {}
         self.service = self.create_service(PredictCosts, 'cost_predictor/predict_costs', guards_of(self).service(
             self.on_predict, 'cost_predictor/predict_costs'))
@@ -73,6 +78,16 @@ class CostPredictorNode(Node):
         except Exception as error:  # noqa: BLE001 - whatever unpickling garbage raises
             raise ValueError(f'model_path {path}: not a cost predictor checkpoint '
                              f'({type(error).__name__})') from None
+
+    def check_cell(self) -> None:
+        """Refuse a predictor trained for another cell (CellMismatchError: exit 2 with one line)."""
+        warning = check_predictor_cell(
+            self.get_parameter('model_path').value or shipped_model('cost_predictor.pt'),
+            self.predictor.info.cell_hash, self.cell.config.config_hash(),
+            self.get_parameter('cell_config').value or None,
+            bool(self.get_parameter('allow_cell_mismatch').value))
+        if warning:
+            self.get_logger().warning(warning)
 
     def destroy_node(self) -> None:
         gc.unfreeze()  # let the startup objects be freed at exit again

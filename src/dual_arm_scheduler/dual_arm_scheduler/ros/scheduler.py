@@ -30,7 +30,7 @@ from dual_arm_sim.ros.main import run_node
 from dual_arm_msgs.action import ExecuteJointAction, Rearrange
 from dual_arm_msgs.msg import JointAction, ObjectTask, Schedule, WorkspaceState
 from dual_arm_msgs.srv import PlanSchedule, PredictCosts
-from dual_arm_scheduler.methods import check_method, make_allocator, method_names
+from dual_arm_scheduler.methods import ALLOCATOR_METHODS, check_method, make_allocator, method_names
 from dual_arm_scheduler.ros.action_client import RaceFreeActionClient
 from dual_arm_scheduler.core.validation import WorkspaceRules
 from dual_arm_scheduler.ros.conversions import validated_snapshot
@@ -282,6 +282,9 @@ class SchedulerNode(Node):
         self.cell = Cell(load_cell_config(self.get_parameter('cell_config').value or None))
         self.workspace_rules = WorkspaceRules.from_cell(self.cell)
         self._oracles: dict[tuple, MotionOracle] = {}
+        self._cell_checked: set[str] = set()  # allocator checkpoints whose cell was checked
+        if self.method.partition('+')[0] in ALLOCATOR_METHODS:
+            self.make_allocator(self.method)  # loads the allocator now: its cell warning at start
         self._state_lock = threading.Lock()
         self._latest_state: WorkspaceState | None = None
         self._busy = threading.Lock()
@@ -408,7 +411,7 @@ class SchedulerNode(Node):
             context = RearrangementContext(self, state, [])
             refuse_if_holding(context)
             model = self.cost_model(context)
-            plan = run_planning(context.instance, model, make_allocator(method, self.allocator_model),
+            plan = run_planning(context.instance, model, self.make_allocator(method),
                                 config=PlanningConfig(time_limit_s=self.planning_time_limit_s),
                                 start=context.start)
         except (GoalRejected, ValueError, KeyError) as error:
@@ -424,6 +427,18 @@ class SchedulerNode(Node):
     @property
     def allocator_model(self) -> str:
         return self.get_parameter('allocator_model').value
+
+    def make_allocator(self, method: str):
+        """`methods.make_allocator`, warning once per checkpoint when an RL allocator was trained
+        on another cell's costs (allowed: `learning.cell_binding`)."""
+        if method.partition('+')[0] in ALLOCATOR_METHODS and self.allocator_model not in self._cell_checked:
+            from dual_arm_scheduler.methods.rl import allocator_cell_warning
+
+            warning = allocator_cell_warning(self.allocator_model or None, self.cell.config.config_hash())
+            if warning:
+                self.get_logger().warning(warning)
+            self._cell_checked.add(self.allocator_model)
+        return make_allocator(method, self.allocator_model)
 
     def schedule_msg(self, context, method, planning_time_s, predicted_cost_s, steps, model) -> Schedule:
         """steps: (left index, right index, (transit_s, transfer_s) or None = look up in the model)."""
@@ -473,7 +488,7 @@ class SchedulerNode(Node):
                 raise GoalRejected(f'executor unavailable: no executor/execute_joint_action action '
                                    f'server within {self.server_wait_s:.1f} s')
             self.confirm_executor()
-            allocator = make_allocator(method, self.allocator_model)
+            allocator = self.make_allocator(method)
             placed = None
             if context.held() != (IDLE, IDLE):
                 placed, context = self.place_held(context, task_ids, should_stop)

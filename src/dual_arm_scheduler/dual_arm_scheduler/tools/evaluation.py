@@ -4,8 +4,10 @@ Protocol (docs: DESIGN.md section 6):
 
 - Benchmark sets: 100 scenarios for each n in 6, 10, 20, 30, 40, sampled by `dual_arm_sim.scenario`
   from recorded seeds (`benchmark_seed`) and saved as JSON in the package (`benchmarks/`). A set
-  records the cell's config hash; a set made for another cell is refused (`dual-arm-eval make-sets`
-  rebuilds it from the same seeds).
+  records the cell's config hash; a set made for another cell is refused. `--cell-config` selects
+  the cell (it reaches every worker, pool or Ray); sets for a cell of your own are made with
+  `dual-arm-eval make-sets --cell-config my_cell.yaml --sets-dir DIR` and run with the same two
+  options. The cost predictor must have been trained for the cell (`learning/cell_binding.py`).
 - Each method plans on a cost model (`--cost-model`: the learned predictor, the Euclidean ablation
   or the oracle itself) inside the planning loop, and every joint action it proposes is planned by
   the motion-planning oracle (`planning.OracleExecutor`), with step-back where the method repairs.
@@ -36,6 +38,8 @@ from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Iterable, Sequence
+
+from dual_arm_scheduler.learning.cell_binding import CellMismatchError
 
 SET_SIZES = (6, 10, 20, 30, 40)
 SET_COUNT = 100
@@ -81,8 +85,13 @@ def make_set(n: int, count: int = SET_COUNT, cell=None, progress: bool = True) -
         from tqdm import tqdm
 
         iterator = tqdm(iterator, desc=f"set n={n}", unit="scenario")
+    from dual_arm_sim.scenario import ScenarioError
+
     for k in iterator:
-        scenarios.append(scenario_to_dict(sample_scenario(cell, n, benchmark_seed(n, k))))
+        try:
+            scenarios.append(scenario_to_dict(sample_scenario(cell, n, benchmark_seed(n, k))))
+        except ScenarioError as exc:
+            raise BenchmarkError(f"no n = {n} set for this cell: {exc}") from None
     return {
         "schema_version": SET_SCHEMA_VERSION, "name": SET_NAME, "n": n,
         "cell_hash": cell.config.config_hash(),
@@ -98,9 +107,9 @@ def save_set(data: dict, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def load_set(path: Path, cell_hash: str | None = None) -> list[dict]:
+def load_set(path: Path, cell_hash: str | None = None, cell_config: str = "") -> list[dict]:
     """The scenario dicts of a saved set; BenchmarkError when it is malformed or made for another
-    cell (`cell_hash` given)."""
+    cell (`cell_hash` given: the hash of the YAML `cell_config`, '' = the package's)."""
     path = Path(path)
     if not path.is_file():
         raise BenchmarkError(f"benchmark set {path} does not exist (run `dual-arm-eval make-sets`)")
@@ -108,23 +117,36 @@ def load_set(path: Path, cell_hash: str | None = None) -> list[dict]:
     if data.get("schema_version") != SET_SCHEMA_VERSION or "scenarios" not in data:
         raise BenchmarkError(f"benchmark set {path}: unknown schema {data.get('schema_version')!r}")
     if cell_hash is not None and data.get("cell_hash") != cell_hash:
+        cell_option = f"--cell-config {cell_config} " if cell_config else ""
         raise BenchmarkError(
             f"benchmark set {path} was made for cell {data.get('cell_hash')}, this cell is {cell_hash}: "
-            "rebuild it from its seeds with `dual-arm-eval make-sets`")
+            f"make sets for this cell in a directory of their own (`dual-arm-eval make-sets {cell_option}"
+            f"--sets-dir DIR`, then `run {cell_option}--sets-dir DIR`), or run with the --cell-config "
+            "the sets were made for")
     if len(data["seeds"]) != len(data["scenarios"]):
         raise BenchmarkError(f"benchmark set {path}: {len(data['seeds'])} seeds for {len(data['scenarios'])} scenarios")
     return data["scenarios"]
 
 
-def cmd_make_sets(args: argparse.Namespace) -> int:
-    from dual_arm_sim.cell import Cell
+def load_cell(cell_config: str = ""):
+    """The cell of the YAML `cell_config` ('' = the package's); BenchmarkError when it cannot be read."""
+    from dual_arm_sim.cell import Cell, load_cell_config
 
-    cell = Cell()
+    try:
+        return Cell(load_cell_config(cell_config or None))
+    except (OSError, ValueError, KeyError) as exc:
+        raise BenchmarkError(f"cell config {cell_config or '(default)'}: {exc}") from None
+
+
+def cmd_make_sets(args: argparse.Namespace) -> int:
+    if args.count < 1:
+        raise BenchmarkError(f"--count must be at least 1, got {args.count}")
+    cell = load_cell(args.cell_config)
     for n in args.n:
         path = set_path(Path(args.sets_dir), n)
         if path.exists() and not args.force:
             try:
-                load_set(path, cell.config.config_hash())
+                load_set(path, cell.config.config_hash(), args.cell_config)
                 print(f"{path}: up to date, kept (use --force to rebuild)")
                 continue
             except BenchmarkError as exc:
@@ -144,6 +166,8 @@ class EvalConfig:
     methods: tuple[str, ...] = DEFAULT_METHODS
     cost_model: str = "predicted"
     predictor_path: str = ""          # '' = the shipped model
+    cell_config: str = ""             # cell YAML ('' = dual_arm_sim's config/cell.yaml), absolute
+    allow_cell_mismatch: bool = False  # plan on a predictor trained for another cell (experts)
     allocator_path: str = ""          # '' = the shipped RL allocator
     loss_n: int = 10                  # set on which planning on oracle costs is compared
     loss_method: str = "greedy"
@@ -165,12 +189,12 @@ class InstanceJob:
 _WORKER_CACHE: dict[str, Any] = {}
 
 
-def _cell():
-    if "cell" not in _WORKER_CACHE:
-        from dual_arm_sim.cell import Cell
-
-        _WORKER_CACHE["cell"] = Cell()
-    return _WORKER_CACHE["cell"]
+def _cell(cell_config: str = ""):
+    """The worker's cell (one PyBullet client per process and cell YAML)."""
+    key = f"cell:{cell_config}"
+    if key not in _WORKER_CACHE:
+        _WORKER_CACHE[key] = load_cell(cell_config)
+    return _WORKER_CACHE[key]
 
 
 def _predictor(path: str):
@@ -247,7 +271,7 @@ def evaluate_instance(job: InstanceJob) -> dict:
     from dual_arm_scheduler.core.problem import RearrangementInstance
 
     t0 = time.perf_counter()
-    cell = _cell()
+    cell = _cell(job.config.cell_config)
     scenario = scenario_from_dict(job.scenario)
     oracle = MotionOracle(cell, scenario, OracleConfig(build_trajectories=False,
                                                        planning_time_s=job.config.oracle_planning_time_s))
@@ -259,7 +283,8 @@ def evaluate_instance(job: InstanceJob) -> dict:
                     oracle, job.config)
         for m in job.config.methods
     ]
-    record: dict[str, Any] = {"n": job.n, "index": job.index, "seed": scenario.seed, "results": results}
+    record: dict[str, Any] = {"n": job.n, "index": job.index, "seed": scenario.seed,
+                              "cell_hash": cell.config.config_hash(), "results": results}
     if job.n == job.config.loss_n and job.index < job.config.loss_instances and job.config.cost_model != "oracle":
         oracle_model = make_cost_model("oracle", oracle, cell)
         loss = _run_method(job.config.loss_method, instance, oracle_model, oracle, job.config)
@@ -628,22 +653,40 @@ def write_plot(cells: dict, methods: list[str], sizes: list[int], path: Path) ->
     plt.close(fig)
 
 
+def _sets_dir_name(sets_dir: str | None) -> str:
+    """How a report names its sets' directory: `benchmarks/` for the package's, else the path given."""
+    if not sets_dir:
+        return "benchmarks/"
+    try:
+        if Path(sets_dir).resolve() == default_sets_dir().resolve():
+            return "benchmarks/"
+    except FileNotFoundError:
+        pass
+    return sets_dir
+
+
 def write_report(records: list[dict], out_dir: Path, meta: dict) -> Path:
     """Generate `report.md` and `table1.png` in `out_dir` from the per-instance records."""
     out_dir = Path(out_dir)
     cells, methods, sizes = summarize(records)
     counts = {n: sum(1 for r in records if r["n"] == n) for n in sizes}
-    reduced = any(c < SET_COUNT for c in counts.values())
+    set_counts = {n: int(meta.get("set_counts", {}).get(str(n), SET_COUNT)) for n in sizes}
+    reduced = any(counts[n] < SET_COUNT for n in sizes)
     lines = ["# Table I on our cell: scheduling methods on the benchmark sets", ""]
     if reduced:
+        small_sets = (f" (sets smaller than the protocol's {SET_COUNT} instances)"
+                      if any(set_counts[n] < SET_COUNT for n in sizes) else "")
         lines += ["**Reduced run, not the full benchmark: "
-                  + "; ".join(f"n = {n}: {counts[n]} of {SET_COUNT} instances" for n in sizes) + ".**", ""]
+                  + "; ".join(f"n = {n}: {counts[n]} of {set_counts[n]} instances" for n in sizes)
+                  + f"{small_sets}.**", ""]
     lines += [
         f"Generated {meta['date']} by `{meta['command']}` on {meta['machine']}.",
         *([meta["replaced"]] if meta.get("replaced") else []),
         f"Cost model the methods plan on: `{meta['cost_model']}`; every joint action is planned by the "
         "motion-planning oracle (OMPL + time parameterization), with step-back where the method repairs.",
-        f"Cell config hash `{meta.get('cell_hash', '?')}`; sets from recorded seeds in `benchmarks/`.",
+        f"Cell config hash `{meta.get('cell_hash', '?')}` (cell config `{meta.get('cell_config', '(default)')}`); "
+        f"sets from recorded seeds in `{_sets_dir_name(meta.get('sets_dir'))}`.",
+        *meta.get("notes", []),
         *([f"Models: {meta['models']}."] if meta.get("models") else []), "",
         "Success: the whole rearrangement completed in one planning run. Cost: mean oracle-measured cumulative "
         "duration (eq. 1, s) over successful runs. Ratio: mean of cost / best successful method's cost on the "
@@ -728,22 +771,60 @@ def _check_resumable(out: Path, config: EvalConfig) -> None:
                              "the same arguments, or choose another --out")
 
 
-def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    from dual_arm_sim.cell import Cell
+def check_models_cell(config: EvalConfig, cell_hash: str) -> list[str]:
+    """The cell binding of the run's models (`learning.cell_binding`): CellMismatchError for a
+    predictor trained for another cell (unless `allow_cell_mismatch`); the warning lines to print
+    for an allocator trained on another cell's costs, or an overridden predictor mismatch."""
+    from dual_arm_scheduler.learning.cell_binding import check_predictor_cell
+    from dual_arm_scheduler.learning.predictor.model import load_checkpoint
+    from dual_arm_scheduler.methods import ALLOCATOR_METHODS
+    from dual_arm_scheduler.paths import shipped_model
 
+    warnings = []
+    if config.cost_model == "predicted":
+        path = config.predictor_path or shipped_model("cost_predictor.pt")
+        warnings.append(check_predictor_cell(path, load_checkpoint(path)[1].cell_hash, cell_hash,
+                                             config.cell_config, config.allow_cell_mismatch))
+    if any(m.partition("+")[0] in ALLOCATOR_METHODS for m in config.methods):
+        from dual_arm_scheduler.methods.rl import allocator_cell_warning
+
+        warnings.append(allocator_cell_warning(config.allocator_path or None, cell_hash))
+    return [w for w in warnings if w]
+
+
+def _load_sets(args: argparse.Namespace, cell_hash: str) -> tuple[dict[int, list[dict]], set[str]]:
+    """The scenarios of each requested set, checked against the cell (unless --skip-cell-check),
+    and the cell hashes the sets were made for."""
+    sets, hashes = {}, set()
+    for n in args.n:
+        path = set_path(Path(args.sets_dir), n)
+        sets[n] = load_set(path, None if args.skip_cell_check else cell_hash, args.cell_config)
+        hashes.add(str(json.loads(path.read_text()).get("cell_hash")))
+    return sets, hashes
+
+
+def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     if args.cost_model not in COST_MODELS:
         raise BenchmarkError(f"--cost-model must be one of {COST_MODELS}, got {args.cost_model!r}")
-    cell_hash = Cell().config.config_hash() if not args.skip_cell_check else None
+    cell_config = str(Path(args.cell_config).resolve()) if args.cell_config else ""
+    cell_hash = load_cell(cell_config).config.config_hash()
     config = EvalConfig(
         methods=tuple(args.methods), cost_model=args.cost_model, predictor_path=args.predictor,
+        cell_config=cell_config, allow_cell_mismatch=args.allow_cell_mismatch,
         allocator_path=args.allocator, loss_n=args.loss_n, loss_method=args.loss_method,
         loss_instances=args.loss_instances,
         exact_max_n=args.exact_max_n, time_limit_s=args.time_limit_s,
         oracle_planning_time_s=args.oracle_planning_time_s,
     )
+    notes = check_models_cell(config, cell_hash)
+    for note in notes:
+        print(f"dual-arm-eval: warning: {note}", file=sys.stderr)
+    sets, set_hashes = _load_sets(args, cell_hash)
+    if set_hashes != {cell_hash}:
+        notes.append(f"The sets were made for cell {', '.join(sorted(set_hashes))} and run in cell {cell_hash} "
+                     "(--skip-cell-check): their scenarios may not fit this cell.")
     jobs = []
-    for n in args.n:
-        scenarios = load_set(set_path(Path(args.sets_dir), n), cell_hash)
+    for n, scenarios in sets.items():
         k = len(scenarios) if args.instances is None else min(args.instances, len(scenarios))
         jobs += [InstanceJob(n, i, scenarios[i], config) for i in range(k)]
     # interleave the sets (instance 0 of every n, then instance 1, ...): a run stopped early still
@@ -756,7 +837,8 @@ def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     meta = {
         "command": "dual-arm-eval " + " ".join(argv),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {args.workers if not args.ray_address else 'Ray'} workers",
-        "cost_model": args.cost_model, "cell_hash": cell_hash,
+        "cost_model": args.cost_model, "cell_hash": cell_hash, "cell_config": args.cell_config or "(default)",
+        "sets_dir": args.sets_dir, "set_counts": {str(n): len(v) for n, v in sets.items()}, "notes": notes,
     }
     meta["models"] = models_line(config)
     (out / "meta.json").write_text(json.dumps(meta, indent=2))
@@ -858,6 +940,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--ray-address", default="", help="run on this Ray cluster instead of a local pool")
     r.add_argument("--sets-dir", default=str(default_sets_dir()))
     r.add_argument("--out", default="out/table1")
+    r.add_argument("--cell-config", default="", help="cell YAML ('' = dual_arm_sim's config/cell.yaml); "
+                   "the sets and the predictor must be made for it")
+    r.add_argument("--allow-cell-mismatch", action="store_true",
+                   help="plan on a predictor trained for another cell (experts: its costs may be wrong)")
     r.add_argument("--skip-cell-check", action="store_true", help="accept sets made for another cell hash")
     r.add_argument("--quiet", action="store_true")
     g = sub.add_parser("report", help="regenerate report.md and table1.png from a run's records")
@@ -879,6 +965,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--n", type=int, nargs="+", default=list(SET_SIZES))
     m.add_argument("--count", type=int, default=SET_COUNT)
     m.add_argument("--sets-dir", default=str(default_sets_dir()))
+    m.add_argument("--cell-config", default="", help="cell YAML ('' = dual_arm_sim's config/cell.yaml)")
     m.add_argument("--force", action="store_true")
     return p
 
@@ -897,7 +984,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "bound":
             return cmd_bound(args, argv)
         return cmd_run(args, argv)
-    except BenchmarkError as exc:
+    except (BenchmarkError, CellMismatchError) as exc:
         print(f"dual-arm-eval: {exc}", file=sys.stderr)
         return 2
 

@@ -104,21 +104,32 @@ def synthetic_instance(n: int, seed: int, cell: SyntheticCell = SyntheticCell()
 InstanceSource = Callable[[int, int], tuple[RearrangementInstance, CostModel]]
 
 
-def predicted_instance_source(predictor_path: str | None = None) -> InstanceSource:
-    """Scenarios of the real cell with the learned cost model: ``(n, seed) -> (instance, model)``.
+def predicted_instance_source(predictor_path: str | None = None, cell_config: str | None = None,
+                              allow_cell_mismatch: bool = False) -> InstanceSource:
+    """Scenarios of the cell ``cell_config`` (default: the package's) with the learned cost model:
+    ``(n, seed) -> (instance, model)``. The predictor must have been trained for that cell
+    (``learning.cell_binding``; CellMismatchError otherwise).
 
     Reachability comes from the oracle's IK (computed once per task); no motion is planned. Imports
     lazily: the predictor and the motion oracle are other modules' work and heavy to load.
     """
-    from dual_arm_sim.cell import Cell
+    import warnings
+
+    from dual_arm_sim.cell import Cell, load_cell_config
     from dual_arm_sim.motion import MotionOracle, OracleConfig
     from dual_arm_sim.scenario import sample_scenario
 
+    from dual_arm_scheduler.learning.cell_binding import check_predictor_cell
     from dual_arm_scheduler.paths import shipped_model
     from dual_arm_scheduler.learning.predictor.inference import CostPredictor, PredictedCostModel
 
-    cell = Cell()
-    predictor = CostPredictor.load(predictor_path or shipped_model("cost_predictor.pt"))
+    cell = Cell(load_cell_config(cell_config))
+    path = predictor_path or shipped_model("cost_predictor.pt")
+    predictor = CostPredictor.load(path)
+    warning = check_predictor_cell(path, predictor.info.cell_hash, cell.config.config_hash(), cell_config,
+                                   allow_cell_mismatch)
+    if warning:
+        warnings.warn(warning)
 
     def make(n: int, seed: int) -> tuple[RearrangementInstance, CostModel]:
         scenario = sample_scenario(cell, n, seed)
@@ -129,10 +140,16 @@ def predicted_instance_source(predictor_path: str | None = None) -> InstanceSour
     return make
 
 
-def instance_source(name: str, predictor_path: str | None = None) -> InstanceSource:
-    """The instance source called ``name`` ('synthetic' or 'predicted')."""
+def instance_source(name: str, predictor_path: str | None = None, cell_config: str | None = None) -> InstanceSource:
+    """The instance source called ``name`` ('synthetic' or 'predicted') on the cell ``cell_config``
+    (default: the package's)."""
     if name == "synthetic":
-        return lambda n, seed: synthetic_instance(n, seed)
+        if cell_config is None:
+            return lambda n, seed: synthetic_instance(n, seed)
+        from dual_arm_sim.cell import load_cell_config
+
+        geometry = SyntheticCell.from_cell_config(load_cell_config(cell_config))
+        return lambda n, seed: synthetic_instance(n, seed, geometry)
     if name == "predicted":
-        return predicted_instance_source(predictor_path)
+        return predicted_instance_source(predictor_path, cell_config)
     raise ValueError(f"unknown cost source {name!r}: expected 'synthetic' or 'predicted'")

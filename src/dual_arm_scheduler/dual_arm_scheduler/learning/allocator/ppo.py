@@ -59,6 +59,9 @@ class Args:
     cost predictor on real scenarios)."""
     predictor_path: str | None = None
     """Cost-predictor checkpoint for --costs predicted (default: the shipped one)."""
+    cell_config: str | None = None
+    """Cell YAML the training instances come from (default: dual_arm_sim's config/cell.yaml); the
+    predictor must have been trained for it (learning/cell_binding.py)."""
     init_from: str | None = None
     """Start a new run from these policy weights (e.g. a synthetic pre-training checkpoint)."""
     n_tasks: int = 10
@@ -161,7 +164,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
         opt = "--" + f.name.replace("_", "-")
         if f.type in ("bool", bool):
             parser.add_argument(opt, type=lambda s: s.lower() in ("1", "true", "yes"), default=f.default)
-        elif f.name in ("predictor_path", "init_from"):
+        elif f.name in ("predictor_path", "init_from", "cell_config"):
             parser.add_argument(opt, type=str, default=f.default)
         elif f.name == "target_kl":
             parser.add_argument(opt, type=lambda s: None if s.lower() == "none" else float(s),
@@ -213,6 +216,7 @@ POOL_CACHE = "pool.pt"
 def _pool_key(args: Args, n: int) -> dict:
     """What a cached pool of size n was built with (a cache made otherwise is rebuilt)."""
     return {"costs": args.costs, "predictor_path": args.predictor_path, "n": n,
+            **({"cell_config": args.cell_config} if args.cell_config else {}),
             "num_envs": args.num_envs, "pool_size": args.pool_size, "eval_instances": args.eval_instances,
             "seed": args.seed, **({"lazy_tables": True} if args.lazy_tables else {})}
 
@@ -505,7 +509,7 @@ def train(args: Args) -> Path:
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
 
-    source = instance_source(args.costs, args.predictor_path)
+    source = instance_source(args.costs, args.predictor_path, args.cell_config)
     counters = {"iteration": 0, "episodes": 0, "global_step": 0, "wall_s": 0.0,
                 "next_seed": args.seed * 1_000_000}
     if resume is not None:
@@ -577,6 +581,13 @@ def train(args: Args) -> Path:
     return ckpt_path
 
 
+def _cell_hash(cell_config: str | None) -> str:
+    """The hash of the cell the training costs came from, recorded in an exported checkpoint."""
+    from dual_arm_sim.cell import load_cell_config
+
+    return load_cell_config(cell_config).config_hash()
+
+
 def export_policy(run_dir: str | Path, out_path: str | Path, checkpoint: str | Path | None = None) -> dict:
     """Write the run's current policy (or ``checkpoint``, a copy of one of its checkpoints, e.g. the
     one with the best held-out evaluation) as a shippable checkpoint (weights + training record,
@@ -590,7 +601,7 @@ def export_policy(run_dir: str | Path, out_path: str | Path, checkpoint: str | P
             "init_from": args["init_from"], "n_tasks": args["n_tasks"], "seed": args["seed"],
             "iterations": blob["meta"]["iteration"], "episodes": blob["meta"]["episodes"],
             "transitions": blob["meta"]["global_step"], "train_wall_s": round(blob["meta"]["wall_s"], 1),
-            "checkpoint": str(source), "args": args}
+            "checkpoint": str(source), "args": args, "cell_hash": _cell_hash(args.get("cell_config"))}
     save_policy(policy, out_path, meta)
     return meta
 

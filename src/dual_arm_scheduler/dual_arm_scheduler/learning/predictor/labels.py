@@ -514,7 +514,7 @@ def parse_args(argv: list[str] | None) -> tuple[LabelSettings, RunOptions]:
             p_return_home=args.p_return_home,
             p_transfer=args.p_transfer,
             planning_time_s=args.planning_time_s,
-            cell_config=args.cell_config,
+            cell_config=str(Path(args.cell_config).resolve()) if args.cell_config else None,
         )
     except ValueError as exc:
         parser.error(str(exc))

@@ -21,12 +21,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from dual_arm_scheduler.learning.cell_binding import CellMismatchError, check_predictor_cell
+from dual_arm_scheduler.learning.predictor.model import load_checkpoint
 from dual_arm_scheduler.learning.predictor.dataset import REASONS, SAMPLE_TYPES, MotionDataset, load_dataset
 from dual_arm_scheduler.learning.predictor.features import MotionLayout
 from dual_arm_scheduler.learning.predictor.inference import CostPredictor
@@ -227,7 +230,36 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--precisions", nargs="+", default=["float32"], choices=["float32", "bfloat16"],
                         help="inference precisions to evaluate each model in (the first names the row)")
+    parser.add_argument("--cell-config", default=None,
+                        help="the cell the report is for (default: the cell of the held-out labels); "
+                             "the labels and every model must be made for it")
+    parser.add_argument("--allow-cell-mismatch", action="store_true",
+                        help="evaluate models trained for another cell than the labels' (experts)")
     return parser.parse_args(argv)
+
+
+def check_cells(args: argparse.Namespace, test_manifests: list[dict]) -> list[str]:
+    """The report's cell is the held-out labels' (all of one cell, and `--cell-config`'s when
+    given); every model must be trained for it (`learning.cell_binding`). Returns the warning
+    lines of overridden mismatches; CellMismatchError otherwise."""
+    label_cells = sorted({str(m.get("cell_hash", "")) for m in test_manifests})
+    if len(label_cells) != 1:
+        raise CellMismatchError(f"the held-out label sets come from several cells ({', '.join(label_cells)})")
+    cell_hash = label_cells[0]
+    if args.cell_config:
+        from dual_arm_sim.cell import load_cell_config
+
+        wanted = load_cell_config(args.cell_config).config_hash()
+        if wanted != cell_hash:
+            raise CellMismatchError(f"the held-out labels were made in cell {cell_hash}, --cell-config "
+                                    f"{args.cell_config} is cell {wanted}: generate held-out labels with "
+                                    f"`dual-arm-labels --cell-config {args.cell_config} --seed 1 ...`")
+    warnings = []
+    for path in [args.model, *args.ablation]:
+        info = load_checkpoint(path)[1]
+        warnings.append(check_predictor_cell(path, info.cell_hash, cell_hash, args.cell_config,
+                                             args.allow_cell_mismatch))
+    return [w for w in warnings if w]
 
 
 def _model_name(path: str) -> str:
@@ -241,6 +273,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
     test, test_manifests = load_dataset(args.test)
+    try:
+        for warning in check_cells(args, test_manifests):
+            print(f"dual-arm-predictor-report: warning: {warning}", file=sys.stderr)
+    except CellMismatchError as exc:
+        print(f"dual-arm-predictor-report: {exc}", file=sys.stderr)
+        return 2
     train, train_manifests = None, None
     if args.train:
         train, train_manifests = load_dataset(args.train, max_motions=args.max_train)

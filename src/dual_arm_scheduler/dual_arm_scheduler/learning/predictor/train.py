@@ -63,6 +63,7 @@ class TrainConfig:
     max_motions: int | None = None
     seed: int = 0
     threads: int = 2
+    cell_config: str | None = None  # the labels' cell YAML (None: the path their manifest records)
 
     def __post_init__(self) -> None:
         if self.epochs <= 0 or self.batch_size <= 0:
@@ -87,19 +88,22 @@ def split_by_scenario(data: MotionDataset, val_fraction: float, seed: int) -> tu
 def build_net(config: TrainConfig, manifest: dict) -> CostPredictorNet:
     net_config = PredictorConfig(n_joints=int(manifest["n_joints"]), hidden=tuple(config.hidden),
                                  kinematics=config.kinematics, fk_points=config.fk_points)
-    fk = _fk_for(manifest) if config.kinematics else None
+    fk = _fk_for(manifest, config.cell_config) if config.kinematics else None
     return CostPredictorNet(net_config, manifest["velocity_limits"], manifest["acceleration_limits"], fk)
 
 
-def _fk_for(manifest: dict) -> TwoArmFK:
-    """The FK chain of the cell the labels were made in (its config file, checked by hash)."""
+def _fk_for(manifest: dict, cell_path: str | None = None) -> TwoArmFK:
+    """The FK chain of the cell the labels were made in (`cell_path`, else the config file their
+    manifest names; checked by hash)."""
     from dual_arm_sim.cell import load_cell_config
 
-    cell_config = load_cell_config(manifest["settings"].get("cell_config"))
+    path = cell_path or manifest["settings"].get("cell_config")
+    cell_config = load_cell_config(path)
     if cell_config.config_hash() != manifest["cell_hash"]:
         raise ValueError(
-            f"the labels were made in cell {manifest['cell_hash']}, but the cell config now hashes to "
-            f"{cell_config.config_hash()}: train with --no-kinematics or regenerate the labels"
+            f"the labels were made in cell {manifest['cell_hash']}, but the cell config "
+            f"{path or '(default)'} hashes to {cell_config.config_hash()}: give the labels' cell YAML "
+            "with --cell-config, train with --no-kinematics, or regenerate the labels"
         )
     return TwoArmFK.from_chains(chains_from_cell_config(cell_config))
 
@@ -293,6 +297,8 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, bool, int | None]:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     parser.add_argument("--resume", action="store_true", help="continue from OUT/train_state.pt")
+    parser.add_argument("--cell-config", default=None,
+                        help="the labels' cell YAML (default: the path their manifest records)")
     parser.add_argument("--stop-after", type=int, default=None, help="run at most N epochs now (resume later)")
     args = parser.parse_args(argv)
     try:
@@ -304,6 +310,7 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, bool, int | None]:
         epochs=args.epochs, batch_size=args.batch_size,
         lr=args.lr, weight_decay=args.weight_decay, duration_weight=args.duration_weight,
         val_fraction=args.val_fraction, max_motions=args.max_motions, seed=args.seed, threads=args.threads,
+        cell_config=args.cell_config,
     )
     return config, args.resume, args.stop_after
 
