@@ -78,20 +78,23 @@ def make_set(n: int, count: int = SET_COUNT, cell=None, progress: bool = True) -
     from dual_arm_sim.cell import Cell
     from dual_arm_sim.scenario import sample_scenario, scenario_to_dict
 
+    from dual_arm_sim.scenario import ScenarioError
+
     cell = cell or Cell()
-    scenarios = []
-    iterator: Iterable[int] = range(count)
+
+    def sample(k: int) -> dict:
+        try:
+            return scenario_to_dict(sample_scenario(cell, n, benchmark_seed(n, k)))
+        except ScenarioError as exc:
+            raise BenchmarkError(f"no n = {n} set for this cell: {exc}") from None
+
+    scenarios = [sample(0)]  # an impossible n fails here, before a progress bar is drawn
+    iterator: Iterable[int] = range(1, count)
     if progress:
         from tqdm import tqdm
 
-        iterator = tqdm(iterator, desc=f"set n={n}", unit="scenario")
-    from dual_arm_sim.scenario import ScenarioError
-
-    for k in iterator:
-        try:
-            scenarios.append(scenario_to_dict(sample_scenario(cell, n, benchmark_seed(n, k))))
-        except ScenarioError as exc:
-            raise BenchmarkError(f"no n = {n} set for this cell: {exc}") from None
+        iterator = tqdm(iterator, desc=f"set n={n}", unit="scenario", initial=1, total=count)
+    scenarios += [sample(k) for k in iterator]
     return {
         "schema_version": SET_SCHEMA_VERSION, "name": SET_NAME, "n": n,
         "cell_hash": cell.config.config_hash(),
