@@ -47,6 +47,7 @@ setup(
             'dual-arm-predictor-report = dual_arm_scheduler.learning.predictor.report:main',
             'dual-arm-train-allocator = dual_arm_scheduler.learning.allocator.ppo:main',
             'dual-arm-eval = dual_arm_scheduler.tools.evaluation:main',
+            'dual-arm-calibrate = dual_arm_scheduler.tools.calibrate:main',
             'dual-arm-demo = dual_arm_scheduler.ros.demo:main',
             'dual-arm-cell-controller = dual_arm_scheduler.ros.cell_controller:main',
             'dual-arm-bag = dual_arm_scheduler.tools.bag:main',

@@ -149,9 +149,11 @@ def cmd_make_sets(args: argparse.Namespace) -> int:
         path = set_path(Path(args.sets_dir), n)
         if path.exists() and not args.force:
             try:
-                load_set(path, cell.config.config_hash(), args.cell_config)
-                print(f"{path}: up to date, kept (use --force to rebuild)")
-                continue
+                kept = load_set(path, cell.config.config_hash(), args.cell_config)
+                if len(kept) == args.count:
+                    print(f"{path}: up to date, kept (use --force to rebuild)")
+                    continue
+                print(f"{path}: {len(kept)} scenarios, {args.count} wanted; rebuilding")
             except BenchmarkError as exc:
                 print(f"{path}: {exc}; rebuilding")
         save_set(make_set(n, args.count, cell), path)
