@@ -337,12 +337,12 @@ def run_table(config: CalibrateConfig) -> dict:
 # ---------------------------------------------------------------------------------------------
 # Estimate, stamps, the run
 # ---------------------------------------------------------------------------------------------
-def label_probe_s_per_motion(config: CalibrateConfig, motions: int = 40) -> float:
-    """Seconds per label in this cell, measured on one small shard (IK of its scenario included)."""
+def label_probe_s_per_motion(config: CalibrateConfig) -> float:
+    """Seconds per label in this cell, measured on one scenario's motions (its IK amortized as in
+    the real shards)."""
     from dual_arm_scheduler.learning.predictor import labels
 
-    settings = dataclasses.replace(label_settings(config, TRAIN_SEED), scenarios_per_shard=1,
-                                   motions_per_scenario=min(motions, config.motions_per_scenario))
+    settings = dataclasses.replace(label_settings(config, TRAIN_SEED), scenarios_per_shard=1)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         labels.generate_shard(settings, 0, tmp, labels.run_digest(settings))
@@ -384,8 +384,10 @@ def write_stamp(config: CalibrateConfig, stage: str, settings: dict, result: dic
     tmp.replace(path)
 
 
-def calibrate(config: CalibrateConfig, log: Callable[[str], None] = print) -> dict[str, dict]:
-    """Run every stage not yet stamped with the same settings; returns each stage's result."""
+def calibrate(config: CalibrateConfig, log: Callable[[str], None] = print,
+              estimate_only: bool = False) -> dict[str, dict]:
+    """Run every stage not yet stamped with the same settings; returns each stage's result
+    (with `estimate_only`, print the estimate and stop)."""
     config.out_dir.mkdir(parents=True, exist_ok=True)
     cell = load_cell(config.cell_config)
     cell_hash = cell.config.config_hash()
@@ -397,6 +399,9 @@ def calibrate(config: CalibrateConfig, log: Callable[[str], None] = print) -> di
         total = sum(v for s, v in rates.items() if s in todo)
         log("estimate: " + ", ".join(f"{s} {v / 60:.1f} min" for s, v in rates.items() if s in todo)
             + f"; about {total / 3600:.2f} h in all (labels from a probe in this cell)")
+    if estimate_only:
+        cell.close()
+        return {}
     runners: dict[str, Callable[[], dict]] = {
         "check": lambda: check_cell(cell, config),
         "labels_train": lambda: run_labels(config, TRAIN_SEED, config.train_motions, "train"),
@@ -429,7 +434,7 @@ def calibrate(config: CalibrateConfig, log: Callable[[str], None] = print) -> di
     return results
 
 
-def parse_args(argv: Sequence[str] | None) -> CalibrateConfig:
+def parse_args(argv: Sequence[str] | None) -> tuple[CalibrateConfig, bool]:
     d = CalibrateConfig(cell_config="", out="")
     p = argparse.ArgumentParser(prog="dual-arm-calibrate", description=__doc__.split("\n")[0])
     p.add_argument("--cell-config", required=True, help="the cell YAML")
@@ -452,6 +457,7 @@ def parse_args(argv: Sequence[str] | None) -> CalibrateConfig:
     p.add_argument("--table-sizes", type=int, nargs="+", default=list(d.table_sizes))
     p.add_argument("--table-instances", type=int, default=d.table_instances)
     p.add_argument("--table-methods", nargs="+", default=list(d.table_methods))
+    p.add_argument("--estimate-only", action="store_true", help="print the time estimate and stop")
     a = p.parse_args(argv)
     try:
         hidden = tuple(int(h) for h in a.hidden.split(","))
@@ -468,14 +474,17 @@ def parse_args(argv: Sequence[str] | None) -> CalibrateConfig:
         scenarios_per_shard=a.scenarios_per_shard, motions_per_scenario=a.motions_per_scenario, epochs=a.epochs,
         hidden=hidden, batch_size=a.batch_size, threads=a.threads, workers=a.workers, ray_address=a.ray_address,
         reach_grid=a.reach_grid, allocator_iterations=a.allocator_iterations, allocator_pool=a.allocator_pool,
-        table_sizes=tuple(a.table_sizes), table_instances=a.table_instances, table_methods=tuple(a.table_methods))
+        table_sizes=tuple(a.table_sizes), table_instances=a.table_instances,
+        table_methods=tuple(a.table_methods)), a.estimate_only
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of `dual-arm-calibrate`."""
-    config = parse_args(argv)
+    config, estimate_only = parse_args(argv)
     try:
-        results = calibrate(config)
+        results = calibrate(config, estimate_only=estimate_only)
+        if estimate_only:
+            return 0
     except ValueError as exc:   # CalibrationError, labels of other settings, a bad label setting
         print(f"dual-arm-calibrate: {exc}", file=sys.stderr)
         return 2
