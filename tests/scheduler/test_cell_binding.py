@@ -170,3 +170,25 @@ def test_scheduler_warns_about_an_allocator_of_another_cell(closer_cell, ros_pro
     assert wait_for(lambda: "ready" in log.read_text(), 120), log.read_text()
     text = log.read_text()
     assert "RL allocator" in text and default_hash in text and closer_hash in text
+
+
+def test_eval_on_ray_builds_the_non_default_cell_in_its_workers(closer_cell, tmp_path):
+    pytest.importorskip("ray")
+    import os
+
+    import ray
+
+    from dual_arm_scheduler.tools.evaluation import main
+
+    path, closer_hash, _ = closer_cell
+    sets = tmp_path / "sets"
+    assert main(["make-sets", "--n", "3", "--count", "2", "--sets-dir", str(sets), "--cell-config", str(path)]) == 0
+    os.environ.setdefault("RAY_DISABLE_USAGE_STATS", "1")
+    try:
+        assert main(["run", "--n", "3", "--sets-dir", str(sets), "--cell-config", str(path), "--cost-model",
+                     "euclidean", "--methods", "greedy", "--loss-instances", "0", "--ray-address", "local",
+                     "--out", str(tmp_path / "ray"), "--quiet"]) == 0
+    finally:
+        ray.shutdown()
+    records = [json.loads(line) for line in (tmp_path / "ray" / "results.jsonl").read_text().splitlines()]
+    assert len(records) == 2 and {r["cell_hash"] for r in records} == {closer_hash}
