@@ -6,23 +6,18 @@ from __future__ import annotations
 import json
 
 import pytest
-import torch
 import yaml
 
+from cell_configs import write_closer_cell
 from dual_arm_scheduler.tools import calibrate
 
 
 @pytest.fixture(scope="module")
 def closer_cell(tmp_path_factory):
     """The default cell with the arm bases 10 cm closer together."""
-    from dual_arm_sim.cell import DEFAULT_CONFIG_PATH, load_cell_config
+    from dual_arm_sim.cell import load_cell_config
 
-    data = yaml.safe_load(open(DEFAULT_CONFIG_PATH, encoding="utf-8"))
-    for arm in data["arms"]:
-        x = arm["base_xyz"][0]
-        arm["base_xyz"] = [x - 0.05 if x > 0 else x + 0.05, *arm["base_xyz"][1:]]
-    path = tmp_path_factory.mktemp("cell") / "closer.yaml"
-    path.write_text(yaml.safe_dump(data))
+    path = write_closer_cell(tmp_path_factory.mktemp("cell"))
     return path, load_cell_config(str(path)).config_hash()
 
 

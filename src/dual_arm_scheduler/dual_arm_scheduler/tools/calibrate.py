@@ -124,16 +124,6 @@ def clear_work(config: CalibrateConfig, stage: str) -> None:
 # ---------------------------------------------------------------------------------------------
 # Stage 1: the cell
 # ---------------------------------------------------------------------------------------------
-def load_cell(cell_config: str):
-    """The cell of the YAML; CalibrationError with the reason when it does not load."""
-    from dual_arm_sim.cell import Cell, load_cell_config
-
-    try:
-        return Cell(load_cell_config(cell_config))
-    except Exception as exc:  # pybullet raises plain errors for a URDF it cannot read
-        raise CalibrationError(f"cell {cell_config} does not load: {type(exc).__name__}: {exc}") from None
-
-
 def reach_grid(cell, n_side: int) -> dict:
     """Which grid points of the box region each arm can place a box at (pre-place IK, yaw 0)."""
     import numpy as np
@@ -388,6 +378,8 @@ def calibrate(config: CalibrateConfig, log: Callable[[str], None] = print,
               estimate_only: bool = False) -> dict[str, dict]:
     """Run every stage not yet stamped with the same settings; returns each stage's result
     (with `estimate_only`, print the estimate and stop)."""
+    from dual_arm_scheduler.tools.evaluation import load_cell
+
     config.out_dir.mkdir(parents=True, exist_ok=True)
     cell = load_cell(config.cell_config)
     cell_hash = cell.config.config_hash()

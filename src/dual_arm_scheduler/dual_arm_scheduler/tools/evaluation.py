@@ -132,13 +132,16 @@ def load_set(path: Path, cell_hash: str | None = None, cell_config: str = "") ->
 
 
 def load_cell(cell_config: str = ""):
-    """The cell of the YAML `cell_config` ('' = the package's); BenchmarkError when it cannot be read."""
+    """The cell of the YAML `cell_config` ('' = the package's); BenchmarkError with the reason when
+    it does not load (a missing file, a bad field, a URDF PyBullet cannot read)."""
+    import pybullet
+
     from dual_arm_sim.cell import Cell, load_cell_config
 
     try:
         return Cell(load_cell_config(cell_config or None))
-    except (OSError, ValueError, KeyError) as exc:
-        raise BenchmarkError(f"cell config {cell_config or '(default)'}: {exc}") from None
+    except (OSError, ValueError, KeyError, TypeError, pybullet.error) as exc:
+        raise BenchmarkError(f"cell {cell_config or '(default)'} does not load: {type(exc).__name__}: {exc}") from None
 
 
 def cmd_make_sets(args: argparse.Namespace) -> int:
