@@ -42,8 +42,10 @@ def test_the_check_refuses_names_both_and_the_fix():
     assert "dual-arm-calibrate --cell-config my_cell.yaml" in line
     with pytest.raises(CellMismatchError, match="unrecorded cell"):
         check_predictor_cell("m.pt", "", "bbbb")
-    warning = check_predictor_cell("m.pt", "aaaa", "bbbb", allow_mismatch=True)
+    warning = check_predictor_cell("m.pt", "aaaa", "bbbb", allow_mismatch=True, joints=(6, 6))
     assert "aaaa" in warning and "bbbb" in warning and "allow_cell_mismatch" in warning
+    with pytest.raises(CellMismatchError, match="7 joints, the predictor's 6"):   # no override helps
+        check_predictor_cell("m.pt", "aaaa", "bbbb", allow_mismatch=True, joints=(6, 7))
 
 
 def test_shipped_models_are_bound_to_the_default_cell(closer_cell):

@@ -134,3 +134,15 @@ def test_a_rearrangement_on_the_panda_cell_executed_by_the_oracle(tmp_path):
     for result in record["results"]:
         assert result["status"] == "ok" and result["success"] and result["cost_s"] > 0
         assert sum((a >= 0) + (b >= 0) for a, b in result["steps"]) == 4
+
+
+@pytest.mark.ros
+def test_the_6_joint_predictor_is_refused_on_the_panda_cell_even_with_the_override():
+    import subprocess
+
+    done = subprocess.run([sys.executable, "-m", "dual_arm_scheduler.ros.cost_predictor", "--ros-args",
+                           "-p", f"cell_config:={PANDA}", "-p", "allow_cell_mismatch:=true"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    (line,) = [x for x in done.stderr.splitlines() if x.startswith("cost_predictor:")]
+    assert "7 joints, the predictor's 6" in line and "dual-arm-calibrate" in line

@@ -28,16 +28,21 @@ def calibrate_command(cell_config: str | None) -> str:
 
 
 def check_predictor_cell(model_path: str | Path, model_cell_hash: str, cell_hash: str,
-                         cell_config: str | None = None, allow_mismatch: bool = False) -> str | None:
+                         cell_config: str | None = None, allow_mismatch: bool = False,
+                         joints: tuple[int, int] | None = None) -> str | None:
     """None when the predictor at `model_path` was trained for the cell `cell_hash`.
 
     Otherwise raises CellMismatchError, or with `allow_mismatch` returns the warning line the caller
     must log. A checkpoint that records no cell is treated as a mismatch: nothing says it fits.
+    `joints` = (the predictor's, the cell's) joints per arm: when they differ no override helps.
     """
     if model_cell_hash and model_cell_hash == cell_hash:
         return None
     trained = model_cell_hash or "an unrecorded cell"
     line = (f"cost predictor {model_path} was trained for cell {trained}, the cell in use is {cell_hash}")
+    if joints is not None and joints[0] != joints[1]:
+        raise CellMismatchError(f"{line} and its arms have {joints[1]} joints, the predictor's {joints[0]}: "
+                                f"train one for this cell with `{calibrate_command(cell_config)}`")
     if allow_mismatch:
         return f"{line}; used anyway (allow_cell_mismatch): its costs may be wrong for this cell"
     raise CellMismatchError(f"{line}: train one for this cell with `{calibrate_command(cell_config)}` "

@@ -85,7 +85,8 @@ class CostPredictorNode(Node):
             self.get_parameter('model_path').value or shipped_model('cost_predictor.pt'),
             self.predictor.info.cell_hash, self.cell.config.config_hash(),
             self.get_parameter('cell_config').value or None,
-            bool(self.get_parameter('allow_cell_mismatch').value))
+            bool(self.get_parameter('allow_cell_mismatch').value),
+            joints=(self.predictor.net.config.n_joints, self.cell.n_joints))
         if warning:
             self.get_logger().warning(warning)
 

@@ -779,7 +779,7 @@ def _check_resumable(out: Path, config: EvalConfig) -> None:
                              "the same arguments, or choose another --out")
 
 
-def check_models_cell(config: EvalConfig, cell_hash: str) -> list[str]:
+def check_models_cell(config: EvalConfig, cell_hash: str, n_joints: int) -> list[str]:
     """The cell binding of the run's models (`learning.cell_binding`): CellMismatchError for a
     predictor trained for another cell (unless `allow_cell_mismatch`); the warning lines to print
     for an allocator trained on another cell's costs, or an overridden predictor mismatch."""
@@ -791,8 +791,9 @@ def check_models_cell(config: EvalConfig, cell_hash: str) -> list[str]:
     warnings = []
     if config.cost_model == "predicted":
         path = config.predictor_path or shipped_model("cost_predictor.pt")
-        warnings.append(check_predictor_cell(path, load_checkpoint(path)[1].cell_hash, cell_hash,
-                                             config.cell_config, config.allow_cell_mismatch))
+        net, info = load_checkpoint(path)
+        warnings.append(check_predictor_cell(path, info.cell_hash, cell_hash, config.cell_config,
+                                             config.allow_cell_mismatch, (net.config.n_joints, n_joints)))
     if any(m.partition("+")[0] in ALLOCATOR_METHODS for m in config.methods):
         from dual_arm_scheduler.methods.rl import allocator_cell_warning
 
@@ -815,7 +816,8 @@ def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     if args.cost_model not in COST_MODELS:
         raise BenchmarkError(f"--cost-model must be one of {COST_MODELS}, got {args.cost_model!r}")
     cell_config = str(Path(args.cell_config).resolve()) if args.cell_config else ""
-    cell_hash = load_cell(cell_config).config.config_hash()
+    cell = load_cell(cell_config)
+    cell_hash = cell.config.config_hash()
     config = EvalConfig(
         methods=tuple(args.methods), cost_model=args.cost_model, predictor_path=args.predictor,
         cell_config=cell_config, allow_cell_mismatch=args.allow_cell_mismatch,
@@ -824,7 +826,8 @@ def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
         exact_max_n=args.exact_max_n, time_limit_s=args.time_limit_s,
         oracle_planning_time_s=args.oracle_planning_time_s,
     )
-    notes = check_models_cell(config, cell_hash)
+    notes = check_models_cell(config, cell_hash, cell.n_joints)
+    cell.close()
     for note in notes:
         print(f"dual-arm-eval: warning: {note}", file=sys.stderr)
     sets, set_hashes = _load_sets(args, cell_hash)
