@@ -20,8 +20,11 @@ test-unit: setup
 test-ros: setup
 	@$(ENV) python -m pytest -m ros $(PYTEST_ARGS)
 
+# make demo CELL=my_cell.yaml MODELS=models/my_cell: another cell with its calibrated models
 demo: setup
-	@$(ENV) python -m dual_arm_scheduler.ros.demo $(DEMO_ARGS)
+	@$(ENV) python -m dual_arm_scheduler.ros.demo $(if $(CELL),--cell-config $(CELL)) \
+		$(if $(MODELS),--predictor-model $(MODELS)/cost_predictor.pt \
+		$(if $(wildcard $(MODELS)/allocator.pt),--allocator-model $(MODELS)/allocator.pt)) $(DEMO_ARGS)
 
 # Benchmarks print tables of figures (ratios against baselines measured in the same run); each
 # script says what it measured and how to run the full version.

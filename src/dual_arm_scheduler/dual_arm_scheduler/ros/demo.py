@@ -32,8 +32,12 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     parser.add_argument('--out', default=DEFAULT_OUT, help='output folder (replaced)')
     parser.add_argument('--predictor-model', default='', help="cost predictor checkpoint ('' = shipped)")
     parser.add_argument('--allocator-model', default='', help="RL allocator checkpoint ('' = shipped)")
+    parser.add_argument('--cell-config', default='',
+                        help="cell YAML for every node ('' = dual_arm_sim's config/cell.yaml); its predictor "
+                             "with --predictor-model (dual-arm-calibrate makes one)")
     parser.add_argument('--no-gif', action='store_true', help='skip the animation')
     args = parser.parse_args(argv)
+    args.cell_config = str(Path(args.cell_config).resolve()) if args.cell_config else ''
     if args.n_tasks < 1 or args.seed < 0 or args.time_scale <= 0:
         parser.error('--n-tasks must be >= 1, --seed >= 0 and --time-scale > 0')
     return args
@@ -42,7 +46,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
 def write_params(args: argparse.Namespace, out: Path) -> Path:
     """The suite's default parameters with the demo's scenario, method and speed."""
     params = yaml.safe_load((package_data_dir('config') / 'suite.yaml').read_text())
-    params['/**']['ros__parameters']['time_scale'] = args.time_scale
+    params['/**']['ros__parameters'].update(time_scale=args.time_scale, cell_config=args.cell_config)
     params['/**/simulator']['ros__parameters'].update(n_tasks=args.n_tasks, seed=args.seed)
     params['/**/scheduler']['ros__parameters'].update(method=args.method, allocator_model=args.allocator_model)
     params['/**/cost_predictor']['ros__parameters']['model_path'] = args.predictor_model
@@ -116,7 +120,7 @@ def write_outputs(args, out: Path, result, elapsed_s: float) -> dict:
                                         f'{args.method}: n = {args.n_tasks}, seed {args.seed}, '
                                         f'total {result.total_cost:.1f} s'))}
     if not args.no_gif:
-        config = load_cell_config()
+        config = load_cell_config(args.cell_config or None)
         renderer = CellRenderer(config, Camera(width_px=320, height_px=240))
         first = recording.workspace[0][1]
         renderer.set_targets([BoxView((t.place_pose.position.x, t.place_pose.position.y, 0.0), 0.0,
