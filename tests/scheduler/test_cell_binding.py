@@ -8,7 +8,6 @@ import subprocess
 import sys
 
 import pytest
-import yaml
 
 from cell_configs import write_closer_cell
 from harness import wait_for
