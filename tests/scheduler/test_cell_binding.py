@@ -113,9 +113,9 @@ def test_make_sets_with_an_impossible_n_is_one_line(tmp_path, capsys):
     assert main(["make-sets", "--n", "0", "--count", "1", "--sets-dir", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "n = 0" in err
-    assert main(["make-sets", "--n", "150", "--count", "1", "--sets-dir", str(tmp_path)]) == 2
+    assert main(["make-sets", "--n", "200", "--count", "1", "--sets-dir", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "n = 150" in err and "too many boxes" in err
+    assert len(err.splitlines()) == 1 and "n = 200" in err and "too many boxes" in err
     assert main(["make-sets", "--n", "3", "--count", "0", "--sets-dir", str(tmp_path)]) == 2
     assert "--count" in capsys.readouterr().err
 
