@@ -1,5 +1,5 @@
 """The second shipped cell (two 7-axis Franka Panda, `config/cell_panda.yaml`) through the oracle,
-both trajectory validators, the predictor's features and the simulator node: nothing assumes 12
+the trajectory validator, the predictor's features and the simulator node: nothing assumes 12
 joints."""
 from __future__ import annotations
 
@@ -51,21 +51,20 @@ def test_the_panda_cell_is_a_7_axis_cell_of_its_own(panda):
     assert down[2] > panda.config.table.top_z_m + 0.05  # the fingertips above the table at home
 
 
-def test_oracle_plans_and_both_validators_accept_14_joint_trajectories(panda, carried):
-    from dual_arm_scheduler.core.execution import JointLimits, validate_trajectory as executor_check
-    from dual_arm_sim.trajectory_follower import JointLimits as FollowerLimits
-    from dual_arm_sim.trajectory_follower import TrajectoryPoint, validate_trajectory as follower_check
+def test_oracle_plans_and_the_validator_accepts_14_joint_trajectories(panda, carried):
+    """The one validator (`dual_arm_sim.trajectory`): as the executor checks a planned trajectory
+    and as the simulator checks one received as points."""
+    from dual_arm_sim.trajectory import JointLimits, points_of, validate_planned, validate_trajectory
 
     _, _, plan = carried
+    limits = JointLimits.from_cell(panda)
+    assert len(limits.joint_names) == 14
     for motion in (plan.transit, plan.transfer):
         traj = motion.trajectory
         assert traj.positions.shape[1] == 14 and traj.velocities.shape[1] == 14
         assert motion.duration_s > 0
-        executor_check(traj, JointLimits.from_cell(panda))
-        points = [TrajectoryPoint(p.tolist(), v.tolist(), time_from_start_s=float(t))
-                  for t, p, v in zip(traj.times_s, traj.positions, traj.velocities)]
-        limits = FollowerLimits(tuple(panda.all_joint_names), panda.lower_limits, panda.upper_limits)
-        checked = follower_check(traj.joint_names, points, limits, traj.positions[0])
+        validate_planned(traj, limits, traj.positions[0])
+        checked = validate_trajectory(traj.joint_names, points_of(traj), limits, traj.positions[0])
         assert checked.positions.shape == traj.positions.shape
     q_end = plan.transfer.trajectory.positions[-1]
     assert np.allclose(plan.transit.trajectory.positions[-1], plan.transfer.trajectory.positions[0])
