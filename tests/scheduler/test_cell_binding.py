@@ -160,13 +160,30 @@ def test_cost_predictor_node_refuses_another_cell(closer_cell, ros_process, tmp_
 
 
 @pytest.mark.ros
-def test_scheduler_warns_about_an_allocator_of_another_cell(closer_cell, ros_process, tmp_path):
+def test_scheduler_warns_once_about_an_allocator_of_another_cell(closer_cell):
+    """The scheduler node in the closer cell: loading the shipped allocator logs the warning with
+    both hashes, once per checkpoint; a classical method loads nothing and warns nothing."""
+    import rclpy
+
+    from dual_arm_scheduler.ros.scheduler import SchedulerNode
+
     path, closer_hash, default_hash = closer_cell
-    ros_process(_node("dual_arm_scheduler.ros.scheduler", f"cell_config:={path}", "method:=rl"), name="scheduler")
-    log = tmp_path / "scheduler.log"
-    assert wait_for(lambda: "ready" in log.read_text(), 120), log.read_text()
-    text = log.read_text()
-    assert "RL allocator" in text and default_hash in text and closer_hash in text
+    context = rclpy.Context()
+    rclpy.init(args=["--ros-args", "-p", f"cell_config:={path}"], context=context)
+    try:
+        node = SchedulerNode(context=context)
+        warnings: list[str] = []
+        logger = node.get_logger()
+        node.get_logger = lambda: type("Log", (), {"warning": staticmethod(warnings.append),
+                                                   "info": logger.info, "debug": logger.debug})()
+        node.make_allocator("matching+ls")
+        assert warnings == []
+        node.make_allocator("rl+ls")
+        node.make_allocator("portfolio")
+        assert len(warnings) == 1 and default_hash in warnings[0] and closer_hash in warnings[0]
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
 
 
 def test_eval_on_ray_builds_the_non_default_cell_in_its_workers(closer_cell, tmp_path):

@@ -258,8 +258,8 @@ class RosJointActionExecutor:
 
 
 class SchedulerNode(Node):
-    def __init__(self):
-        super().__init__('scheduler')
+    def __init__(self, **node_options):
+        super().__init__('scheduler', **node_options)  # node_options: rclpy Node's (context=...)
         self.declare_parameter('method', 'greedy', ParameterDescriptor(
             description=f"default method: {', '.join(method_names())}"))
         self.declare_parameter('allocator_model', '', ParameterDescriptor(
@@ -283,8 +283,6 @@ class SchedulerNode(Node):
         self.workspace_rules = WorkspaceRules.from_cell(self.cell)
         self._oracles: dict[tuple, MotionOracle] = {}
         self._cell_checked: set[str] = set()  # allocator checkpoints whose cell was checked
-        if self.method.partition('+')[0] in ALLOCATOR_METHODS:
-            self.make_allocator(self.method)  # loads the allocator now: its cell warning at start
         self._state_lock = threading.Lock()
         self._latest_state: WorkspaceState | None = None
         self._busy = threading.Lock()
