@@ -75,7 +75,7 @@ def build_problems(n: int, count: int, cell, predictor_path: str) -> list[tuple]
     for sc in scenarios_for(n, count, cell):
         oracle = MotionOracle(cell, sc, OracleConfig(build_trajectories=False))
         inst = RearrangementInstance.from_scenario(sc, cell, oracle)
-        out.append((inst, evaluation.make_cost_model("predicted", oracle, cell, predictor_path)))
+        out.append((inst, evaluation.make_cost_model("predicted", oracle, cell, predictor_path, inst)))
     return out
 
 

@@ -15,6 +15,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/JointAction.msg"
   "msg/Schedule.msg"
   "srv/PredictCosts.srv"
+  "srv/PredictCostTables.srv"
   "srv/PlanSchedule.srv"
   "srv/LoadScenario.srv"
   "action/ExecuteJointAction.action"

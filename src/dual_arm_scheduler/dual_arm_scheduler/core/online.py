@@ -42,6 +42,11 @@ class OnlineConfig:
         if self.max_step_backs < 0:
             raise ValueError(f'max_step_backs must be >= 0, got {self.max_step_backs}')
 
+    @classmethod
+    def from_limits(cls, max_step_backs: int, planning_time_limit_s: float) -> 'OnlineConfig':
+        """The bounds the scheduler node runs with (its parameters), and `dual-arm-eval` too."""
+        return cls(max_step_backs=int(max_step_backs), lookahead=PlanningConfig(time_limit_s=float(planning_time_limit_s)))
+
 
 @dataclass
 class OnlineStep:

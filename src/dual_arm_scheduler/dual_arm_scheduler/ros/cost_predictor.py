@@ -1,24 +1,33 @@
 """cost_predictor: the cooperative cost matrix of a workspace state, from the learned predictor.
 
 Service `cost_predictor/predict_costs` (PredictCosts): WorkspaceState in, CostMatrix out, in
-milliseconds and without motion planning. IK of a scenario's tasks is computed once and cached
-(keyed by the tasks' geometry), so only the first request of a scenario pays for it. A bad state is
-answered with `success = false` and a message; the node keeps serving.
+milliseconds and without motion planning. Service `cost_predictor/predict_cost_tables`
+(PredictCostTables): a scenario's state-independent tables once, then the transit costs of many
+location pairs or cells per request: what the scheduler plans on (core/table_costs.py), so it needs
+neither a round trip per search state nor a kinematic model of its own. IK of a scenario's tasks is
+computed once and cached (keyed by the tasks' geometry); with `prepare_from_workspace_state` the
+node computes it (and the scenario's tables) as soon as a new scenario appears on the latched
+`workspace/state`, so not even the first plan request of a scenario waits for it. A bad request is answered with `success = false` and a message; the node keeps serving.
 """
 from __future__ import annotations
 
 import gc
 import sys
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from dual_arm_sim.ros.guards import guards_of
 from dual_arm_sim.ros.main import STARTUP_ERRORS, run_node
 from dual_arm_msgs.msg import CostMatrix, ObjectTask, WorkspaceState
-from dual_arm_msgs.srv import PredictCosts
+from dual_arm_msgs.srv import PredictCosts, PredictCostTables
+from dual_arm_scheduler.core.problem import RearrangementInstance
+from dual_arm_scheduler.core.table_costs import ScenarioTables
+from dual_arm_scheduler.ros.cost_tables import fill_scenario, fill_transit
 from dual_arm_scheduler.core.validation import WorkspaceRules
 from dual_arm_scheduler.ros.conversions import validated_snapshot
 from dual_arm_scheduler.paths import shipped_model
@@ -29,6 +38,27 @@ from dual_arm_sim.cell import Cell, load_cell_config
 from dual_arm_sim.motion import MotionOracle
 
 _GEOMETRY_CACHE_SIZE = 8
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+@dataclass
+class KnownScenario:
+    """One scenario's oracle (IK cached), predicted cost model and, once asked for, its tables."""
+
+    scenario: object
+    oracle: MotionOracle
+    model: PredictedCostModel
+    _tables: ScenarioTables | None = None
+
+    @property
+    def prepared(self) -> bool:
+        return self._tables is not None
+
+    def tables(self, cell: Cell) -> ScenarioTables:
+        if self._tables is None:
+            instance = RearrangementInstance.from_scenario(self.scenario, cell, self.oracle)
+            self._tables = self.model.scenario_tables(instance)
+        return self._tables
 
 
 class CostPredictorNode(Node):
@@ -48,6 +78,8 @@ class CostPredictorNode(Node):
         self.declare_parameter('feasibility_threshold', 0.5, ParameterDescriptor(
             description='predicted feasibility probability above which a motion counts as feasible',
             read_only=True))
+        self.declare_parameter('prepare_from_workspace_state', True, ParameterDescriptor(
+            description='compute IK and cost tables of each new scenario seen on workspace/state', read_only=True))
         self.declare_parameter('allow_cell_mismatch', False, ParameterDescriptor(
             description='serve a predictor trained for another cell (experts: its costs may be wrong)',
             read_only=True))
@@ -59,9 +91,14 @@ class CostPredictorNode(Node):
             self.get_parameter('model_path').value or str(shipped_model('cost_predictor.pt')))
         self.cell = Cell(load_cell_config(self.get_parameter('cell_config').value or None))
         self.check_cell()
-        self._models: dict[tuple, PredictedCostModel] = {}
+        self._scenarios: dict[tuple, KnownScenario] = {}
         self.service = self.create_service(PredictCosts, 'cost_predictor/predict_costs', guards_of(self).service(
             self.on_predict, 'cost_predictor/predict_costs'))
+        self.tables_service = self.create_service(
+            PredictCostTables, 'cost_predictor/predict_cost_tables',
+            guards_of(self).service(self.on_predict_tables, 'cost_predictor/predict_cost_tables'))
+        if self.get_parameter('prepare_from_workspace_state').value:
+            self.create_subscription(WorkspaceState, 'workspace/state', self.on_workspace_state, LATCHED)
         # Startup objects (torch, the model, the cell) are frozen out of the cyclic GC: a full
         # collection would traverse them all and add tens of ms to an unlucky request.
         gc.freeze()
@@ -117,8 +154,45 @@ class CostPredictorNode(Node):
                                 f'in {1e3 * (time.perf_counter() - t0):.1f} ms')
         return response
 
+    def validated(self, state: WorkspaceState):
+        """The snapshot of a state the one validator accepts (InvalidWorkspaceState, a ValueError,
+        naming the first problem otherwise)."""
+        return validated_snapshot(state, WorkspaceRules.from_cell(self.cell, self.max_tasks))
+
+    def on_workspace_state(self, state: WorkspaceState) -> None:
+        """Prepare a new scenario before anyone asks (its IK takes ~0.5 s at n = 40); a state the
+        predictor cannot serve is left for the requests to refuse with their message."""
+        t0 = time.perf_counter()
+        try:
+            known = self.scenario_for(self.validated(state))
+            if known.prepared:
+                return
+            known.tables(self.cell)
+            self.get_logger().info(f'prepared the scenario of {known.model.n} tasks on workspace/state '
+                                   f'in {time.perf_counter() - t0:.2f} s')
+        except (InferenceInputError, ValueError, KeyError) as error:
+            self.get_logger().debug(f'workspace/state not prepared: {error}')
+
+    def on_predict_tables(self, request: PredictCostTables.Request, response: PredictCostTables.Response):
+        t0 = time.perf_counter()
+        try:
+            known = self.scenario_for(self.validated(request.state))
+            model = known.model
+            response.n, response.n_joints = model.n, model.geometry.n_joints
+            if request.include_scenario:
+                fill_scenario(response, known.tables(self.cell))
+                response.cell_hash = self.cell.config.config_hash()
+            fill_transit(response, model, request)
+        except (InferenceInputError, ValueError, KeyError) as error:
+            self.get_logger().warning(f'predict_cost_tables rejected: {error}')
+            return PredictCostTables.Response(success=False, message=str(error))
+        response.success = True
+        self.get_logger().debug(f'predict_cost_tables: n={model.n}, {len(request.pair_left)} pairs, '
+                                f'{len(request.cell_left)} cells in {1e3 * (time.perf_counter() - t0):.1f} ms')
+        return response
+
     def predict(self, state: WorkspaceState) -> CostMatrix:
-        snapshot = validated_snapshot(state, WorkspaceRules.from_cell(self.cell, self.max_tasks))
+        snapshot = self.validated(state)
         model = self.model_for(snapshot)
         q = snapshot.configuration(self.cell.all_joint_names)
         unavailable = np.array([s != ObjectTask.PENDING for s in snapshot.status], bool)
@@ -127,15 +201,20 @@ class CostPredictorNode(Node):
         return self.to_msg(state, matrices, home_s, home_ok)
 
     def model_for(self, snapshot) -> PredictedCostModel:
-        """The cost model of this scenario's geometry (IK once per scenario, LRU-cached)."""
+        return self.scenario_for(snapshot).model
+
+    def scenario_for(self, snapshot) -> 'KnownScenario':
+        """What this node keeps of a scenario's geometry (IK once per scenario, LRU-cached)."""
         key = tuple((t.id, t.pick, t.place, t.size_m) for t in snapshot.tasks)
-        if key not in self._models:
+        known = self._scenarios.pop(key, None)
+        if known is None:
             scenario = snapshot.scenario(self.cell.config.config_hash())
             oracle = MotionOracle(self.cell, scenario)
-            self._models[key] = PredictedCostModel.from_oracle(self.predictor, oracle, scenario)
-            while len(self._models) > _GEOMETRY_CACHE_SIZE:
-                self._models.pop(next(iter(self._models)))
-        return self._models[key]
+            known = KnownScenario(scenario, oracle, PredictedCostModel.from_oracle(self.predictor, oracle, scenario))
+        self._scenarios[key] = known  # most recently used last
+        while len(self._scenarios) > _GEOMETRY_CACHE_SIZE:
+            self._scenarios.pop(next(iter(self._scenarios)))
+        return known
 
     @staticmethod
     def to_msg(state: WorkspaceState, matrices, home_s: float, home_ok: bool) -> CostMatrix:

@@ -2,10 +2,13 @@
 
 For a cell controller: service `dual_arm/plan` (a whole schedule, nothing moves) and action
 `dual_arm/rearrange` (execute, with feedback and cancel). It follows `workspace/state`, asks
-`cost_predictor/predict_costs` for the cooperative cost matrices, runs the allocator of the chosen
-method, and sends each joint action to `executor/execute_joint_action`; a joint action the
-executor could not plan is masked at the state where it failed and the method re-decides there
-(`online.run_online`). The algorithms live in the cores; this file translates and waits.
+`cost_predictor/predict_cost_tables` for the scenario's cost tables (once, then the transit costs
+of many location pairs per request) and plans on a local cache of them (`table_costs.TableCostModel`:
+no round trip per search state, no kinematic model and no physics engine in this process), runs the
+allocator of the chosen method, and sends each joint action to `executor/execute_joint_action`; a
+joint action the executor could not plan is masked at the state where it failed and the method
+re-decides there (`online.run_online`, the loop `dual-arm-eval` measures). The algorithms live in
+the cores; this file translates and waits.
 """
 from __future__ import annotations
 
@@ -29,19 +32,16 @@ from dual_arm_sim.ros.guards import guards_of
 from dual_arm_sim.ros.main import run_node
 from dual_arm_msgs.action import ExecuteJointAction, Rearrange
 from dual_arm_msgs.msg import JointAction, ObjectTask, Schedule, WorkspaceState
-from dual_arm_msgs.srv import PlanSchedule, PredictCosts
+from dual_arm_msgs.srv import PlanSchedule, PredictCostTables
 from dual_arm_scheduler.methods import ALLOCATOR_METHODS, check_method, make_allocator, method_names
 from dual_arm_scheduler.ros.action_client import RaceFreeActionClient
-from dual_arm_scheduler.core.validation import WorkspaceRules
-from dual_arm_scheduler.ros.conversions import validated_snapshot
+from dual_arm_scheduler.ros.cost_tables import ServiceTransitSource, TableRequestError
 from dual_arm_scheduler.core.online import (ExecutionAborted, OnlineConfig, OnlineResult, OnlineStep,
                                             StopRequested, run_online)
 from dual_arm_scheduler.core.planning import PlanningConfig, StepOutcome, run_planning
-from dual_arm_scheduler.core.problem import RearrangementInstance
+from dual_arm_scheduler.core.costs import HOME
 from dual_arm_scheduler.core.state import IDLE, RearrangementState, cell_to_task, task_to_cell
-from dual_arm_scheduler.core.remote_costs import RemoteCostModel, RemoteMatrices
-from dual_arm_sim.cell import Cell, load_cell_config
-from dual_arm_sim.motion import MotionOracle
+from dual_arm_scheduler.core.table_costs import TableCostModel
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -106,16 +106,25 @@ class Heartbeat:
 
 
 class RearrangementContext:
-    """What one planning run needs of a workspace state: instance, start state, id <-> index."""
+    """What one planning run needs of a workspace state: the cost model on the predictor's
+    tables, its instance, the start state, and task id <-> index. The cost predictor validates
+    the state (the one validator, `core/validation.py`) before it answers the tables."""
 
     def __init__(self, node: 'SchedulerNode', state: WorkspaceState, task_ids: list[int],
-                 allow_held: bool = False):
+                 allow_held: bool = False, should_stop=None):
         """allow_held: an arm may hold a box (rearrange places it first); else the state must
         have empty grippers for its start state to mean anything."""
         self.state_msg = state
-        self.snapshot = validated_snapshot(state, node.workspace_rules)
-        self.oracle = node.oracle_for(self.snapshot)
-        self.instance = RearrangementInstance.from_scenario(self.oracle.scenario, node.cell, self.oracle)
+        self.task_ids = [int(t.id) for t in state.tasks]
+        call = lambda request: node.call_tables(request, should_stop)  # noqa: E731
+        source = ServiceTransitSource(call, state, len(self.task_ids))
+        tables = source.scenario_tables()
+        if list(tables.instance.task_ids) != self.task_ids:
+            raise GoalRejected(f'cost predictor answered tasks {list(tables.instance.task_ids)}, '
+                               f'asked for {self.task_ids}')
+        self.model = TableCostModel(tables, source)
+        self.cell_hash = source.cell_hash
+        self.instance = tables.instance
         if allow_held and self.held() != (IDLE, IDLE):
             self.start = None
             return
@@ -123,11 +132,11 @@ class RearrangementContext:
         self.start = self._start_state(task_ids)
 
     def _start_state(self, task_ids: list[int]) -> RearrangementState:
-        known = self.snapshot.task_ids
+        known = self.task_ids
         unknown = sorted(set(task_ids) - set(known))
         if unknown:
             raise GoalRejected(f'unknown task ids {unknown} (known: {known})')
-        status = dict(zip(known, self.snapshot.status))
+        status = {int(t.id): int(t.status) for t in self.state_msg.tasks}
         done_already = sorted(t for t in task_ids if status[t] == ObjectTask.DONE)
         if done_already:
             raise GoalRejected(f'task ids {done_already} are already DONE')
@@ -139,42 +148,24 @@ class RearrangementContext:
         if unreachable:
             raise GoalRejected(f'task ids {unreachable} are out of reach of both arms')
         done = np.array([t not in todo for t in known], bool)
-        return RearrangementState(done, self.snapshot.location_indices(), 0.0)
+        return RearrangementState(done, tuple(self._location(arm) for arm in self.state_msg.arms), 0.0)
 
-    def can_rest(self, loc_left: int, loc_right: int) -> bool:
-        """Whether each arm can rest at its location (home, or a task it can reach). Methods that
-        enumerate states (exact, mtsp) ask for location pairs no run can lead to: those have no
-        configuration to ask the predictor about."""
-        reach = self.instance.reachable
-        return all(loc == IDLE or bool(reach[arm, loc]) for arm, loc in enumerate((loc_left, loc_right)))
+    def _location(self, arm) -> int:
+        """An arm's resting location as a task index (-1 = home), from its task id."""
+        return HOME if int(arm.location) == HOME else self.index_of(int(arm.location))
 
-    def nowhere_to_go(self) -> RemoteMatrices:
-        """The matrices of a location pair no arm can be in: every cell infeasible."""
-        size = self.instance.n + 1
-        return RemoteMatrices(np.full((size, size), np.nan), np.full((size, size), np.nan),
-                              np.zeros((size, size), bool), float('nan'), False)
+    def index_of(self, task_id: int) -> int:
+        """The task index of a task id; GoalRejected when the state has no such task."""
+        if task_id not in self.task_ids:
+            raise GoalRejected(f'task id {task_id} is not in the workspace state')
+        return self.task_ids.index(task_id)
 
     def held(self) -> tuple[int, int]:
         """Task ids the arms hold in this workspace state (-1 = none)."""
-        return tuple(int(h) for h in self.snapshot.holding)
+        return tuple(int(arm.holding) for arm in self.state_msg.arms)
 
     def task_id(self, index: int) -> int:
-        return IDLE if index == IDLE else int(self.snapshot.task_ids[index])
-
-    def hypothetical_state(self, loc_left: int, loc_right: int) -> WorkspaceState:
-        """The workspace with both arms resting at these locations and every task PENDING."""
-        msg = WorkspaceState(header=self.state_msg.header)
-        for task in self.state_msg.tasks:
-            copy = ObjectTask(id=task.id, pick_pose=task.pick_pose, place_pose=task.place_pose,
-                              size=task.size, status=ObjectTask.PENDING)
-            msg.tasks.append(copy)
-        for arm_index, (arm, loc) in enumerate(zip(self.state_msg.arms, (loc_left, loc_right))):
-            q = self.oracle.location_q(arm_index, loc)
-            arm_msg = type(arm)(name=arm.name, joint_names=list(arm.joint_names),
-                                holding=-1, location=self.task_id(loc))
-            arm_msg.positions = np.asarray(q, dtype=np.float64)
-            msg.arms.append(arm_msg)
-        return msg
+        return IDLE if index == IDLE else int(self.task_ids[index])
 
 
 def refuse_if_holding(context: 'RearrangementContext') -> None:
@@ -264,12 +255,10 @@ class SchedulerNode(Node):
             description=f"default method: {', '.join(method_names())}"))
         self.declare_parameter('allocator_model', '', ParameterDescriptor(
             description="RL allocator checkpoint ('' = the shipped models/allocator.pt)"))
-        self.declare_parameter('cell_config', '', ParameterDescriptor(
-            description="cell YAML ('' = dual_arm_sim's config/cell.yaml)", read_only=True))
         self.declare_parameter('server_wait_s', 5.0, ParameterDescriptor(
             description='how long to wait for the predictor / executor to be available [s]'))
         self.declare_parameter('predictor_timeout_s', 10.0, ParameterDescriptor(
-            description='how long one cost-matrix request may take [s]'))
+            description='how long one cost-tables request may take [s]'))
         self.declare_parameter('executor_timeout_s', 120.0, ParameterDescriptor(
             description='how long one joint action may take, wall clock [s]'))
         self.declare_parameter('max_step_backs', 20, ParameterDescriptor(
@@ -279,9 +268,6 @@ class SchedulerNode(Node):
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.method = check_method(self.get_parameter('method').value)
         self.read_limits()
-        self.cell = Cell(load_cell_config(self.get_parameter('cell_config').value or None))
-        self.workspace_rules = WorkspaceRules.from_cell(self.cell)
-        self._oracles: dict[tuple, MotionOracle] = {}
         self._cell_checked: set[str] = set()  # allocator checkpoints whose cell was checked
         self._state_lock = threading.Lock()
         self._latest_state: WorkspaceState | None = None
@@ -291,8 +277,8 @@ class SchedulerNode(Node):
         servers = ReentrantCallbackGroup()
         self.create_subscription(WorkspaceState, 'workspace/state', self.on_workspace_state, LATCHED,
                                  callback_group=clients)
-        self.predict_client = self.create_client(PredictCosts, 'cost_predictor/predict_costs',
-                                                 callback_group=clients)
+        self.tables_client = self.create_client(PredictCostTables, 'cost_predictor/predict_cost_tables',
+                                                callback_group=clients)
         self.execute_client = RaceFreeActionClient(self, ExecuteJointAction, 'executor/execute_joint_action',
                                                    callback_group=clients)
         # created after the action client, for confirm_executor
@@ -330,26 +316,32 @@ class SchedulerNode(Node):
                     'the executor (parameter round trip)')
 
     # ------------------------------------------------------------------ parameters and state
+    LIMITS = {'server_wait_s': float, 'predictor_timeout_s': float, 'executor_timeout_s': float,
+              'max_step_backs': int, 'planning_time_limit_s': float}
+
     def read_limits(self) -> None:
-        get = self.get_parameter
-        self.server_wait_s = float(get('server_wait_s').value)
-        self.predictor_timeout_s = float(get('predictor_timeout_s').value)
-        self.executor_timeout_s = float(get('executor_timeout_s').value)
-        self.max_step_backs = int(get('max_step_backs').value)
-        self.planning_time_limit_s = float(get('planning_time_limit_s').value)
+        for name, kind in self.LIMITS.items():
+            setattr(self, name, kind(self.get_parameter(name).value))
 
     def on_set_parameters(self, params) -> SetParametersResult:
+        """Validate every change first, then apply them all: a new limit holds from the next
+        request or goal on (a running rearrangement keeps the limits it started with)."""
+        updates = {}
         for param in params:
             if param.name == 'method':
                 try:
-                    check_method(param.value)
+                    updates['method'] = check_method(param.value)
                 except ValueError as error:
                     return SetParametersResult(successful=False, reason=str(error))
-                self.method = param.value
-            elif param.name.endswith('_s') and float(param.value) <= 0:
-                return SetParametersResult(successful=False, reason=f'{param.name} must be > 0')
-            elif param.name == 'max_step_backs' and int(param.value) < 0:
-                return SetParametersResult(successful=False, reason='max_step_backs must be >= 0')
+            elif param.name in self.LIMITS:
+                value = self.LIMITS[param.name](param.value)
+                if param.name.endswith('_s') and value <= 0:
+                    return SetParametersResult(successful=False, reason=f'{param.name} must be > 0')
+                if param.name == 'max_step_backs' and value < 0:
+                    return SetParametersResult(successful=False, reason='max_step_backs must be >= 0')
+                updates[param.name] = value
+        for name, value in updates.items():
+            setattr(self, name, value)
         return SetParametersResult(successful=True)
 
     def on_workspace_state(self, msg: WorkspaceState) -> None:
@@ -366,40 +358,22 @@ class SchedulerNode(Node):
         raise GoalRejected('no workspace state received on workspace/state (is the simulator or '
                            'the cell driver running?)')
 
-    def oracle_for(self, snapshot) -> MotionOracle:
-        """IK of a scenario's tasks, once per scenario geometry."""
-        key = tuple((t.id, t.pick, t.place, t.size_m) for t in snapshot.tasks)
-        if key not in self._oracles:
-            self._oracles = {key: MotionOracle(self.cell, snapshot.scenario(self.cell.config.config_hash()))}
-        return self._oracles[key]
-
     def publish_status(self, level: bytes, message: str, **values) -> None:
         status = DiagnosticStatus(level=level, name='scheduler', message=message,
                                   hardware_id=self.get_fully_qualified_name())
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         self.status_pub.publish(status)
 
-    # ------------------------------------------------------------------ the cost model
-    def cost_model(self, context: RearrangementContext, should_stop=None) -> RemoteCostModel:
-        if not self.predict_client.wait_for_service(timeout_sec=self.server_wait_s):
-            raise GoalRejected(f'cost predictor unavailable: no cost_predictor/predict_costs '
+    # ------------------------------------------------------------------ the cost tables
+    def call_tables(self, request: PredictCostTables.Request, should_stop=None) -> PredictCostTables.Response:
+        """One PredictCostTables round trip (from a worker thread); GoalRejected when the predictor
+        is not there, goes away or does not answer in time."""
+        if not self.tables_client.service_is_ready() and \
+                not self.tables_client.wait_for_service(timeout_sec=self.server_wait_s):
+            raise GoalRejected(f'cost predictor unavailable: no cost_predictor/predict_cost_tables '
                                f'service within {self.server_wait_s:.1f} s')
-
-        def query(loc_left: int, loc_right: int) -> RemoteMatrices:
-            if not context.can_rest(loc_left, loc_right):
-                return context.nowhere_to_go()
-            request = PredictCosts.Request(state=context.hypothetical_state(loc_left, loc_right))
-            response = wait_future(self.predict_client.call_async(request), self.predictor_timeout_s,
-                                   'the cost predictor', should_stop, self.predict_client.service_is_ready)
-            if not response.success:
-                raise GoalRejected(f'cost predictor: {response.message}')
-            m = response.matrix
-            shape = (m.size, m.size)
-            return RemoteMatrices(np.asarray(m.transit, float).reshape(shape),
-                                  np.asarray(m.transfer, float).reshape(shape),
-                                  np.asarray(m.feasible, bool).reshape(shape),
-                                  float(m.return_home), bool(m.return_home_feasible))
-        return RemoteCostModel(context.instance.n, query)
+        return wait_future(self.tables_client.call_async(request), self.predictor_timeout_s,
+                           'the cost predictor', should_stop, self.tables_client.service_is_ready)
 
     # ------------------------------------------------------------------ dual_arm/plan
     def on_plan(self, request: PlanSchedule.Request, response: PlanSchedule.Response):
@@ -408,11 +382,11 @@ class SchedulerNode(Node):
             state = request.state if (request.state.tasks or request.state.arms) else self.live_state()
             context = RearrangementContext(self, state, [])
             refuse_if_holding(context)
-            model = self.cost_model(context)
-            plan = run_planning(context.instance, model, self.make_allocator(method),
+            model = context.model
+            plan = run_planning(context.instance, model, self.make_allocator(method, context.cell_hash),
                                 config=PlanningConfig(time_limit_s=self.planning_time_limit_s),
                                 start=context.start)
-        except (GoalRejected, ValueError, KeyError) as error:
+        except (GoalRejected, TableRequestError, ValueError, KeyError) as error:
             response.success, response.message = False, str(error)
             return response
         response.success = plan.success
@@ -426,13 +400,14 @@ class SchedulerNode(Node):
     def allocator_model(self) -> str:
         return self.get_parameter('allocator_model').value
 
-    def make_allocator(self, method: str):
+    def make_allocator(self, method: str, cell_hash: str):
         """`methods.make_allocator`, warning once per checkpoint when an RL allocator was trained
-        on another cell's costs (allowed: `learning.cell_binding`)."""
+        on another cell's costs (allowed: `learning.cell_binding`); the cell's hash comes with the
+        cost predictor's tables (this node loads no cell)."""
         if method.partition('+')[0] in ALLOCATOR_METHODS and self.allocator_model not in self._cell_checked:
             from dual_arm_scheduler.methods.rl import allocator_cell_warning
 
-            warning = allocator_cell_warning(self.allocator_model or None, self.cell.config.config_hash())
+            warning = allocator_cell_warning(self.allocator_model or None, cell_hash)
             if warning:
                 self.get_logger().warning(warning)
             self._cell_checked.add(self.allocator_model)
@@ -480,18 +455,24 @@ class SchedulerNode(Node):
         try:
             method = check_method(goal.method or self.method)
             task_ids = [int(t) for t in goal.task_ids]
-            context = RearrangementContext(self, self.live_state(), task_ids, allow_held=True)
-            model = self.cost_model(context, should_stop)
+            context = RearrangementContext(self, self.live_state(), task_ids, allow_held=True,
+                                           should_stop=should_stop)
+        except StopRequested:   # canceled while the tables were on their way: nothing moved
+            return self.abort(goal_handle, 'canceled while waiting for the cost predictor', canceled=True)
+        except (GoalRejected, TableRequestError, ValueError, KeyError) as error:
+            return self.abort(goal_handle, str(error))
+        model = context.model
+        try:
             if not self.execute_client.wait_for_server(timeout_sec=self.server_wait_s):
                 raise GoalRejected(f'executor unavailable: no executor/execute_joint_action action '
                                    f'server within {self.server_wait_s:.1f} s')
             self.confirm_executor()
-            allocator = self.make_allocator(method)
+            allocator = self.make_allocator(method, context.cell_hash)
             placed = None
             if context.held() != (IDLE, IDLE):
                 placed, context = self.place_held(context, task_ids, should_stop)
-                model = self.cost_model(context, should_stop)
-        except (GoalRejected, ValueError, KeyError) as error:
+                model = context.model
+        except (GoalRejected, TableRequestError, ValueError, KeyError) as error:
             return self.abort(goal_handle, str(error))
         except (ExecutionAborted, StopRequested) as error:
             canceled = isinstance(error, StopRequested)
@@ -502,12 +483,13 @@ class SchedulerNode(Node):
         t0 = time.perf_counter()
         try:
             result = run_online(context.instance, model, allocator, executor,
-                                OnlineConfig(max_step_backs=self.max_step_backs,
-                                             lookahead=PlanningConfig(time_limit_s=self.planning_time_limit_s)),
+                                OnlineConfig.from_limits(self.max_step_backs, self.planning_time_limit_s),
                                 start=context.start,
                                 on_step=lambda r: self.publish_feedback(goal_handle, r),
                                 should_stop=should_stop)
-        except GoalRejected as error:  # the predictor vanished mid-run
+        except StopRequested:  # canceled while waiting for the cost predictor (no motion under way)
+            return self.abort(goal_handle, 'canceled while waiting for the cost predictor', canceled=True)
+        except (GoalRejected, TableRequestError) as error:  # the predictor vanished mid-run
             return self.abort(goal_handle, str(error))
         if placed is not None:
             result.steps.insert(0, placed)
@@ -530,8 +512,8 @@ class SchedulerNode(Node):
         wanted = [t for t in task_ids if t not in held]
         if task_ids and not wanted:
             raise GoalRejected('nothing left to do: the held box(es) were the tasks asked for, and are placed')
-        new_context = RearrangementContext(self, state, wanted)
-        indices = tuple(IDLE if h == IDLE else new_context.snapshot.index_of(h) for h in held)
+        new_context = RearrangementContext(self, state, wanted, should_stop=should_stop)
+        indices = tuple(IDLE if h == IDLE else new_context.index_of(h) for h in held)
         return OnlineStep(indices[0], indices[1], float('nan'), float('nan'), float(outcome.cost_s)), new_context
 
     def wait_state(self, predicate, what: str) -> WorkspaceState:

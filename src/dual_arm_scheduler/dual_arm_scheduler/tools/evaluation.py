@@ -215,15 +215,16 @@ def _predictor(path: str):
     return _WORKER_CACHE[key]
 
 
-def make_cost_model(kind: str, oracle, cell, predictor_path: str = ""):
-    """The cost model a method plans on: 'predicted', 'euclidean' (joint space, URDF limits) or
-    'oracle' (motion-planning every cell, cached)."""
+def make_cost_model(kind: str, oracle, cell, predictor_path: str = "", instance=None):
+    """The cost model a method plans on: 'predicted' (the learned predictor's tables through
+    `table_costs.TableCostModel`, what the scheduler node plans on; needs `instance`), 'euclidean'
+    (joint space, URDF limits) or 'oracle' (motion-planning every cell, cached)."""
     from dual_arm_scheduler.core.costs import EuclideanCostModel, OracleCostModel
 
     if kind == "predicted":
-        from dual_arm_scheduler.learning.predictor.inference import PredictedCostModel
+        from dual_arm_scheduler.learning.predictor.inference import PredictedCostModel, table_cost_model
 
-        return PredictedCostModel.from_oracle(_predictor(predictor_path), oracle)
+        return table_cost_model(PredictedCostModel.from_oracle(_predictor(predictor_path), oracle), instance)
     if kind == "euclidean":
         return EuclideanCostModel.from_oracle(oracle, cell)
     if kind == "oracle":
@@ -238,7 +239,7 @@ def _make_allocator(method: str, config: EvalConfig):
 
 
 def _run_method(method: str, instance, model, oracle, config: EvalConfig) -> dict:
-    from dual_arm_scheduler.core.planning import OracleExecutor, PlanningConfig, run_planning
+    from dual_arm_scheduler.core.planning import OracleExecutor
 
     rec: dict[str, Any] = {"method": method}
     base = method.partition("+")[0]
@@ -251,22 +252,24 @@ def _run_method(method: str, instance, model, oracle, config: EvalConfig) -> dic
         rec.update(status="unavailable", reason=f"{type(exc).__name__}: {exc}")
         return rec
     from dual_arm_scheduler.core.costs import OracleCostModel
+    from dual_arm_scheduler.core.online import OnlineConfig, run_online
 
     # planning on oracle costs: execute exactly the motions those costs came from
     executor = OracleExecutor(instance, oracle, model if isinstance(model, OracleCostModel) else None)
+    t0 = time.perf_counter()
     try:
-        sched = run_planning(instance, model, alloc, executor,
-                             PlanningConfig(max_step_backs=config.max_step_backs, time_limit_s=config.time_limit_s))
+        result = run_online(instance, model, alloc, executor,
+                            OnlineConfig.from_limits(config.max_step_backs, config.time_limit_s))
     except Exception as exc:  # a method's bug must not take the other methods' results with it
         rec.update(status="error", reason=f"{type(exc).__name__}: {exc}")
         return rec
     rec.update(
-        status="ok", success=bool(sched.success), reason=sched.reason,
-        cost_s=float(sched.cost_s) if sched.success else None,
-        predicted_cost_s=float(sched.predicted_cost_s), planning_time_s=float(sched.allocator_time_s),
-        total_time_s=float(sched.planning_time_s), step_backs=int(sched.step_backs),
-        planner_calls=int(sched.planner_calls), rejected_actions=int(sched.rejected_actions),
-        steps=[list(s) for s in sched.steps],
+        status="ok", success=bool(result.success), reason=result.reason,
+        cost_s=float(result.total_cost_s) if result.success else None,
+        predicted_cost_s=float(result.predicted_cost_s), planning_time_s=float(result.planning_time_s),
+        total_time_s=float(time.perf_counter() - t0), step_backs=int(result.step_backs),
+        planner_calls=int(executor.calls),
+        steps=[[s.left_task, s.right_task] for s in result.steps],
     )
     return rec
 
@@ -287,8 +290,8 @@ def evaluate_instance(job: InstanceJob) -> dict:
     # A fresh cost model per method: a model caches the matrices it has predicted, and a method
     # must not be timed on matrices an earlier method paid for (IK stays cached in the oracle).
     results = [
-        _run_method(m, instance, make_cost_model(job.config.cost_model, oracle, cell, job.config.predictor_path),
-                    oracle, job.config)
+        _run_method(m, instance, make_cost_model(job.config.cost_model, oracle, cell, job.config.predictor_path,
+                                                 instance), oracle, job.config)
         for m in job.config.methods
     ]
     record: dict[str, Any] = {"n": job.n, "index": job.index, "seed": scenario.seed,

@@ -554,6 +554,74 @@ class PredictedCostModel(BatchedCostViews):
         dur, prob = self._home_table()
         return float(dur[il, ir]), bool(prob[il, ir] >= self.predictor.threshold)
 
+    # --- the tables a scheduler in another process plans on (core/table_costs.py) ----------------
+    def scenario_tables(self, instance) -> "ScenarioTables":
+        """Every state-independent table of this scenario (`table_costs.ScenarioTables`), each
+        predicted in one pass; `instance` is the scenario's `problem.RearrangementInstance`."""
+        from dual_arm_scheduler.core.table_costs import ScenarioTables
+
+        if instance.n != self.n:
+            raise InferenceInputError(f"the instance has {instance.n} tasks, this model {self.n}")
+        n, n1 = self.n, self.n + 1
+        block_s, block_ok = self._finish_block(*self._transfer_tasks())
+        idle_s = np.zeros((2, n1, n), np.float32)
+        idle_ok = np.zeros((2, n1, n), bool)
+        for arm in (0, 1):
+            rows = np.concatenate([self._idle_transfer_rows(arm, self._loc_q[arm, k]) for k in range(n1)])
+            keep = np.tile(self.geometry.reachable[1 - arm], n1) & np.repeat(self._loc_valid[arm], n)
+            p, d = self._predict(rows, keep)
+            ok = (p >= self.predictor.threshold) & keep
+            idle_s[arm], idle_ok[arm] = np.where(keep, d, 0.0).reshape(n1, n), ok.reshape(n1, n)
+        home_d, home_p = self._home_table()
+        return ScenarioTables(
+            instance=instance, reachable=self.geometry.reachable.copy(), location_q=self._loc_q.copy(),
+            transfer_s=block_s, transfer_ok=block_ok, idle_transfer_s=idle_s, idle_transfer_ok=idle_ok,
+            home_s=np.asarray(home_d, np.float32), home_ok=home_p >= self.predictor.threshold)
+
+    def _finish_block(self, dur: np.ndarray, prob: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        reach = self.geometry.reachable[0][:, None] & self.geometry.reachable[1][None, :]
+        return np.where(reach, dur, 0.0).astype(np.float32), (prob >= self.predictor.threshold) & reach
+
+    def transit_tables(self, loc_left, loc_right) -> tuple[np.ndarray, np.ndarray]:
+        """`table_costs.TransitSource.transit_tables`: the transit matrices of [k] location pairs,
+        predicted now in one pass (never read from a cache, so an answer depends on the request
+        alone and a remote and an in-process scheduler get the same numbers)."""
+        il, ir = self._loc_index(loc_left, 0), self._loc_index(loc_right, 1)
+        if il.ndim != 1 or il.shape != ir.shape:
+            raise InferenceInputError(f"location pairs must be [k] of equal length, got {il.shape} and {ir.shape}")
+        n1 = self.n + 1
+        if il.size == 0:
+            return np.zeros((0, n1, n1), np.float32), np.zeros((0, n1, n1), bool)
+        rows = self._transit_rows(self._loc_q[0, il], self._loc_q[1, ir])
+        possible = np.array([self._possible(int(a), int(b)) for a, b in zip(il, ir)])
+        prob, dur = self._predict(rows, possible[:, None] & self._reach_mask().ravel()[None, :])
+        out_s = np.zeros((il.size, n1, n1), np.float32)
+        out_ok = np.zeros((il.size, n1, n1), bool)
+        for k in range(il.size):
+            out_s[k], out_ok[k] = self._finish(dur.reshape(-1, n1, n1)[k], prob.reshape(-1, n1, n1)[k])
+        return out_s, out_ok
+
+    def transit_cells(self, loc_left, loc_right, left_cell, right_cell) -> tuple[np.ndarray, np.ndarray]:
+        """`table_costs.TransitSource.transit_cells`: single transit cells, predicted now in one
+        pass (duration_s [m] float32, ok [m]); cells the arms cannot be in get 0 and False."""
+        il, ir = self._loc_index(loc_left, 0), self._loc_index(loc_right, 1)
+        i, j = np.asarray(left_cell, np.int64), np.asarray(right_cell, np.int64)
+        if not (il.ndim == 1 and il.shape == ir.shape == i.shape == j.shape):
+            raise InferenceInputError("transit cells need four [m] arrays of equal length")
+        if i.size and (min(i.min(), j.min()) < 0 or max(i.max(), j.max()) > self.n):
+            raise InferenceInputError(f"cells must be 0..{self.n} (n = idle)")
+        possible = np.array([self._possible(int(a), int(b)) for a, b in zip(il, ir)], bool)
+        if i.size:
+            possible &= self._reach_ext[0][i] & self._reach_ext[1][j]
+        dur = np.zeros(i.size, np.float32)
+        ok = np.zeros(i.size, bool)
+        todo = np.flatnonzero(possible)
+        if todo.size:
+            rows = self._transit_cell_rows(self._loc_q[0, il[todo]], self._loc_q[1, ir[todo]], i[todo], j[todo])
+            prob, dur[todo] = self.predictor.predict_rows(rows)
+            ok[todo] = prob >= self.predictor.threshold
+        return dur, ok
+
 
 def predict_cost_matrices(
     predictor: CostPredictor,
@@ -599,3 +667,11 @@ class PredictedCostCache:
     def matrices(self, scenario, q_current: np.ndarray, done: np.ndarray) -> CostMatrices:
         """Transit, transfer and feasibility matrices of a state (see `PredictedCostModel.matrices`)."""
         return self.model_for(scenario).matrices(q_current, done)
+
+
+def table_cost_model(model: PredictedCostModel, instance) -> "TableCostModel":
+    """The cost model the scheduler node plans on, with this process's predictor as its source:
+    what the benchmark plans on, so that it measures the deployed path (core/table_costs.py)."""
+    from dual_arm_scheduler.core.table_costs import TableCostModel
+
+    return TableCostModel(model.scenario_tables(instance), model)

@@ -1,0 +1,161 @@
+"""The deployed planning path over DDS: the scheduler plans on the cost_predictor's tables.
+
+Both nodes run as their own processes, as bringup starts them. The plan `dual_arm/plan` returns
+must be the plan the same method makes in-process on the same scenario (the benchmark's path:
+`inference.table_cost_model` + `run_planning`), step for step and to the last bit of its predicted
+cost, for the deterministic methods; the scheduler process must never load PyBullet; bad table
+requests get a message; the scheduler's run-time parameters take effect or are refused.
+"""
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+from harness import start_child, stop_child, wait_for
+from suite_helpers import node_command, scenario_state
+
+pytestmark = pytest.mark.ros
+
+N_TASKS, SEED = 7, 5
+# The scheduler as `python -m dual_arm_scheduler.ros.scheduler` runs it, saying at exit whether
+# anything it imported or did loaded PyBullet.
+SCHEDULER = ("import atexit, sys\n"
+             "atexit.register(lambda: print('pybullet loaded:', 'pybullet' in sys.modules, flush=True))\n"
+             "from dual_arm_scheduler.ros.scheduler import main\n"
+             "sys.exit(main(sys.argv))\n")
+
+
+@pytest.fixture(scope='module')
+def nodes(tmp_path_factory):
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.node import Node
+    import threading
+
+    from dual_arm_msgs.srv import PlanSchedule, PredictCostTables
+
+    out = tmp_path_factory.mktemp('tables')
+    predictor = start_child(node_command('dual_arm_scheduler.ros.cost_predictor'), out / 'cost_predictor.log')
+    scheduler = start_child([sys.executable, '-c', SCHEDULER, '--ros-args', '-p', 'server_wait_s:=30.0'],
+                            out / 'scheduler.log')
+    context = Context()
+    rclpy.init(context=context)
+    node = Node('tables_test', context=context)
+    executor = MultiThreadedExecutor(num_threads=2, context=context)
+    executor.add_node(node)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    plan = node.create_client(PlanSchedule, 'dual_arm/plan')
+    tables = node.create_client(PredictCostTables, 'cost_predictor/predict_cost_tables')
+    try:
+        assert tables.wait_for_service(timeout_sec=60.0), 'cost_predictor never came up'
+        assert plan.wait_for_service(timeout_sec=60.0), 'scheduler never came up'
+        yield dict(node=node, plan=plan, tables=tables, scheduler=scheduler, predictor=predictor)
+    finally:
+        executor.shutdown(timeout_sec=2.0)
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        stop_child(scheduler)
+        stop_child(predictor)
+
+
+def _call(client, request, timeout_s: float = 60.0):
+    future = client.call_async(request)
+    assert wait_for(future.done, timeout_s), 'no answer'
+    return future.result()
+
+
+@pytest.fixture(scope='module')
+def scenario():
+    """The WorkspaceState the nodes get, and the in-process model built from that same message."""
+    from dual_arm_scheduler.learning.predictor.inference import CostPredictor, PredictedCostModel
+    from dual_arm_scheduler.core.problem import RearrangementInstance
+    from dual_arm_scheduler.paths import shipped_model
+    from dual_arm_scheduler.ros.conversions import snapshot_from_workspace_state
+    from dual_arm_sim.cell import Cell
+    from dual_arm_sim.motion import MotionOracle
+
+    state, _ = scenario_state(N_TASKS, SEED)
+    cell = Cell()
+    scenario = snapshot_from_workspace_state(state).scenario(cell.config.config_hash())
+    oracle = MotionOracle(cell, scenario)
+    predictor = CostPredictor.load(shipped_model('cost_predictor.pt'), threads=1)  # as the node loads it
+    model = PredictedCostModel.from_oracle(predictor, oracle, scenario)
+    instance = RearrangementInstance.from_scenario(scenario, cell, oracle)
+    yield dict(state=state, model=model, instance=instance)
+    cell.close()
+
+
+@pytest.mark.parametrize('method', ['matching', 'greedy', 'exact'])
+def test_node_plan_equals_the_in_process_plan(nodes, scenario, method):
+    from dual_arm_msgs.srv import PlanSchedule
+    from dual_arm_scheduler.core.planning import PlanningConfig, run_planning
+    from dual_arm_scheduler.learning.predictor.inference import table_cost_model
+    from dual_arm_scheduler.methods import make_allocator
+
+    instance = scenario['instance']
+    local = run_planning(instance, table_cost_model(scenario['model'], instance), make_allocator(method, ''),
+                         config=PlanningConfig(time_limit_s=60.0))
+    assert local.success, local.reason
+    response = _call(nodes['plan'], PlanSchedule.Request(state=scenario['state'], method=method))
+    assert response.success, response.message
+    ids = instance.task_ids
+    expected = [(ids[l] if l >= 0 else -1, ids[r] if r >= 0 else -1) for l, r in local.steps]
+    assert [(s.left_task, s.right_task) for s in response.schedule.steps] == expected
+    assert response.schedule.predicted_cost == local.predicted_cost_s
+    assert response.schedule.method == method
+
+
+def test_bad_table_requests_get_a_message_and_the_predictor_keeps_serving(nodes, scenario):
+    from dual_arm_msgs.srv import PredictCostTables
+
+    state = scenario['state']
+    bad = _call(nodes['tables'], PredictCostTables.Request(state=state, pair_left=[N_TASKS], pair_right=[-1]))
+    assert not bad.success and 'out of range' in bad.message
+    bad = _call(nodes['tables'], PredictCostTables.Request(state=state, cell_left_loc=[-1], cell_right_loc=[-1],
+                                                           cell_left=[0], cell_right=[]))
+    assert not bad.success and 'unequal lengths' in bad.message
+    good = _call(nodes['tables'], PredictCostTables.Request(state=state, include_scenario=True,
+                                                            pair_left=[-1], pair_right=[-1]))
+    assert good.success, good.message
+    n1 = N_TASKS + 1
+    assert good.n == N_TASKS and len(good.transit) == n1 * n1 and len(good.return_home) == n1 * n1
+    assert list(good.task_ids) == [t.id for t in state.tasks]
+
+
+def test_scheduler_parameters_take_effect_or_are_refused(nodes, scenario):
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    from dual_arm_msgs.srv import PlanSchedule
+
+    params = AsyncParameterClient(nodes['node'], 'scheduler')
+    assert params.wait_for_services(timeout_sec=30.0)
+
+    def set_param(name, value):
+        future = params.set_parameters([Parameter(name, value=value)])
+        assert wait_for(future.done, 30.0)
+        return future.result().results[0]
+
+    refused = set_param('planning_time_limit_s', 0.0)
+    assert not refused.successful and 'must be > 0' in refused.reason
+    assert not set_param('method', 'no-such-method').successful
+    assert set_param('planning_time_limit_s', 1e-9).successful
+    try:
+        response = _call(nodes['plan'], PlanSchedule.Request(state=scenario['state'], method='greedy'))
+        assert not response.success and 'time limit' in response.message
+    finally:
+        assert set_param('planning_time_limit_s', 60.0).successful
+    assert set_param('method', 'matching').successful
+    response = _call(nodes['plan'], PlanSchedule.Request(state=scenario['state']))
+    assert response.success and response.schedule.method == 'matching'
+
+
+def test_the_scheduler_process_never_loads_pybullet(nodes):
+    """Last in this module: it stops the scheduler to read what it printed at exit."""
+    scheduler = nodes['scheduler']
+    stop_child(scheduler)
+    log = scheduler.log_path.read_text(errors='replace')
+    assert 'pybullet loaded: False' in log, log[-2000:]
