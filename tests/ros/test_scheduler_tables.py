@@ -108,6 +108,29 @@ def test_node_plan_equals_the_in_process_plan(nodes, scenario, method):
     assert response.schedule.method == method
 
 
+def test_tables_survive_the_message_round_trip(scenario):
+    """fill_scenario / scenario_tables_from: every table and the instance, bit for bit."""
+    import numpy as np
+
+    from dual_arm_msgs.srv import PredictCostTables
+    from dual_arm_scheduler.ros.cost_tables import fill_scenario, scenario_tables_from
+
+    sent = scenario['model'].scenario_tables(scenario['instance'])
+    response = PredictCostTables.Response()
+    fill_scenario(response, sent)
+    got = scenario_tables_from(response)
+    for name in ('reachable', 'location_q', 'transfer_s', 'transfer_ok', 'idle_transfer_s', 'idle_transfer_ok',
+                 'home_s', 'home_ok'):
+        np.testing.assert_array_equal(getattr(got, name), getattr(sent, name), err_msg=name)
+    for name in ('pick', 'place', 'size_m', 'reachable', 'ee_pos', 'ee_euler', 'static_mask'):
+        np.testing.assert_array_equal(getattr(got.instance, name), getattr(sent.instance, name), err_msg=name)
+    assert got.instance.task_ids == sent.instance.task_ids
+    assert got.instance.safety_distance_m == sent.instance.safety_distance_m
+    response.transfer = response.transfer[:-1]
+    with pytest.raises(ValueError, match='transfer has'):
+        scenario_tables_from(response)
+
+
 def test_bad_table_requests_get_a_message_and_the_predictor_keeps_serving(nodes, scenario):
     from dual_arm_msgs.srv import PredictCostTables
 
