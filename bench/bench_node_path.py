@@ -9,10 +9,12 @@ processes), loads benchmark scenarios (`benchmarks/table1_nNN.json`) into the si
 
 - `dual_arm/plan` with each method, timed by the caller (round trips to the cost predictor
   included), against the in-process plan of the same method on the same scenario: the predictor
-  in this process, `inference.table_cost_model` + `run_planning` with the node's budget, timed from
-  the same workspace state message (the in-process side's IK and tables included, as the node's
-  predictor computes them on its first request of a scenario). The first method on a scenario is
-  the cold one on both sides.
+  in this process, `inference.table_cost_model` + `run_planning` with the node's budget, built from
+  the same workspace state message. The scenario's IK is prepared before the first plan on both
+  sides (the cost_predictor node does it when the scenario appears on workspace/state; a plan sent
+  while it is still at it waits, and that wait counts); every plan builds a fresh model (tables and
+  transit answers), as the scheduler does per request. The first method on a scenario is marked
+  cold (the first request of the scheduler for that scenario).
 - a full `dual_arm/rearrange` (the executor and simulator move the boxes) against `run_online`
   in-process with the motion-planning oracle as the executor (what `dual-arm-eval` runs): planning
   time of the online loop and the executed cost on both sides.
@@ -158,7 +160,57 @@ class InProcess:
 
         self.cell = Cell()
         self.predictor = CostPredictor.load(shipped_model('cost_predictor.pt'), threads=1)  # as the node
-        self.oracle = None
+
+    def scenario(self, state) -> None:
+        """A new scenario: its IK and instance, untimed, as the cost_predictor node prepares them
+        when the scenario appears on workspace/state (`prepare_from_workspace_state`)."""
+        from dual_arm_scheduler.core.problem import RearrangementInstance
+        from dual_arm_scheduler.ros.conversions import snapshot_from_workspace_state
+        from dual_arm_sim.motion import MotionOracle
+
+        self.scene = snapshot_from_workspace_state(state).scenario(self.cell.config.config_hash())
+        self.oracle = MotionOracle(self.cell, self.scene)
+        self.instance = RearrangementInstance.from_scenario(self.scene, self.cell, self.oracle)
+
+    def _model(self):
+        """A fresh model, as the scheduler builds one per request: tables, then transit on demand."""
+        from dual_arm_scheduler.learning.predictor.inference import PredictedCostModel, table_cost_model
+
+        return table_cost_model(PredictedCostModel.from_oracle(self.predictor, self.oracle, self.scene), self.instance)
+
+    def plan(self, method: str):
+        from dual_arm_msgs.srv import PlanSchedule
+
+        t0 = time.perf_counter()
+        response = self.result(self.plan_client.call_async(PlanSchedule.Request(method=method)), 300.0, 'dual_arm/plan')
+        return response, time.perf_counter() - t0
+
+    def rearrange(self, method: str):
+        from dual_arm_msgs.action import Rearrange
+
+        handle = self.result(self.rearrange_client.send_goal_async(Rearrange.Goal(method=method)), 30.0, 'goal')
+        if not handle.accepted:
+            raise RuntimeError('rearrange goal rejected')
+        return self.result(handle.get_result_async(), 1800.0, 'dual_arm/rearrange').result
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown(timeout_sec=2.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown()
+
+
+class InProcess:
+    """The same method on the same scenario in this process (the path `dual-arm-eval` measures)."""
+
+    def __init__(self) -> None:
+        from dual_arm_scheduler.learning.predictor.inference import CostPredictor
+        from dual_arm_scheduler.paths import shipped_model
+        from dual_arm_sim.cell import Cell
+
+        self.cell = Cell()
+        self.predictor = CostPredictor.load(shipped_model('cost_predictor.pt'), threads=1)  # as the node
 
     def scenario(self, state) -> None:
         """Forget the previous scenario: the next plan is cold (IK of the new one included)."""

@@ -176,6 +176,21 @@ def test_scheduler_parameters_take_effect_or_are_refused(nodes, scenario):
     assert response.success and response.schedule.method == 'matching'
 
 
+def test_the_predictor_prepares_a_scenario_it_sees_on_workspace_state(nodes):
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from dual_arm_msgs.msg import WorkspaceState
+
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    publisher = nodes['node'].create_publisher(WorkspaceState, 'workspace/state', latched)
+    state, _ = scenario_state(4, 11)
+    publisher.publish(state)
+    log = nodes['predictor'].log_path
+    assert wait_for(lambda: 'prepared the scenario of 4 tasks' in log.read_text(errors='replace'), 60.0), \
+        log.read_text(errors='replace')[-2000:]
+    nodes['node'].destroy_publisher(publisher)
+
+
 def test_the_scheduler_process_never_loads_pybullet(nodes):
     """Last in this module: it stops the scheduler to read what it printed at exit."""
     scheduler = nodes['scheduler']
