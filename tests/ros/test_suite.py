@@ -131,6 +131,9 @@ def suite(tmp_path_factory):
                            '-p', f'output_dir:={out}'], out / 'bringup.log')
     try:
         assert watcher.rearrange.wait_for_server(timeout_sec=SUITE_TIMEOUT_S), 'the suite never came up'
+        # the scheduler is up in a second; the cost predictor it plans with takes longer to load
+        assert wait_for(lambda: ('/cost_predictor/predict_cost_tables', ['dual_arm_msgs/srv/PredictCostTables'])
+                        in watcher.node.get_service_names_and_types(), SUITE_TIMEOUT_S), 'no cost predictor'
         assert wait_for(lambda: watcher.states and watcher.joint_states, 30.0)
         yield dict(watcher=watcher, bringup=bringup, out=out)
     finally:
