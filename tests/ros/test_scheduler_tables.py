@@ -176,6 +176,31 @@ def test_scheduler_parameters_take_effect_or_are_refused(nodes, scenario):
     assert response.success and response.schedule.method == 'matching'
 
 
+def test_predictor_parameters_take_effect_or_are_refused(nodes, scenario):
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    from dual_arm_msgs.srv import PredictCostTables
+
+    params = AsyncParameterClient(nodes['node'], 'cost_predictor')
+    assert params.wait_for_services(timeout_sec=30.0)
+
+    def set_param(name, value):
+        future = params.set_parameters([Parameter(name, value=value)])
+        assert wait_for(future.done, 30.0)
+        return future.result().results[0]
+
+    assert not set_param('precision', 'float32').successful, 'read-only: fixed when the model loads'
+    assert not set_param('max_tasks', 0).successful
+    assert set_param('max_tasks', N_TASKS - 1).successful
+    try:
+        refused = _call(nodes['tables'], PredictCostTables.Request(state=scenario['state'], include_scenario=True))
+        assert not refused.success and 'more than max_tasks' in refused.message
+    finally:
+        assert set_param('max_tasks', 40).successful
+    assert _call(nodes['tables'], PredictCostTables.Request(state=scenario['state'], include_scenario=True)).success
+
+
 def test_the_predictor_prepares_a_scenario_it_sees_on_workspace_state(nodes):
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
