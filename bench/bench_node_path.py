@@ -179,57 +179,6 @@ class InProcess:
         return table_cost_model(PredictedCostModel.from_oracle(self.predictor, self.oracle, self.scene), self.instance)
 
     def plan(self, method: str):
-        from dual_arm_msgs.srv import PlanSchedule
-
-        t0 = time.perf_counter()
-        response = self.result(self.plan_client.call_async(PlanSchedule.Request(method=method)), 300.0, 'dual_arm/plan')
-        return response, time.perf_counter() - t0
-
-    def rearrange(self, method: str):
-        from dual_arm_msgs.action import Rearrange
-
-        handle = self.result(self.rearrange_client.send_goal_async(Rearrange.Goal(method=method)), 30.0, 'goal')
-        if not handle.accepted:
-            raise RuntimeError('rearrange goal rejected')
-        return self.result(handle.get_result_async(), 1800.0, 'dual_arm/rearrange').result
-
-    def close(self) -> None:
-        import rclpy
-
-        self.executor.shutdown(timeout_sec=2.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown()
-
-
-class InProcess:
-    """The same method on the same scenario in this process (the path `dual-arm-eval` measures)."""
-
-    def __init__(self) -> None:
-        from dual_arm_scheduler.learning.predictor.inference import CostPredictor
-        from dual_arm_scheduler.paths import shipped_model
-        from dual_arm_sim.cell import Cell
-
-        self.cell = Cell()
-        self.predictor = CostPredictor.load(shipped_model('cost_predictor.pt'), threads=1)  # as the node
-
-    def scenario(self, state) -> None:
-        """Forget the previous scenario: the next plan is cold (IK of the new one included)."""
-        from dual_arm_scheduler.ros.conversions import snapshot_from_workspace_state
-
-        self.scene = snapshot_from_workspace_state(state).scenario(self.cell.config.config_hash())
-        self.oracle = self.instance = None
-
-    def _model(self):
-        from dual_arm_scheduler.core.problem import RearrangementInstance
-        from dual_arm_scheduler.learning.predictor.inference import PredictedCostModel, table_cost_model
-        from dual_arm_sim.motion import MotionOracle
-
-        if self.oracle is None:
-            self.oracle = MotionOracle(self.cell, self.scene)
-            self.instance = RearrangementInstance.from_scenario(self.scene, self.cell, self.oracle)
-        return table_cost_model(PredictedCostModel.from_oracle(self.predictor, self.oracle, self.scene), self.instance)
-
-    def plan(self, method: str):
         from dual_arm_scheduler.core.planning import PlanningConfig, run_planning
         from dual_arm_scheduler.methods import make_allocator
 

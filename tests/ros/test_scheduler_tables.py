@@ -67,6 +67,21 @@ def _call(client, request, timeout_s: float = 60.0):
     return future.result()
 
 
+def _parameter_setter(node, target: str):
+    """set(name, value) -> SetParametersResult of one parameter of node `target`, over DDS."""
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    params = AsyncParameterClient(node, target)
+    assert params.wait_for_services(timeout_sec=30.0)
+
+    def set_param(name, value):
+        future = params.set_parameters([Parameter(name, value=value)])
+        assert wait_for(future.done, 30.0)
+        return future.result().results[0]
+    return set_param
+
+
 @pytest.fixture(scope='module')
 def scenario():
     """The WorkspaceState the nodes get, and the in-process model built from that same message."""
@@ -149,18 +164,9 @@ def test_bad_table_requests_get_a_message_and_the_predictor_keeps_serving(nodes,
 
 
 def test_scheduler_parameters_take_effect_or_are_refused(nodes, scenario):
-    from rclpy.parameter import Parameter
-    from rclpy.parameter_client import AsyncParameterClient
-
     from dual_arm_msgs.srv import PlanSchedule
 
-    params = AsyncParameterClient(nodes['node'], 'scheduler')
-    assert params.wait_for_services(timeout_sec=30.0)
-
-    def set_param(name, value):
-        future = params.set_parameters([Parameter(name, value=value)])
-        assert wait_for(future.done, 30.0)
-        return future.result().results[0]
+    set_param = _parameter_setter(nodes['node'], 'scheduler')
 
     refused = set_param('planning_time_limit_s', 0.0)
     assert not refused.successful and 'must be > 0' in refused.reason
@@ -177,18 +183,9 @@ def test_scheduler_parameters_take_effect_or_are_refused(nodes, scenario):
 
 
 def test_predictor_parameters_take_effect_or_are_refused(nodes, scenario):
-    from rclpy.parameter import Parameter
-    from rclpy.parameter_client import AsyncParameterClient
-
     from dual_arm_msgs.srv import PredictCostTables
 
-    params = AsyncParameterClient(nodes['node'], 'cost_predictor')
-    assert params.wait_for_services(timeout_sec=30.0)
-
-    def set_param(name, value):
-        future = params.set_parameters([Parameter(name, value=value)])
-        assert wait_for(future.done, 30.0)
-        return future.result().results[0]
+    set_param = _parameter_setter(nodes['node'], 'cost_predictor')
 
     assert not set_param('precision', 'float32').successful, 'read-only: fixed when the model loads'
     assert not set_param('max_tasks', 0).successful
