@@ -1,7 +1,7 @@
 """The deployed path against the in-process one: the same method on the same scenario, same run.
 
     python bench/bench_node_path.py [--quick] [--n 10 20 40] [--instances 3] [--methods ...]
-                                    [--rearrange-n 10 20 40] [--time-scale 10]
+                                    [--rearrange-n 10 20 40] [--time-scale 4]
 
 Brings the suite up (bringup: simulator, cost_predictor, executor, scheduler as separate
 processes), loads benchmark scenarios (`benchmarks/table1_nNN.json`) into the simulator with
@@ -17,7 +17,9 @@ processes), loads benchmark scenarios (`benchmarks/table1_nNN.json`) into the si
   cold (the first request of the scheduler for that scenario).
 - a full `dual_arm/rearrange` (the executor and simulator move the boxes) against `run_online`
   in-process with the motion-planning oracle as the executor (what `dual-arm-eval` runs): planning
-  time of the online loop and the executed cost on both sides.
+  time of the online loop, the first plan's predicted cost and the executed cost on both sides
+  (the simulator's is measured on the cell clock while following: higher than the oracle's when a
+  loaded machine lags behind the time scale).
 
 Prints one line per plan and per rearrangement, then the summary against the targets of issue 13:
 equal plan costs, node planning time <= 1.2 x in-process, first portfolio+ls plan at n = 40 <= 2 s
@@ -262,8 +264,9 @@ def run(args: argparse.Namespace, out: Path) -> list[Row]:
                     online = local.rearrange(method)
                     rows.append(Row('rearrange', n, k, method, result.executed.planning_time, online.planning_time_s,
                                     result.total_cost, online.total_cost_s, False))
-                    print(rows[-1].line() + f'  (node: {result.message or "ok"}, {result.step_backs} step-backs; '
-                          f'in-process: {online.reason or "ok"}, {online.step_backs})', flush=True)
+                    print(rows[-1].line() + f'  (predicted: node {result.executed.predicted_cost:.3f} s, in-process '
+                          f'{online.predicted_cost_s:.3f} s; node: {result.message or "ok"}, {result.step_backs} '
+                          f'step-backs; in-process: {online.reason or "ok"}, {online.step_backs})', flush=True)
     finally:
         client.close()
     return rows
@@ -297,7 +300,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--methods', nargs='+', default=['portfolio+ls', 'matching', 'greedy', 'exact'],
                    help='the first is cold on each scenario, and the one the rearrangements use')
     p.add_argument('--rearrange-n', type=int, nargs='*', default=[10, 20, 40], help='one full rearrangement per set')
-    p.add_argument('--time-scale', type=float, default=10.0, help='cell seconds per wall second')
+    p.add_argument('--time-scale', type=float, default=4.0,
+                   help='cell seconds per wall second (a loaded machine lags at high scales: measured costs grow)')
     args = p.parse_args(argv)
     if args.quick:
         args.n, args.instances, args.methods, args.rearrange_n = [10, 40], 1, ['portfolio+ls', 'matching'], [10]
