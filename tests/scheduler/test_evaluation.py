@@ -123,8 +123,10 @@ def test_ray_runs_the_same_benchmark(small_set, tmp_path):
 
     d, _ = small_set
     os.environ.setdefault("RAY_DISABLE_USAGE_STATS", "1")
+    # the oracle's wall-clock cap far above what a motion needs: its deterministic check budget
+    # decides, so a loaded machine cannot turn a motion into a timeout in one run only
     common = ["run", "--n", "3", "--sets-dir", str(d), "--cost-model", "euclidean", "--methods",
-              "greedy", "matching", "--loss-instances", "0", "--quiet"]
+              "greedy", "matching", "--loss-instances", "0", "--oracle-planning-time-s", "60", "--quiet"]
     assert main([*common, "--workers", "1", "--out", str(tmp_path / "pool")]) == 0
     try:
         assert main([*common, "--ray-address", "local", "--out", str(tmp_path / "ray")]) == 0
