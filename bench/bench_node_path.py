@@ -83,7 +83,9 @@ class Client:
         from dual_arm_msgs.srv import LoadScenario, PlanSchedule
         from dual_arm_scheduler.ros.action_client import RaceFreeActionClient
 
-        rclpy.init(args=[])
+        from rclpy.signals import SignalHandlerOptions
+
+        rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)  # Ctrl-C stops the benchmark
         self.node = Node('bench_node_path')
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)

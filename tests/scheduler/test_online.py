@@ -133,3 +133,46 @@ def test_an_abort_on_the_retreat_home_is_reported_as_such():
                         OnlineConfig(max_step_backs=200))
     assert not result.success and result.cell_moved_on_abort
     assert result.reason.startswith('aborted on the retreat home: executor error -4'), result.reason
+
+
+class CountingSolver:
+    """A Solver (matching's) that counts how often it is asked for a plan."""
+
+    def __init__(self, inner):
+        self.inner, self.name, self.solves = inner, inner.name, 0
+
+    def prepare(self, instance, model):
+        self.inner.prepare(instance, model)
+
+    def solve(self, start, first_mask):
+        self.solves += 1
+        return self.inner.solve(start, first_mask)
+
+
+@pytest.mark.parametrize('repair', ['replan', 'none'])
+def test_a_plan_that_goes_as_planned_is_made_once_and_followed(repair):
+    """Each step that succeeds leaves the state the plan expected: no re-plan, and a method
+    without repair (classical mTSP as the paper runs it) completes when nothing fails."""
+    from dual_arm_scheduler.methods.common import PlanFollower
+    from dual_arm_scheduler.methods.matching import MatchingSolver
+
+    instance = sample_geometric_instance(8, seed=4)
+    model = EuclideanCostModel.from_instance(instance)
+    solver = CountingSolver(MatchingSolver())
+    result = run_online(instance, model, PlanFollower(solver, repair=repair), ModelExecutor(instance, model))
+    assert result.success, result.reason
+    assert solver.solves == 1
+    assert len(result.steps) >= 4
+    assert result.total_cost_s == pytest.approx(result.predicted_cost_s)
+
+
+def test_after_a_failure_the_method_plans_again_from_the_real_state():
+    from dual_arm_scheduler.methods.common import PlanFollower
+    from dual_arm_scheduler.methods.matching import MatchingSolver
+
+    instance = sample_geometric_instance(8, seed=4)
+    model = EuclideanCostModel.from_instance(instance)
+    solver = CountingSolver(MatchingSolver())
+    result = run_online(instance, model, PlanFollower(solver), FailingExecutor(instance, model, fail_first=1))
+    assert result.success and result.step_backs == 1
+    assert solver.solves == 2

@@ -3,11 +3,12 @@
 `planning.run_planning` can revert a step because its executor only plans; a cell that has moved a
 box cannot. Here every step is executed for real, so a failed joint action is masked at the state
 where it failed and the method re-decides *from that real state*: the run resumes from where the
-failure happened, never from scratch. Before each step the method's proposal is checked by planning
-the remainder on the cost model (`run_planning` with the model executor, known failures banned), so
-the cell is never led into a state the model already sees as a dead end. When the real cell
-reaches one anyway (an arm resting where it blocks every task left), both arms retreat home and the
-method re-decides from there.
+failure happened, never from scratch. The method plans the whole remainder on the cost model
+(`run_planning` with the model executor, known failures banned), so the cell is never led into a
+state the model already sees as a dead end; that plan is followed while its steps succeed (the
+state is then the one the plan expected, and the model has not changed), and made again from the
+real state after each failure. When the real cell reaches a dead end anyway (an arm resting where
+it blocks every task left), both arms retreat home and the method re-decides from there.
 
 The executor is anything with the `planning.Executor` interface: the motion-planning oracle in
 tests and benchmarks, the ROS executor action in the scheduler node. Only an outcome that left the
@@ -32,7 +33,7 @@ class OnlineConfig:
     """Bounds of one online run.
 
     max_step_backs: failed joint actions tolerated before the run gives up.
-    lookahead: planning bounds of the remainder plan made before each step.
+    lookahead: planning bounds of each remainder plan (the first, and one after each failure).
     """
 
     max_step_backs: int = 20
@@ -108,25 +109,28 @@ def run_online(
     banned: dict[tuple, set[tuple[int, int]]] = {}
     retreated_from: set[bytes] = set()   # done sets at which the arms already went home
     first_plan = True
+    remainder: list[tuple[int, int]] = []   # the last lookahead's plan, valid while steps go as planned
     while not state.complete:
         if should_stop is not None and should_stop():
             result.reason = 'canceled'
             return result
-        t0 = time.perf_counter()
-        plan = _plan_remainder(instance, model, allocator, state, banned, config, first_plan)
-        result.planning_time_s += time.perf_counter() - t0
-        if first_plan:
-            result.predicted_cost_s = plan.predicted_cost_s
-            first_plan = False
-        if not plan.success or not plan.steps:
-            retreated = _attempt(lambda: _retreat_home(executor, state, result, retreated_from), result,
-                                 'aborted on the retreat home')
-            if retreated is None:
-                result.reason = result.reason or f'no feasible plan from the current state: {plan.reason}'
-                return result
-            state = retreated
-            continue
-        action = _cells(plan.steps[0], instance.n)
+        if not remainder:
+            t0 = time.perf_counter()
+            plan = _plan_remainder(instance, model, allocator, state, banned, config, first_plan)
+            result.planning_time_s += time.perf_counter() - t0
+            if first_plan:
+                result.predicted_cost_s = plan.predicted_cost_s
+                first_plan = False
+            if not plan.success or not plan.steps:
+                retreated = _attempt(lambda: _retreat_home(executor, state, result, retreated_from), result,
+                                     'aborted on the retreat home')
+                if retreated is None:
+                    result.reason = result.reason or f'no feasible plan from the current state: {plan.reason}'
+                    return result
+                state = retreated
+                continue
+            remainder = list(plan.steps)
+        action = _cells(remainder[0], instance.n)
         matrix = cost_matrix(instance, model, state)
         outcome = _attempt(lambda: executor.execute(state, action), result,
                            f'aborted at {_describe(action, instance)}')
@@ -134,13 +138,14 @@ def run_online(
             return result
         if not outcome.feasible:
             banned.setdefault(state.key(), set()).add(action)
+            remainder = []   # the method re-decides from here, the failed action masked
             result.step_backs += 1
             if result.step_backs > config.max_step_backs:
                 result.reason = (f'step-back limit ({config.max_step_backs}) reached; last failure: '
                                  f'{_describe(action, instance)} {outcome.reason}')
                 return result
             continue
-        result.steps.append(OnlineStep(*plan.steps[0], float(matrix.transit_s[action]),
+        result.steps.append(OnlineStep(*remainder.pop(0), float(matrix.transit_s[action]),
                                        float(matrix.transfer_s[action]), float(outcome.cost_s)))
         state = state.update(action, outcome.cost_s)
         result.state = state
