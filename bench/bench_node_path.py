@@ -3,8 +3,8 @@
     python bench/bench_node_path.py [--quick] [--n 10 20 40] [--instances 3] [--methods ...]
                                     [--rearrange-n 10 20 40] [--time-scale 4]
 
-Brings the suite up (bringup: simulator, cost_predictor, executor, scheduler as separate
-processes), loads benchmark scenarios (`benchmarks/table1_nNN.json`) into the simulator with
+Brings the suite up on a DDS domain of its own (bringup: simulator, cost_predictor, executor,
+scheduler as separate processes), loads benchmark scenarios (`benchmarks/table1_nNN.json`) into the simulator with
 `simulator/load_scenario`, and for each one:
 
 - `dual_arm/plan` with each method, timed by the caller (round trips to the cost predictor
@@ -309,7 +309,12 @@ def main(argv: list[str] | None = None) -> int:
         args.n, args.instances, args.methods, args.rearrange_n = [10, 40], 1, ['portfolio+ls', 'matching'], [10]
     if args.instances < 1 or args.time_scale <= 0:
         p.error('--instances must be >= 1 and --time-scale > 0')
-    with tempfile.TemporaryDirectory(prefix='bench_node_path_') as tmp:
+    from domain_coordinator import domain_id
+
+    # its own DDS domain on localhost: another suite on this machine must not answer its calls
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    with domain_id() as domain, tempfile.TemporaryDirectory(prefix='bench_node_path_') as tmp:
+        os.environ['ROS_DOMAIN_ID'] = str(domain)
         out = Path(tmp)
         bringup = start_bringup(out, args.time_scale)
         try:
