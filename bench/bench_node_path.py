@@ -74,7 +74,6 @@ class Client:
 
     def __init__(self) -> None:
         import rclpy
-        from rclpy.executors import MultiThreadedExecutor
         from rclpy.node import Node
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -94,10 +93,22 @@ class Client:
         self.plan_client = self.node.create_client(PlanSchedule, 'dual_arm/plan')
         self.load_client = self.node.create_client(LoadScenario, 'simulator/load_scenario')
         self.rearrange_client = RaceFreeActionClient(self.node, Rearrange, 'dual_arm/rearrange')
+        self.resume()
+
+    def resume(self) -> None:
+        """Spin the client node (on a fresh executor after `pause`)."""
+        from rclpy.executors import MultiThreadedExecutor
+
         self.executor = MultiThreadedExecutor(num_threads=2)
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)
         self.thread.start()
+
+    def pause(self) -> None:
+        """Stop spinning while the in-process side is timed: its threads must not share the GIL
+        with an executor (nothing is received meanwhile; the latched state is not needed then)."""
+        self.executor.shutdown(timeout_sec=2.0)
+        self.thread.join(timeout=5.0)
 
     def wait_until(self, predicate, timeout_s: float, what: str) -> None:
         deadline = time.monotonic() + timeout_s
@@ -252,7 +263,9 @@ def run(args: argparse.Namespace, out: Path) -> list[Row]:
                     if method.partition('+')[0] == 'exact' and n > EXACT_MAX_N:
                         continue
                     response, node_s = client.plan(method)
+                    client.pause()
                     plan, local_s = local.plan(method)
+                    client.resume()
                     if not response.success or not plan.success:
                         print(f'plan      n={n:2d} #{k} {method}: node {response.success} ({response.message}), '
                               f'in-process {plan.success} ({plan.reason})', flush=True)
@@ -263,7 +276,9 @@ def run(args: argparse.Namespace, out: Path) -> list[Row]:
                 if n in args.rearrange_n and k == 0:
                     method = args.methods[0]
                     result = client.rearrange(method)
+                    client.pause()
                     online = local.rearrange(method)
+                    client.resume()
                     rows.append(Row('rearrange', n, k, method, result.executed.planning_time, online.planning_time_s,
                                     result.total_cost, online.total_cost_s, False))
                     print(rows[-1].line() + f'  (predicted: node {result.executed.predicted_cost:.3f} s, in-process '
