@@ -568,7 +568,7 @@ class PredictedCostModel(BatchedCostViews):
         idle_ok = np.zeros((2, n1, n), bool)
         for arm in (0, 1):
             rows = np.concatenate([self._idle_transfer_rows(arm, self._loc_q[arm, k]) for k in range(n1)])
-            keep = np.tile(self.geometry.reachable[1 - arm], n1) & np.repeat(self._loc_valid[arm], n)
+            keep = np.tile(self.geometry.reachable[1 - arm], n1) & np.repeat(self._reach_ext[arm], n)
             p, d = self._predict(rows, keep)
             ok = (p >= self.predictor.threshold) & keep
             idle_s[arm], idle_ok[arm] = np.where(keep, d, 0.0).reshape(n1, n), ok.reshape(n1, n)
