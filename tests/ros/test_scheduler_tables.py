@@ -192,7 +192,7 @@ def test_predictor_parameters_take_effect_or_are_refused(nodes, scenario):
     assert set_param('max_tasks', N_TASKS - 1).successful
     try:
         refused = _call(nodes['tables'], PredictCostTables.Request(state=scenario['state'], include_scenario=True))
-        assert not refused.success and 'more than max_tasks' in refused.message
+        assert not refused.success and 'allowed (max_tasks)' in refused.message
     finally:
         assert set_param('max_tasks', 40).successful
     assert _call(nodes['tables'], PredictCostTables.Request(state=scenario['state'], include_scenario=True)).success
