@@ -4,20 +4,10 @@ Protocol (docs: DESIGN.md section 6):
 
 - Benchmark sets: 100 scenarios for each n in 6, 10, 20, 30, 40, sampled by `dual_arm_sim.scenario`
   from recorded seeds (`benchmark_seed`) and saved as JSON in the package (`benchmarks/`). A set
-<<<<<<< HEAD
   records the cell's config hash; a set made for another cell is refused. `--cell-config` selects
   the cell (it reaches every worker, pool or Ray); sets for a cell of your own are made with
   `dual-arm-eval make-sets --cell-config my_cell.yaml --sets-dir DIR` and run with the same two
   options. The cost predictor must have been trained for the cell (`learning/cell_binding.py`).
-- Each method plans on a cost model (`--cost-model`: the learned predictor, the Euclidean ablation
-  or the oracle itself) inside the planning loop, and every joint action it proposes is planned by
-  the motion-planning oracle (`planning.OracleExecutor`), with step-back where the method repairs.
-  Success = the whole rearrangement completed in one planning run. Cost = the oracle's cumulative
-  duration (eq. 1). Planning time = the method's own compute (allocator time); the time spent in
-  the oracle is reported separately.
-=======
-  records the cell's config hash; a set made for another cell is refused (`dual-arm-eval make-sets`
-  rebuilds it from the same seeds).
 - Each method plans on a cost model (`--cost-model`: the learned predictor's tables through
   `table_costs.TableCostModel`, what the scheduler node plans on; the Euclidean ablation; or the
   oracle itself) and runs through the loop the scheduler node runs (`online.run_online`): every
@@ -26,7 +16,6 @@ Protocol (docs: DESIGN.md section 6):
   whole rearrangement completed. Cost = the oracle's cumulative duration (eq. 1). Planning time =
   the method's own compute in the loop (first plan and the remainder plans before each step); the
   time spent in the oracle is reported separately.
->>>>>>> 2be6653 (dual-arm-eval docstring and report header: methods run through the online loop on the node's table model; core_api: table_costs)
 - The report: success rate, mean oracle cost, mean ratio to the best method on the same instance,
   mean planning time, per method and n; the cost lost by planning on the model instead of on oracle
   costs (same method, n = 10 set); a PNG of cost and planning time against n. Generated, never
@@ -706,18 +695,12 @@ def write_report(records: list[dict], out_dir: Path, meta: dict) -> Path:
     lines += [
         f"Generated {meta['date']} by `{meta['command']}` on {meta['machine']}.",
         *([meta["replaced"]] if meta.get("replaced") else []),
-<<<<<<< HEAD
-        f"Cost model the methods plan on: `{meta['cost_model']}`; every joint action is planned by the "
-        "motion-planning oracle (OMPL + time parameterization), with step-back where the method repairs.",
-        f"Cell config hash `{meta.get('cell_hash', '?')}` (cell config `{meta.get('cell_config', '(default)')}`); "
-        f"sets from recorded seeds in `{_sets_dir_name(meta.get('sets_dir'))}`.",
-        *meta.get("notes", []),
-=======
         f"Cost model the methods plan on: `{meta['cost_model']}`; each method runs through the scheduler node's "
         "online loop (`online.run_online`): every joint action is executed by the motion-planning oracle (OMPL + "
         "time parameterization) and never reverted; a failed one is masked and the method re-decides.",
-        f"Cell config hash `{meta.get('cell_hash', '?')}`; sets from recorded seeds in `benchmarks/`.",
->>>>>>> 2be6653 (dual-arm-eval docstring and report header: methods run through the online loop on the node's table model; core_api: table_costs)
+        f"Cell config hash `{meta.get('cell_hash', '?')}` (cell config `{meta.get('cell_config', '(default)')}`); "
+        f"sets from recorded seeds in `{_sets_dir_name(meta.get('sets_dir'))}`.",
+        *meta.get("notes", []),
         *([f"Models: {meta['models']}."] if meta.get("models") else []), "",
         "Success: the whole rearrangement completed. Cost: mean oracle-measured cumulative "
         "duration (eq. 1, s) over successful runs. Ratio: mean of cost / best successful method's cost on the "
