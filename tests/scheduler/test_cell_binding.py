@@ -161,25 +161,26 @@ def test_cost_predictor_node_refuses_another_cell(closer_cell, ros_process, tmp_
 
 @pytest.mark.ros
 def test_scheduler_warns_once_about_an_allocator_of_another_cell(closer_cell):
-    """The scheduler node in the closer cell: loading the shipped allocator logs the warning with
-    both hashes, once per checkpoint; a classical method loads nothing and warns nothing."""
+    """The scheduler node in the closer cell (its hash comes with the cost predictor's tables): loading
+    the shipped allocator logs the warning with both hashes, once per checkpoint; a classical method
+    loads nothing and warns nothing."""
     import rclpy
 
     from dual_arm_scheduler.ros.scheduler import SchedulerNode
 
     path, closer_hash, default_hash = closer_cell
     context = rclpy.Context()
-    rclpy.init(args=["--ros-args", "-p", f"cell_config:={path}"], context=context)
+    rclpy.init(args=[], context=context)
     try:
         node = SchedulerNode(context=context)
         warnings: list[str] = []
         logger = node.get_logger()
         node.get_logger = lambda: type("Log", (), {"warning": staticmethod(warnings.append),
                                                    "info": logger.info, "debug": logger.debug})()
-        node.make_allocator("matching+ls")
+        node.make_allocator("matching+ls", closer_hash)
         assert warnings == []
-        node.make_allocator("rl+ls")
-        node.make_allocator("portfolio")
+        node.make_allocator("rl+ls", closer_hash)
+        node.make_allocator("portfolio", closer_hash)
         assert len(warnings) == 1 and default_hash in warnings[0] and closer_hash in warnings[0]
         node.destroy_node()
     finally:
