@@ -14,6 +14,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/CostMatrix.msg"
   "msg/JointAction.msg"
   "msg/Schedule.msg"
+  "msg/ExecutedJointAction.msg"
   "srv/PredictCosts.srv"
   "srv/PredictCostTables.srv"
   "srv/PlanSchedule.srv"

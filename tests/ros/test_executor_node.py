@@ -432,11 +432,12 @@ def test_parameters_are_validated_at_run_time(ros_process, client):
     client.wait_ready()
     params = AsyncParameterClient(client.node, 'executor')
     assert params.wait_for_services(timeout_sec=10.0)
-    cases = [(Parameter('time_scale', value=-2.0), 'time_scale must be a finite number > 0'),
-             (Parameter('cell_config', value='other.yaml'), 'read at start-up'),
+    cases = [(Parameter('time_scale', value=-2.0), 'Parameter time_scale out of range'),
+             (Parameter('time_scale', value=0.0), 'time_scale must be'),
+             (Parameter('cell_config', value='other.yaml'), 'read-only parameter: cell_config'),
              (Parameter('fail_actions', value=['1-2']), "fail_actions entry '1-2'"),
-             (Parameter('state_wait_s', value=0.0), 'state_wait_s must be a finite number > 0'),
-             (Parameter('max_state_age_s', value=-1.0), 'max_state_age_s must be a finite number > 0'),
+             (Parameter('state_wait_s', value=0.0), 'state_wait_s must be'),
+             (Parameter('max_state_age_s', value=-1.0), 'max_state_age_s out of range'),
              (Parameter('goal_tolerance_rad', value=0.02), None)]
     for param, reason in cases:
         future = params.set_parameters([param])
@@ -502,3 +503,4 @@ def test_trajectory_and_joint_state_conversions(actions):
         c.joint_state_arrays(JointState(name=names[:11], position=np.zeros(11)), names)
     assert c.duration_msg(1.25).sec == 1 and c.duration_msg(1.25).nanosec == 250_000_000
     assert c.yaw_from_quaternion(c.quaternion_from_yaw(-2.5)) == pytest.approx(-2.5)
+

@@ -227,7 +227,8 @@ def test_bag_of_a_simulator_run_misses_nothing(ros_context, spin_node, ros_proce
         trajectories.publish(trajectory)
         assert wait_for(lambda: np.allclose(seen['/joint_states'][-1].position, goal, atol=1e-6), 10.0)
         time.sleep(0.1)
-    assert len(seen['/arm_controller/status']) == 3
+    # each trajectory: 'accepted', then 'arrived' when the follower reaches its end
+    assert wait_for(lambda: len(seen['/arm_controller/status']) == 6, 10.0), seen['/arm_controller/status']
     os.killpg(sim.pid, signal.SIGINT)     # the simulator stops first: the bag then holds its end
     sim.wait(timeout=20)
     time.sleep(0.5)
@@ -243,7 +244,7 @@ def test_bag_of_a_simulator_run_misses_nothing(ros_context, spin_node, ros_proce
         witnessed = [s for s in map(stamp, seen['/joint_states']) if s >= recorded[0]]
         assert recorded == witnessed, f'{reader.__name__}: {len(recorded)} recorded, {len(witnessed)} seen'
         assert [stamp(m) for m in got['/workspace/state']] == [stamp(m) for m in seen['/workspace/state']]
-        assert [m.message for m in got['/arm_controller/status']] == ['accepted'] * 3
+        assert [m.message for m in got['/arm_controller/status']] == ['accepted', 'arrived'] * 3
         assert len(got['/arm_controller/joint_trajectory']) == 3
         assert len(got['/workspace/markers']) >= 1
 

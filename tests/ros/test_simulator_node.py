@@ -5,6 +5,7 @@ import math
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -353,10 +354,14 @@ def test_parameters_are_validated_at_run_time(simulator):
         assert wait_for(future.done, 10.0)
         return future.result().results[0]
 
-    for name, value, reason in (('time_scale', 0.0, 'time_scale must be in (0, 100.0]'),
-                                ('grasp_reach_m', -0.1, 'grasp_reach_m must be in (0, inf]'),
-                                ('n_tasks', 4, 'n_tasks is read at start-up'),
-                                ('cell_config', '/x.yaml', 'cell_config is read at start-up')):
+    # a value outside the descriptor's range is refused by rclpy in its words, one inside it but
+    # not allowed (an open bound, a rule of the cell) by the table's validator
+    for name, value, reason in (('time_scale', 0.0, 'time_scale must be in (0, 100]'),
+                                ('time_scale', 101.0, 'Parameter time_scale out of range'),
+                                ('grasp_reach_m', -0.1, 'Parameter grasp_reach_m out of range'),
+                                ('grasp_reach_m', 0.04, 'grasp_reach_m must exceed the approach height'),
+                                ('n_tasks', 4, 'read-only parameter: n_tasks'),
+                                ('cell_config', '/x.yaml', 'read-only parameter: cell_config')):
         result = set_one(name, value)
         assert not result.successful and reason in result.reason, (name, result.reason)
     assert set_one('time_scale', 3.0).successful
@@ -371,12 +376,93 @@ def test_parameters_are_validated_at_run_time(simulator):
 
 
 def test_bad_parameters_exit_with_one_line():
-    for param, expected in (('time_scale:=-2.0', 'time_scale must be in (0, 100.0]'),
+    for param, expected in (('time_scale:=-2.0', 'time_scale must be in (0, 100]'),
                             ('scenario_file:=/no/such.json', "scenario_file '/no/such.json' does not exist"),
-                            ('n_tasks:=0', 'n_tasks must be >= 1')):
+                            ('n_tasks:=0', 'n_tasks must be in [1, inf)')):
         run = subprocess.run([sys.executable, '-m', 'dual_arm_sim.ros.simulator', '--ros-args',
                               '-p', param], capture_output=True, text=True, timeout=60)
         assert run.returncode == 2, run.stderr
         lines = [line for line in run.stderr.splitlines() if line.startswith('simulator:')]
         assert len(lines) == 1 and expected in lines[0], run.stderr
         assert 'Traceback' not in run.stderr
+
+
+def _robot_marker_points(markers) -> dict[str, np.ndarray]:
+    """Per arm: the sphere centres in chain order."""
+    from visualization_msgs.msg import Marker
+    points: dict[str, dict[int, np.ndarray]] = {}
+    for m in markers:
+        if m.type == Marker.SPHERE:
+            points.setdefault(m.ns.split('_')[0], {})[m.id] = np.array(
+                [m.pose.position.x, m.pose.position.y, m.pose.position.z])
+    return {arm: np.array([p[k] for k in sorted(p)]) for arm, p in points.items()}
+
+
+def test_robot_markers_follow_forward_kinematics(simulator):
+    """robot/markers: per arm a sphere per chain point (base, link frames, fingertip) and a cylinder
+    per segment; the fingertip sphere is the cell's FK fingertip, before and after a motion."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from scipy.spatial.transform import Rotation
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from dual_arm_sim.cell import Cell
+
+    child, client = simulator()
+    cell = Cell()
+    n = cell.n_joints
+    received = []
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    client.node.create_subscription(MarkerArray, 'robot/markers', received.append, latched)
+
+    def check(q: np.ndarray) -> bool:
+        if not received:
+            return False
+        markers = received[-1].markers
+        points = _robot_marker_points(markers)
+        for arm, name in enumerate(('left', 'right')):
+            chain = cell.link_chain(arm, q[arm * n:(arm + 1) * n])
+            tip, _ = cell.fk(arm, q[arm * n:(arm + 1) * n])
+            if name not in points or points[name].shape != chain.shape:
+                return False
+            if not (np.allclose(points[name], chain, atol=1e-6) and np.allclose(points[name][-1], tip, atol=1e-6)):
+                return False
+        return True
+
+    q0 = client.q()
+    assert wait_for(lambda: check(q0), 10.0), 'robot markers do not match FK at the start'
+    markers = received[-1].markers
+    chains = [cell.link_chain(arm, q0[arm * n:(arm + 1) * n]) for arm in (0, 1)]
+    segments = sum(int(np.linalg.norm(b - a) >= 1e-3) for c in chains for a, b in zip(c[:-1], c[1:]))
+    assert segments >= 2 * 5 and len(markers) == sum(len(c) for c in chains) + segments
+    assert {m.header.frame_id for m in markers} == {'world'}
+    points = _robot_marker_points(markers)
+    for m in (m for m in markers if m.type == Marker.CYLINDER):   # each link spans its two points
+        chain = points[m.ns.split('_')[0]]
+        centre = np.array([m.pose.position.x, m.pose.position.y, m.pose.position.z])
+        axis = Rotation.from_quat([m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
+                                   m.pose.orientation.w]).apply([0.0, 0.0, 0.5 * m.scale.z])
+        a, b = chain[m.id], chain[m.id + 1]
+        error_m = min(max(np.linalg.norm(centre - axis - a), np.linalg.norm(centre + axis - b)),
+                      max(np.linalg.norm(centre - axis - b), np.linalg.norm(centre + axis - a)))
+        assert error_m < 1e-5, (m.ns, m.id, error_m)
+
+    q1 = q0.copy(); q1[[0, 1, 7]] += [0.4, 0.2, -0.3]
+    client.send(_trajectory_msg(list(client.joint_states[-1].name), [0.0, 1.0], [q0, q1], [np.zeros(12)] * 2))
+    assert _wait_at(client, q1, 10.0)
+    assert wait_for(lambda: check(q1), 10.0), 'robot markers do not follow the arms'
+
+
+def test_shipped_rviz_config_shows_both_marker_topics_in_the_markers_frame():
+    """config/cell.rviz (installed with the package) displays robot/markers and workspace/markers,
+    latched as the simulator offers them, with the markers' frame as RViz's fixed frame: no TF needed."""
+    import yaml
+    from ament_index_python.packages import get_package_share_directory
+
+    config = yaml.safe_load((Path(get_package_share_directory('dual_arm_sim')) / 'config' / 'cell.rviz').read_text())
+    manager = config['Visualization Manager']
+    topics = {d['Topic']['Value']: d['Topic'] for d in manager['Displays'] if 'Topic' in d}
+    assert set(topics) == {'/robot/markers', '/workspace/markers'}
+    assert all(t['Durability Policy'] == 'Transient Local' and t['Reliability Policy'] == 'Reliable'
+               for t in topics.values())
+    assert manager['Global Options']['Fixed Frame'] == 'world'

@@ -417,6 +417,21 @@ class Cell:
         self._set_arm(arm, q_arm)
         return self._ee_pose_current(arm)
 
+    def link_chain(self, arm: int, q) -> np.ndarray:
+        """[k, 3] world positions along one arm at q (m): its base, each arm joint's link frame,
+        the end-effector link and the fingertip; what an RViz stick model of the arm is drawn from."""
+        q_arm = np.asarray(q, dtype=float)
+        if q_arm.shape != (self.n_joints,):
+            raise ValueError(f"link_chain: expected {self.n_joints} joint values, got {q_arm.shape}")
+        self._set_arm(arm, q_arm)
+        m, c = self._arms[arm], self._client
+        points = [np.asarray(pybullet.getBasePositionAndOrientation(m.body, physicsClientId=c)[0])]
+        for link in m.joint_indices + ([m.ee_index] if m.ee_index not in m.joint_indices else []):
+            points.append(np.asarray(pybullet.getLinkState(m.body, link, computeForwardKinematics=True,
+                                                           physicsClientId=c)[4]))
+        points.append(self._ee_pose_current(arm)[0])
+        return np.array(points)
+
     # ------------------------------------------------------------------ inverse kinematics
     def ik_top_down(self, arm: int, position, yaw_rad: float) -> np.ndarray | None:
         """Arm configuration putting the fingertip at `position`, pointing down, heading `yaw_rad`.

@@ -6,22 +6,29 @@ one's interface appears on the ROS graph; then watches them. SIGINT or SIGTERM (
 runs as a background job) stops all children and exits 0; a child that dies stops the rest and
 exits 3; a bad parameter of bringup's own, a child that exits 2 during start-up (a bad parameter or
 config: its one line is repeated) or a child that never becomes ready exits 2. The children die
-with bringup even when it is killed (supervisor: PR_SET_PDEATHSIG).
+with bringup even when it is killed (supervisor: PR_SET_PDEATHSIG). A node parameter given to
+bringup (`-p method:=greedy`) goes to the children that declare it; one that no child declares is
+refused (exit 2).
 """
 from __future__ import annotations
 
+import importlib
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Sequence
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
+import yaml
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
+from dual_arm_sim.ros.health import Health
 from dual_arm_sim.ros.main import (EXIT_BAD_CONFIGURATION, STARTUP_ERRORS, StopSignals,
                                    init_without_signal_handlers, shut_down_during_wait)
+from dual_arm_sim.ros.params import ParamSpec, command_line_overrides, declare, print_help_if_asked, \
+    purpose_of
 from dual_arm_scheduler.paths import package_data_dir
 from dual_arm_scheduler.ros.supervisor import ChildSpec, Supervisor
 
@@ -61,34 +68,81 @@ def last_line(path: Path) -> str:
     return lines[-1].strip() if lines else ''
 
 
+SPECS = (
+    ParamSpec('params_file', '', "parameters YAML given to every child ('' = the package's "
+              'config/suite.yaml)', read_only=True),
+    ParamSpec('record', False, 'also start the recorder (rosbag2, MCAP) of every suite topic',
+              read_only=True),
+    ParamSpec('output_dir', 'runs/latest', 'where the recorder writes its bag and where child logs go',
+              read_only=True),
+    ParamSpec('ready_timeout_s', 90.0, 'how long each child may take to appear on the ROS graph [s]',
+              minimum=0.0, above_minimum=True, read_only=True),
+)
+
+
+def forwarded_parameters(argv: Sequence[str], members: Sequence[SuiteMember]) -> dict[str, dict]:
+    """Each member's share of the `-p name:=value` given to bringup that are not bringup's own.
+
+    A name goes to every member that declares it (read from the members' parameter tables, which
+    are imported only when there is something to forward); ValueError names one that none declares.
+    Values are YAML, as rcl reads `-p` values.
+    """
+    own = {spec.name for spec in SPECS}
+    given = [(name, value) for name, value in command_line_overrides(argv) if name not in own]
+    shares: dict[str, dict] = {member.name: {} for member in members}
+    if not given:
+        return shares
+    tables = {member.name: {spec.name for spec in importlib.import_module(member.module).SPECS}
+              for member in members}
+    for name, value in given:
+        takers = [member for member, names in tables.items() if name in names]
+        if not takers:
+            raise ValueError(f'no node of the suite declares parameter {name!r} (-p {name}:={value}); '
+                             f'bringup declares: {", ".join(sorted(own))}')
+        for member in takers:
+            shares[member][name] = yaml.safe_load(value)
+    return shares
+
+
+def write_forwarded(shares: dict[str, dict], path: Path) -> Path | None:
+    """A params file of node-named sections: these outrank the suite file's per-node sections,
+    which a `-p` (a wildcard override) would not."""
+    sections = {f'/**/{member}': {'ros__parameters': values} for member, values in shares.items()
+                if values}
+    if not sections:
+        return None
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(sections))
+    return path
+
+
 class Bringup(Node):
-    def __init__(self, stop: StopSignals | None = None):
+    def __init__(self, argv: Sequence[str], stop: StopSignals | None = None):
         super().__init__('bringup')
         self.stop = stop
-        self.declare_parameter('params_file', '', ParameterDescriptor(
-            description="parameters YAML given to every child ('' = the package's config/suite.yaml)"))
-        self.declare_parameter('record', False, ParameterDescriptor(
-            description='also start the recorder (rosbag2, MCAP) of every suite topic'))
-        self.declare_parameter('output_dir', 'runs/latest', ParameterDescriptor(
-            description='where the recorder writes its bag and where child logs go'))
-        self.declare_parameter('ready_timeout_s', 90.0, ParameterDescriptor(
-            description='how long each child may take to appear on the ROS graph [s]'))
-        self.params_file = self.get_parameter('params_file').value or default_params_file()
+        forwarded = {name for name, _ in command_line_overrides(argv)} - {spec.name for spec in SPECS}
+        p = declare(self, SPECS, argv, passed_on=forwarded)
+        self.params_file = p['params_file'] or default_params_file()
         if not Path(self.params_file).is_file():
             raise ValueError(f'params_file {self.params_file} does not exist')
-        self.output_dir = Path(self.get_parameter('output_dir').value)
-        self.ready_timeout_s = float(self.get_parameter('ready_timeout_s').value)
-        if not self.ready_timeout_s > 0:
-            raise ValueError(f'ready_timeout_s must be > 0, got {self.ready_timeout_s}')
-        self.members = [m for m in SUITE
-                        if m.name != 'recorder' or self.get_parameter('record').value]
+        self.output_dir = Path(p['output_dir'])
+        self.ready_timeout_s = float(p['ready_timeout_s'])
+        self.members = [m for m in SUITE if m.name != 'recorder' or p['record']]
+        self.forwarded_file = write_forwarded(forwarded_parameters(argv, self.members),
+                                              self.output_dir / 'logs' / 'bringup_parameters.yaml')
         self.supervisor = Supervisor(log_dir=self.output_dir / 'logs')
+        self.health = Health(self)
 
     def child_argv(self, member: SuiteMember) -> tuple[str, ...]:
+        namespace = self.get_namespace()
         argv = [sys.executable, '-m', member.module, '--ros-args',
-                '--params-file', self.params_file, '-r', f'__ns:={self.get_namespace()}']
+                '--params-file', self.params_file, '-r', f'__ns:={namespace}']
+        if namespace != '/':   # each cell's own clock: the simulator publishes <ns>/clock
+            argv += ['-r', f'/clock:={namespace}/clock']
         if member.name == 'recorder':
             argv += ['-p', f"output_dir:={self.output_dir / 'bag'}"]
+        if self.forwarded_file is not None:
+            argv += ['--params-file', str(self.forwarded_file)]
         return tuple(argv)
 
     def start_all(self) -> int:
@@ -100,6 +154,7 @@ class Bringup(Node):
             status = self.wait_ready(member)
             if status != EXIT_OK:
                 return status
+        self.health.ready()
         self.get_logger().info(f'suite ready: {", ".join(m.name for m in self.members)}')
         return EXIT_OK
 
@@ -155,9 +210,12 @@ class Bringup(Node):
 
 
 def main(args=None) -> int:
+    argv = args if args is not None else sys.argv
+    if print_help_if_asked(argv, 'bringup', purpose_of(__doc__), SPECS):
+        return EXIT_OK
     stop = init_without_signal_handlers(args)
     try:
-        node = Bringup(stop)
+        node = Bringup(argv, stop)
     except STARTUP_ERRORS as error:
         print(f'bringup: {error}', file=sys.stderr)
         rclpy.try_shutdown()

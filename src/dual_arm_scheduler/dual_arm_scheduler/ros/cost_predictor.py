@@ -17,12 +17,13 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from dual_arm_sim.ros.guards import guards_of
+from dual_arm_sim.ros.health import Health
 from dual_arm_sim.ros.main import STARTUP_ERRORS, run_node
+from dual_arm_sim.ros.params import ParamSpec, declare, purpose_of
 from dual_arm_msgs.msg import CostMatrix, ObjectTask, WorkspaceState
 from dual_arm_msgs.srv import PredictCosts, PredictCostTables
 from dual_arm_scheduler.core.problem import RearrangementInstance
@@ -61,37 +62,35 @@ class KnownScenario:
         return self._tables
 
 
+SPECS = (
+    ParamSpec('model_path', '', "predictor checkpoint ('' = the shipped models/cost_predictor.pt)",
+              read_only=True),
+    ParamSpec('cell_config', '', "cell YAML ('' = dual_arm_sim's config/cell.yaml)", read_only=True),
+    ParamSpec('max_tasks', 40, 'largest number of tasks a request may hold', minimum=1, maximum=200),
+    ParamSpec('torch_threads', 1, 'torch intra-op threads for inference', minimum=1, maximum=256,
+              read_only=True),
+    ParamSpec('precision', 'auto', "MLP matrix-product dtype: 'auto' = bfloat16 where the CPU has it "
+              'natively', choices=('auto', 'float32', 'bfloat16'), read_only=True),
+    ParamSpec('feasibility_threshold', 0.5, 'predicted feasibility probability above which a motion '
+              'counts as feasible', minimum=0.0, maximum=1.0, read_only=True),
+    ParamSpec('prepare_from_workspace_state', True, 'compute IK and cost tables of each new scenario '
+              'seen on workspace/state', read_only=True),
+    ParamSpec('allow_cell_mismatch', False, 'serve a predictor trained for another cell (experts: its '
+              'costs may be wrong)', read_only=True),
+)
+
+
 class CostPredictorNode(Node):
     def __init__(self):
         super().__init__('cost_predictor')
-        self.declare_parameter('model_path', '', ParameterDescriptor(
-            description="predictor checkpoint ('' = the shipped models/cost_predictor.pt)", read_only=True))
-        self.declare_parameter('cell_config', '', ParameterDescriptor(
-            description="cell YAML ('' = dual_arm_sim's config/cell.yaml)", read_only=True))
-        self.declare_parameter('max_tasks', 40, ParameterDescriptor(
-            description='largest number of tasks a request may hold (1..200)'))
-        self.declare_parameter('torch_threads', 1, ParameterDescriptor(
-            description='torch intra-op threads for inference', read_only=True))
-        self.declare_parameter('precision', 'auto', ParameterDescriptor(
-            description="MLP matrix-product dtype: 'auto' (bfloat16 where the CPU has it natively), "
-                        "'float32' or 'bfloat16'", read_only=True))
-        self.declare_parameter('feasibility_threshold', 0.5, ParameterDescriptor(
-            description='predicted feasibility probability above which a motion counts as feasible',
-            read_only=True))
-        self.declare_parameter('prepare_from_workspace_state', True, ParameterDescriptor(
-            description='compute IK and cost tables of each new scenario seen on workspace/state', read_only=True))
-        self.declare_parameter('allow_cell_mismatch', False, ParameterDescriptor(
-            description='serve a predictor trained for another cell (experts: its costs may be wrong)',
-            read_only=True))
-        self.add_on_set_parameters_callback(self.on_set_parameters)
-        self.max_tasks = int(self.get_parameter('max_tasks').value)
-        if not 1 <= self.max_tasks <= 200:   # the set-parameters callback does not see start-up values
-            raise ValueError(f'max_tasks must be in 1..200, got {self.max_tasks}')
-        self.predictor = self.load_predictor(
-            self.get_parameter('model_path').value or str(shipped_model('cost_predictor.pt')))
-        self.cell = Cell(load_cell_config(self.get_parameter('cell_config').value or None))
+        p = declare(self, SPECS)
+        self.add_post_set_parameters_callback(self.on_parameters_set)
+        self.max_tasks = int(p['max_tasks'])
+        self.predictor = self.load_predictor(p['model_path'] or str(shipped_model('cost_predictor.pt')))
+        self.cell = Cell(load_cell_config(p['cell_config'] or None))
         self.check_cell()
         self._scenarios: dict[tuple, KnownScenario] = {}
+        self.health = Health(self)
         self.service = self.create_service(PredictCosts, 'cost_predictor/predict_costs', guards_of(self).service(
             self.on_predict, 'cost_predictor/predict_costs'))
         self.tables_service = self.create_service(
@@ -102,6 +101,7 @@ class CostPredictorNode(Node):
         # Startup objects (torch, the model, the cell) are frozen out of the cyclic GC: a full
         # collection would traverse them all and add tens of ms to an unlucky request.
         gc.freeze()
+        self.health.ready()
         self.get_logger().info(f'ready (inference in {self.predictor.precision})')
 
     def load_predictor(self, path: str) -> CostPredictor:
@@ -131,22 +131,20 @@ class CostPredictorNode(Node):
         gc.unfreeze()  # let the startup objects be freed at exit again
         super().destroy_node()
 
-    def on_set_parameters(self, params) -> SetParametersResult:
-        for param in params:
-            if param.name == 'max_tasks':
-                if not 1 <= int(param.value) <= 200:
-                    return SetParametersResult(successful=False, reason='max_tasks must be in 1..200')
-                self.max_tasks = int(param.value)
-        return SetParametersResult(successful=True)
+    def on_parameters_set(self, params) -> None:
+        """Post-set: max_tasks applies from the next request (the others are read-only)."""
+        self.max_tasks = int(self.get_parameter('max_tasks').value)
 
     def on_predict(self, request: PredictCosts.Request, response: PredictCosts.Response):
         t0 = time.perf_counter()
+        self.health.count('requests')
         try:
             response.matrix = self.predict(request.state)
         except (InferenceInputError, ValueError, KeyError) as error:
             response.success = False
             response.message = str(error)
             self.get_logger().warning(f'predict_costs rejected: {error}')
+            self.health.error(f'predict_costs rejected: {error}')
             return response
         response.success = True
         response.message = ''
@@ -175,6 +173,7 @@ class CostPredictorNode(Node):
 
     def on_predict_tables(self, request: PredictCostTables.Request, response: PredictCostTables.Response):
         t0 = time.perf_counter()
+        self.health.count('table_requests')
         try:
             known = self.scenario_for(self.validated(request.state))
             model = known.model
@@ -185,6 +184,7 @@ class CostPredictorNode(Node):
             fill_transit(response, model, request)
         except (InferenceInputError, ValueError, KeyError) as error:
             self.get_logger().warning(f'predict_cost_tables rejected: {error}')
+            self.health.error(f'predict_cost_tables rejected: {error}')
             return PredictCostTables.Response(success=False, message=str(error))
         response.success = True
         self.get_logger().debug(f'predict_cost_tables: n={model.n}, {len(request.pair_left)} pairs, '
@@ -232,7 +232,8 @@ class CostPredictorNode(Node):
 
 def main(args=None) -> int:
     return run_node(CostPredictorNode, 'cost_predictor', args,
-                    startup_errors=STARTUP_ERRORS + (RuntimeError,))  # RuntimeError: a bad checkpoint
+                    startup_errors=STARTUP_ERRORS + (RuntimeError,),  # RuntimeError: a bad checkpoint
+                    specs=SPECS, purpose=purpose_of(__doc__))
 
 
 if __name__ == '__main__':

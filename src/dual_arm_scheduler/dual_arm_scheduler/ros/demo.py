@@ -1,35 +1,45 @@
 """dual-arm-demo: the whole suite on a default scenario, driven as a cell controller would drive it.
 
 Brings the suite up (bringup, with the recorder), calls `dual_arm/rearrange`, prints the executed
-schedule, and writes into one folder: the rosbag2 (MCAP), summary.json, gantt.png and run.gif (both
-drawn from the bag). `make demo` runs it with the defaults below.
+schedule, and writes into a folder of its own, `<out>/<date-time>/` (`<out>/latest` links to the
+newest; no earlier run is touched): the rosbag2 (MCAP), summary.json, gantt.png and run.gif (both
+drawn from the bag). `make demo` runs it with the defaults below. If the suite exits while starting
+or running, the demo stops within a second or so and prints the last lines of the log of the node
+that exited.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from datetime import datetime
+
 import yaml
 
 from dual_arm_scheduler.paths import package_data_dir
 
 DEFAULT_OUT = 'runs/demo'
+LOG_TAIL_LINES = 15
+CHILD_EXITED = re.compile(r'(\w+) exited with code (-?\d+)')
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog='dual-arm-demo', description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog='dual-arm-demo', description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument('--method', default='portfolio+ls',
                         help='scheduling method (portfolio+ls, rl+ls, rl, greedy, matching, exact, mtsp, ...)')
     parser.add_argument('--n-tasks', type=int, default=10, help='boxes in the sampled scenario')
     parser.add_argument('--seed', type=int, default=7, help='scenario seed')
     parser.add_argument('--time-scale', type=float, default=2.0, help='cell seconds per wall second')
-    parser.add_argument('--out', default=DEFAULT_OUT, help='output folder (replaced)')
+    parser.add_argument('--out', default=DEFAULT_OUT,
+                        help='parent folder: each run writes to <out>/<date-time>/, <out>/latest links to it')
     parser.add_argument('--predictor-model', default='', help="cost predictor checkpoint ('' = shipped)")
     parser.add_argument('--allocator-model', default='', help="RL allocator checkpoint ('' = shipped)")
     parser.add_argument('--cell-config', default='',
@@ -73,14 +83,58 @@ def stop_bringup(bringup: subprocess.Popen, timeout_s: float = 30.0) -> int:
     return bringup.returncode
 
 
-def drive(args: argparse.Namespace):
-    """Be the cell controller: rearrange everything, printing feedback as it comes."""
+def run_folder(parent: Path) -> Path:
+    """A new folder for this run under `parent` and the `latest` link to it; earlier runs stay."""
+    parent.mkdir(parents=True, exist_ok=True)
+    stamp = datetime.now().strftime('%Y%m%d-%H%M%S')
+    out, k = parent / stamp, 1
+    while True:
+        try:
+            out.mkdir()
+            break
+        except FileExistsError:
+            k += 1
+            out = parent / f'{stamp}-{k}'
+    latest = parent / 'latest'
+    if latest.is_symlink() or not latest.exists():
+        temporary = parent / f'.latest-{os.getpid()}'
+        temporary.unlink(missing_ok=True)
+        temporary.symlink_to(out.name)
+        temporary.replace(latest)      # atomic: `latest` always names a whole run
+    return out
+
+
+def log_tail(path: Path, lines: int = LOG_TAIL_LINES) -> str:
+    if not path.is_file():
+        return f'(no log at {path})'
+    text = path.read_text(errors='replace').rstrip('\n').splitlines()
+    return '\n'.join(f'    {line}' for line in text[-lines:])
+
+
+def exit_report(bringup: subprocess.Popen, out: Path) -> str:
+    """Why the suite is gone: which child exited (bringup's log says), and that child's last lines."""
+    bringup_log = (out / 'bringup.log').read_text(errors='replace') if (out / 'bringup.log').is_file() else ''
+    found = CHILD_EXITED.findall(bringup_log)
+    if found:
+        name, code = found[-1]
+        return (f'{name} exited with code {code}; last lines of {out}/logs/{name}.log:\n'
+                + log_tail(out / 'logs' / f'{name}.log'))
+    return (f'bringup exited with code {bringup.returncode}; last lines of {out}/bringup.log:\n'
+            + log_tail(out / 'bringup.log'))
+
+
+def drive(args: argparse.Namespace, bringup: subprocess.Popen, out: Path):
+    """Be the cell controller: rearrange everything, printing feedback as it comes; give up as soon
+    as bringup has exited (a child died), whatever the controller was waiting for."""
     import rclpy
 
     from dual_arm_scheduler.ros.cell_controller import CellController
 
+    def watchdog() -> str:
+        return '' if bringup.poll() is None else exit_report(bringup, out)
+
     rclpy.init(args=[])
-    controller = CellController('demo_cell_controller')
+    controller = CellController('demo_cell_controller', watchdog=watchdog)
     try:
         controller.wait_for_suite(timeout_s=120.0)
         print(f'[demo] suite up; rearranging {args.n_tasks} boxes with method {args.method!r}', flush=True)
@@ -99,9 +153,9 @@ def print_schedule(result) -> None:
         right = 'idle' if step.right_task < 0 else f'task {step.right_task}'
         print(f'[demo]   {k:2d}. left {left:8s} right {right:8s} predicted '
               f'{step.predicted_transit:5.2f} + {step.predicted_transfer:5.2f} s')
-    print(f'[demo] success={result.success} total cost {result.total_cost:.2f} s (measured, with return '
-          f'home), {result.step_backs} step-backs, planning time {result.executed.planning_time:.2f} s'
-          + (f': {result.message}' if result.message else ''))
+    print(f'[demo] success={result.success}; total cost {result.total_cost:.2f} s on the cell clock '
+          f'(measured motion, with return home); {result.step_backs} step-backs; planning '
+          f'{result.executed.planning_time:.2f} s' + (f': {result.message}' if result.message else ''))
 
 
 def write_outputs(args, out: Path, result, elapsed_s: float) -> dict:
@@ -113,12 +167,10 @@ def write_outputs(args, out: Path, result, elapsed_s: float) -> dict:
     from dual_arm_sim.render import BoxView, Camera, CellRenderer
 
     typestore = make_typestore([(get_package_share_directory('dual_arm_msgs'), 'dual_arm_msgs')])
-    recording = read_recording(out / 'bag', typestore, time_scale=args.time_scale)
-    steps = [(s.left_task, s.right_task) for s in result.executed.steps]
+    recording = read_recording(out / 'bag', typestore)   # on the cell's clock: the bag's /clock
     outputs = {'bag': str(out / 'bag'),
-               'gantt': str(gantt_chart(recording, steps, out / 'gantt.png',
-                                        f'{args.method}: n = {args.n_tasks}, seed {args.seed}, '
-                                        f'total {result.total_cost:.1f} s'))}
+               'gantt': str(gantt_chart(recording, out / 'gantt.png',
+                                        f'{args.method}: n = {args.n_tasks}, seed {args.seed}'))}
     if not args.no_gif:
         config = load_cell_config(args.cell_config or None)
         renderer = CellRenderer(config, Camera(width_px=320, height_px=240))
@@ -132,13 +184,14 @@ def write_outputs(args, out: Path, result, elapsed_s: float) -> dict:
         'method': args.method, 'n_tasks': args.n_tasks, 'seed': args.seed, 'time_scale': args.time_scale,
         'success': bool(result.success), 'message': result.message,
         'total_cost_s': float(result.total_cost), 'step_backs': int(result.step_backs),
+        'cost_rebuilt_from_bag_s': recording.rebuilt_cost_s(),
         'planning_time_s': float(result.executed.planning_time),
         'predicted_cost_s': float(result.executed.predicted_cost),
         'steps': [{'left_task': s.left_task, 'right_task': s.right_task,
                    'predicted_transit_s': round(float(s.predicted_transit), 4),
                    'predicted_transfer_s': round(float(s.predicted_transfer), 4)}
                   for s in result.executed.steps],
-        'bag_message_counts': recording.topic_counts, 'wall_time_s': round(elapsed_s, 1),
+        'bag_message_counts': recording.topic_counts, 'demo_wall_time_s': round(elapsed_s, 1),
         'outputs': outputs,
     }
     (out / 'summary.json').write_text(json.dumps(summary, indent=2))
@@ -148,17 +201,14 @@ def write_outputs(args, out: Path, result, elapsed_s: float) -> dict:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     t0 = time.monotonic()
-    out = Path(args.out).resolve()
-    if out.exists():
-        subprocess.run(['rm', '-rf', str(out)], check=True)
-    out.mkdir(parents=True)
+    out = run_folder(Path(args.out).resolve())
     bringup = start_bringup(write_params(args, out), out)
-    print(f'[demo] bringing the suite up (logs: {out}/logs)', flush=True)
+    print(f'[demo] bringing the suite up (run folder {out}, logs in {out}/logs)', flush=True)
     try:
-        outcome = drive(args)
-    except Exception as error:  # noqa: BLE001 - the demo reports any failure in one line
+        outcome = drive(args, bringup, out)
+    except Exception as error:  # noqa: BLE001 - the demo reports any failure, with its cause
         stop_bringup(bringup)
-        print(f'[demo] FAILED: {error} (see {out}/bringup.log and {out}/logs)', file=sys.stderr)
+        print(f'[demo] FAILED: {error}', file=sys.stderr)
         return 1
     code = stop_bringup(bringup)
     result = outcome.result
@@ -166,8 +216,9 @@ def main(argv: list[str] | None = None) -> int:
     if code != 0:
         print(f'[demo] bringup exited with {code} (see {out}/bringup.log)', file=sys.stderr)
     summary = write_outputs(args, out, result, time.monotonic() - t0)
-    print(f"[demo] outputs in {out}: bag/, summary.json, gantt.png{', run.gif' if 'gif' in summary['outputs'] else ''}"
-          f" ({time.monotonic() - t0:.0f} s)")
+    print(f"[demo] outputs in {out}: bag/, summary.json, gantt.png{', run.gif' if 'gif' in summary['outputs'] else ''}")
+    print(f"[demo] demo wall time {summary['demo_wall_time_s']:.1f} s (suite start-up and the "
+          'rearrangement; the cell-clock cost is the total cost above)')
     return 0 if result.success and code == 0 else 1
 
 

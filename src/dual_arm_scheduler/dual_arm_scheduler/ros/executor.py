@@ -8,11 +8,15 @@ implements its CellPort over those topics and services, declares the parameters 
 Sequencer's report onto the result (`cell_moved`, `left_holding`, `right_holding` say what the cell
 was left in). A second goal while one runs is rejected; cancel is accepted (the arms hold).
 
-Result `duration` = measured motion time in cell seconds (wall x time_scale), the quantity the
-oracle's cost predicts; gripper and planning times are left out (and reported in the message).
+Result `duration` = measured motion time in cell seconds, the quantity the oracle's cost predicts:
+each motion's span as the controller reports it on the cell's clock (`arm_controller/status`
+'arrived', start_s / end_s), else the Sequencer's wall x time_scale; gripper and planning times are
+left out. Every goal that ends is published on `executor/executed_joint_actions` (ExecutedJointAction:
+each phase's start and end stamps, the measured durations), so a run's cost is rebuilt from its bag.
 """
 from __future__ import annotations
 
+import collections
 import math
 import sys
 import threading
@@ -21,21 +25,22 @@ from typing import Sequence
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.time import Time as RosTime
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
 from trajectory_msgs.msg import JointTrajectory
 
 from dual_arm_sim.ros.guards import guards_of
+from dual_arm_sim.ros.health import Health
 from dual_arm_sim.ros.main import run_node
+from dual_arm_sim.ros.params import ParamSpec, declare, purpose_of, values
 from dual_arm_msgs.action import ExecuteJointAction
-from dual_arm_msgs.msg import WorkspaceState
+from dual_arm_msgs.msg import ExecutedJointAction, JointAction, WorkspaceState
 from dual_arm_scheduler.core.execution import (ARM_NAMES, ExecutionConfig, FaultInjector, WorkspaceSnapshot,
                                                parse_fail_actions)
 from dual_arm_scheduler.core.sequencer import ErrorCode, Measured, Report, Sequencer, SequencerConfig
@@ -47,6 +52,38 @@ from dual_arm_sim.trajectory import JointLimits
 
 Result = ExecuteJointAction.Result
 GRIPPER_TIMEOUT_S = 5.0       # wall seconds for a gripper service to answer
+ARRIVAL_WAIT_S = 1.0          # wall seconds for the controller's 'arrived' report after a goal's motions
+EXECUTED_HISTORY = 1000       # executed_joint_actions records kept for late subscribers
+MOTION_PHASES = ('transit', 'transfer')   # the return home is one 'transit'
+GRIPPER_PHASES = ('grasp', 'release')
+_DEFAULTS, _SEQUENCER = ExecutionConfig(), SequencerConfig()
+SPECS = (
+    ParamSpec('cell_config', '', "cell YAML; '' = dual_arm_sim's config/cell.yaml", read_only=True),
+    ParamSpec('time_scale', _DEFAULTS.time_scale, "cell seconds per wall second; must equal the "
+              "simulator's", minimum=0.0, above_minimum=True, maximum=100.0),
+    ParamSpec('goal_tolerance_rad', _DEFAULTS.goal_tolerance_rad, 'goal tolerance per joint [rad]',
+              minimum=0.0, above_minimum=True),
+    ParamSpec('start_tolerance_rad', _SEQUENCER.start_tolerance_rad, "largest distance of a trajectory's "
+              'first point from the measured state [rad]', minimum=0.0, above_minimum=True),
+    ParamSpec('path_tolerance_rad', _DEFAULTS.path_tolerance_rad, 'largest deviation from the '
+              'trajectory while moving [rad]; <= 0 = unchecked'),
+    ParamSpec('time_limit_scaling', _DEFAULTS.time_limit_scaling, 'time limit = duration / time_scale '
+              'x this + margin', minimum=0.0, above_minimum=True),
+    ParamSpec('time_limit_margin_s', _DEFAULTS.time_limit_margin_s, 'time limit margin [wall s]',
+              minimum=0.0),
+    ParamSpec('path_lag_s', _DEFAULTS.path_lag_s, 'measurement lag forgiven by the path tolerance '
+              '[wall s]', minimum=0.0),
+    ParamSpec('planning_time_s', OracleConfig().planning_time_s, 'OMPL time budget per motion [s]',
+              minimum=0.0, above_minimum=True),
+    ParamSpec('state_wait_s', _SEQUENCER.state_wait_s, 'how long a goal waits for a first '
+              'workspace/state and fresh joint_states of arms at rest [wall s]; DDS discovery of a '
+              'just-started node can take seconds', minimum=0.0, above_minimum=True),
+    ParamSpec('max_state_age_s', _SEQUENCER.max_state_age_s, 'oldest joint_states sample a plan or a '
+              'braking hold may start from [wall s]; with none fresher a stop ends HOLD_UNSAFE and sends '
+              'nothing', minimum=0.0, above_minimum=True),
+    ParamSpec('fail_actions', [], '"left_id,right_id" joint actions whose first execution fails with '
+              'PLANNING_FAILED (fault injection for step-back tests)'),
+)
 _CODES_MATCH = all(getattr(Result, code.name) == code.value for code in ErrorCode)
 assert _CODES_MATCH, 'core.sequencer.ErrorCode differs from ExecuteJointAction.action'
 
@@ -59,14 +96,48 @@ def latched_qos() -> QoSProfile:
 class _GoalPort:
     """The Sequencer's view of one goal handle."""
 
-    def __init__(self, goal_handle) -> None:
+    def __init__(self, goal_handle, phases: '_PhaseLog') -> None:
         self._handle = goal_handle
+        self._phases = phases
 
     def cancel_requested(self) -> bool:
         return self._handle.is_cancel_requested
 
     def feedback(self, phase: str, progress: float) -> None:
+        self._phases.phase = phase
+        self._phases.name_motion(phase)
         self._handle.publish_feedback(ExecuteJointAction.Feedback(phase=phase, progress=float(progress)))
+
+
+class _PhaseLog:
+    """What one goal did, phase by phase, on the cell's clock: each trajectory sent (named by the
+    phase the Sequencer reports next) with the controller's span for it, each gripper command with
+    this node's clock around it."""
+
+    def __init__(self) -> None:
+        self.phase = 'planning'
+        self.motions: list[dict] = []      # {'name', 'sent_wall_s', 'span': (start, end) | None}
+        self.grippers: list[tuple[str, float, float]] = []
+
+    def sent(self, wall_s: float) -> None:
+        """A trajectory went out; the Sequencer's next motion feedback names it (a hold stays unnamed)."""
+        self.motions.append({'name': '', 'sent_wall_s': wall_s, 'span': None})
+
+    def name_motion(self, phase: str) -> None:
+        if self.motions and not self.motions[-1]['name'] and phase in MOTION_PHASES:
+            self.motions[-1]['name'] = phase
+
+    def phases(self) -> list[tuple[str, float, float]]:
+        """(name, start, end) of the measured motions and gripper commands, in time order."""
+        spans = [(m['name'] or 'hold', *m['span']) for m in self.motions if m['span'] is not None]
+        return sorted(spans + self.grippers, key=lambda p: p[1])
+
+    def motion_s(self) -> float | None:
+        """Sum of the named motions' spans; None when one has no span (no controller report)."""
+        named = [m for m in self.motions if m['name']]
+        if not named or any(m['span'] is None for m in named):
+            return None
+        return float(sum(m['span'][1] - m['span'][0] for m in named))
 
 
 class ExecutorNode(Node):
@@ -75,8 +146,7 @@ class ExecutorNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('executor', **kwargs)
         self._group = ReentrantCallbackGroup()
-        self._declare_parameters()
-        config, fail = self._settings_from(self._parameter_values())
+        config, fail = self._settings_from(declare(self, SPECS))
         self.add_on_set_parameters_callback(self._on_set_parameters)
         path = self.get_parameter('cell_config').value
         self._cell = Cell(load_cell_config(path or None))
@@ -87,58 +157,19 @@ class ExecutorNode(Node):
         self._controller_error: tuple[float, str] = (-math.inf, '')   # latest ERROR: (wall s, why)
         self._oracle: MotionOracle | None = None
         self._busy = False
+        self._log = _PhaseLog()
+        self._arrivals: collections.deque = collections.deque(maxlen=8)   # (wall s, (start, end) cell s)
+        self.health = Health(self)
         self._sequencer = Sequencer(self._limits, self._oracle_for, config, FaultInjector(fail),
                                     log=self.get_logger().error)
         self._make_interfaces()
+        self.health.ready()
         self.get_logger().info(f'executor ready: {len(self._limits.joint_names)} joints, time_scale '
                                f'{config.execution.time_scale}, faults {sorted(fail) or "none"}')
 
     # ------------------------------------------------------------------ parameters
-    def _declare_parameters(self) -> None:
-        """Every parameter with its default, type, unit and valid range (validated on set)."""
-        defaults = ExecutionConfig()
-        sequencer = SequencerConfig()
-        table = (
-            ('cell_config', '', "cell YAML; '' = dual_arm_sim's config/cell.yaml (read at start-up)"),
-            ('time_scale', defaults.time_scale, 'cell seconds per wall second (> 0); must equal the '
-                                                "simulator's"),
-            ('goal_tolerance_rad', defaults.goal_tolerance_rad, 'goal tolerance per joint [rad] (> 0)'),
-            ('start_tolerance_rad', sequencer.start_tolerance_rad,
-             "largest distance of a trajectory's first point from the measured state [rad] (> 0)"),
-            ('path_tolerance_rad', defaults.path_tolerance_rad, 'largest deviation from the trajectory while '
-                                                                'moving [rad]; <= 0 = unchecked'),
-            ('time_limit_scaling', defaults.time_limit_scaling, 'time limit = duration / time_scale x this '
-                                                                '+ margin (> 0)'),
-            ('time_limit_margin_s', defaults.time_limit_margin_s, 'time limit margin [wall s] (>= 0)'),
-            ('path_lag_s', defaults.path_lag_s, 'measurement lag forgiven by the path tolerance [wall s] '
-                                                '(>= 0)'),
-            ('planning_time_s', OracleConfig().planning_time_s, 'OMPL time budget per motion [s] (> 0)'),
-            ('state_wait_s', sequencer.state_wait_s,
-             'how long a goal waits for a first workspace/state and fresh joint_states of arms at rest '
-             '[wall s] (> 0); DDS discovery of a just-started node can take seconds'),
-            ('max_state_age_s', sequencer.max_state_age_s,
-             'oldest joint_states sample a plan or a braking hold may start from [wall s] (> 0); with '
-             'none fresher a stop ends HOLD_UNSAFE and sends nothing'),
-        )
-        for name, default, description in table:
-            self.declare_parameter(name, default, ParameterDescriptor(
-                description=description, dynamic_typing=isinstance(default, float)))
-        self.declare_parameter('fail_actions', Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-            description='"left_id,right_id" joint actions whose first execution fails with '
-                        'PLANNING_FAILED (fault injection for step-back tests)'))
-
-    _NAMES = ('cell_config', 'time_scale', 'goal_tolerance_rad', 'start_tolerance_rad', 'path_tolerance_rad',
-              'path_lag_s', 'time_limit_scaling', 'time_limit_margin_s', 'planning_time_s', 'state_wait_s',
-              'max_state_age_s', 'fail_actions')
-
     def _parameter_values(self) -> dict:
-        values = {}
-        for name in self._NAMES:
-            try:
-                values[name] = self.get_parameter(name).value
-            except ParameterUninitializedException:   # fail_actions declared without a value
-                values[name] = []
-        return values
+        return values(self, SPECS)
 
     @staticmethod
     def _settings_from(values: dict) -> tuple[SequencerConfig, frozenset]:
@@ -158,15 +189,11 @@ class ExecutorNode(Node):
         return config, fail
 
     def _on_set_parameters(self, params) -> SetParametersResult:
-        """Validate a change; apply it to the next goal. cell_config is read at start-up only."""
-        values = self._parameter_values()
-        for p in params:
-            if p.name == 'cell_config' and p.value != values['cell_config']:
-                return SetParametersResult(successful=False,
-                                           reason='cell_config is read at start-up: restart the node')
-            values[p.name] = p.value
+        """Validate a change (ranges and read-only are the table's); apply it to the next goal."""
+        current = self._parameter_values()
+        current.update({p.name: p.value for p in params})
         try:
-            config, fail = self._settings_from(values)
+            config, fail = self._settings_from(current)
         except (TypeError, ValueError) as error:
             return SetParametersResult(successful=False, reason=str(error))
         if hasattr(self, '_sequencer'):
@@ -186,6 +213,8 @@ class ExecutorNode(Node):
                                  QoSProfile(depth=10), callback_group=group)
         self._trajectory_pub = self.create_publisher(JointTrajectory, 'arm_controller/joint_trajectory',
                                                      QoSProfile(depth=10))
+        self._executed_pub = self.create_publisher(ExecutedJointAction, 'executor/executed_joint_actions',
+                                                   executed_qos())
         self._grippers = [self.create_client(SetBool, f'gripper/{name}/command', callback_group=group)
                           for name in ARM_NAMES]
         self._action_server = ActionServer(
@@ -216,6 +245,10 @@ class ExecutorNode(Node):
     def _on_controller_status(self, msg: DiagnosticStatus) -> None:
         if msg.level == DiagnosticStatus.ERROR:
             self._controller_error = (time.monotonic(), msg.message)
+        elif msg.message == 'arrived':
+            span = controller_span(msg)
+            if span is not None:
+                self._arrivals.append((time.monotonic(), span))
 
     def _on_goal(self, goal_request) -> GoalResponse:
         with self._lock:
@@ -223,6 +256,8 @@ class ExecutorNode(Node):
                 self.get_logger().warning('rejecting a joint action: another one is executing')
                 return GoalResponse.REJECT
             self._busy = True
+        self.health.set_busy(True)
+        self.health.count('goals')
         return GoalResponse.ACCEPT
 
     def _on_cancel(self, goal_handle) -> CancelResponse:
@@ -252,6 +287,7 @@ class ExecutorNode(Node):
         return self._workspace
 
     def send(self, trajectory: Trajectory) -> None:
+        self._log.sent(time.monotonic())
         self._trajectory_pub.publish(trajectory_to_msg(trajectory))
 
     def controller_error_since(self, wall_s: float) -> str:
@@ -259,7 +295,15 @@ class ExecutorNode(Node):
         return reason if received_s >= wall_s else ''
 
     def command_grippers(self, arms: Sequence[int], close: bool) -> list[tuple[bool, str]]:
-        """Both commands in flight at once; (accepted, reason) per arm."""
+        """Both commands in flight at once; (accepted, reason) per arm. Stamped on the node's clock."""
+        start_s = self._now_s()
+        try:
+            return self._command_grippers(arms, close)
+        finally:
+            if arms and self._log.phase in GRIPPER_PHASES:
+                self._log.grippers.append((self._log.phase, start_s, self._now_s()))
+
+    def _command_grippers(self, arms: Sequence[int], close: bool) -> list[tuple[bool, str]]:
         futures = []
         for arm in arms:
             client = self._grippers[arm]
@@ -295,12 +339,15 @@ class ExecutorNode(Node):
     # ------------------------------------------------------------------ execution
     def _execute(self, goal_handle) -> ExecuteJointAction.Result:
         action = goal_handle.request.action
+        self._log = _PhaseLog()
         try:
             report = self._sequencer.execute(int(action.left_task), int(action.right_task), self,
-                                             _GoalPort(goal_handle))
+                                             _GoalPort(goal_handle, self._log))
+            self._match_arrivals()
         finally:
             with self._lock:
                 self._busy = False
+            self.health.set_busy(False)
         if report.code is ErrorCode.SUCCESSFUL:
             goal_handle.succeed()
         elif report.code is ErrorCode.CANCELED:
@@ -309,18 +356,81 @@ class ExecutorNode(Node):
             goal_handle.abort()
             self.get_logger().warning(f'joint action ({action.left_task}, {action.right_task}) failed '
                                       f'({report.code.name}): {report.message}')
-        return result_msg(report)
+            self.health.error(f'{report.code.name}: {report.message}')
+        measured_s = self._log.motion_s()
+        result = result_msg(report, measured_s if report.success and measured_s is not None else None)
+        self._executed_pub.publish(executed_record(action, result, report, self._log,
+                                                   self.get_clock().now().to_msg()))
+        return result
+
+    # ------------------------------------------------------------------ the cell's clock
+    def _now_s(self) -> float:
+        """Now on the node's clock: the cell's (/clock) under use_sim_time, else system time."""
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _match_arrivals(self) -> None:
+        """Give each trajectory sent the controller's 'arrived' span that came after it (and before
+        the next one); wait a little for the last one, reported on the tick its motion ended."""
+        motions = self._log.motions
+        deadline = time.monotonic() + ARRIVAL_WAIT_S
+        while True:
+            arrivals = list(self._arrivals)
+            for k, motion in enumerate(motions):
+                until = motions[k + 1]['sent_wall_s'] if k + 1 < len(motions) else math.inf
+                spans = [span for wall_s, span in arrivals if motion['sent_wall_s'] <= wall_s < until]
+                motion['span'] = spans[-1] if spans else None
+            waiting = [m for m in motions if m['name'] and m['span'] is None]
+            if not waiting or time.monotonic() > deadline:
+                return
+            time.sleep(0.01)
 
 
-def result_msg(report: Report) -> ExecuteJointAction.Result:
-    """The Sequencer's report as the action's result."""
+def result_msg(report: Report, measured_s: float | None = None) -> ExecuteJointAction.Result:
+    """The Sequencer's report as the action's result; `measured_s`, when given, is the motion time
+    the controller reported on the cell's clock (it replaces the wall-clock estimate)."""
+    duration_s = report.duration_s if measured_s is None else measured_s
     return Result(success=report.success, error_code=int(report.code), message=report.message,
-                  duration=float(report.duration_s), cell_moved=report.cell_moved,
+                  duration=float(duration_s), cell_moved=report.cell_moved,
                   left_holding=int(report.holding[0]), right_holding=int(report.holding[1]))
 
 
+def controller_span(msg: DiagnosticStatus) -> tuple[float, float] | None:
+    """(start_s, end_s) on the cell's clock from a controller status, None when it has none."""
+    fields = {kv.key: kv.value for kv in msg.values}
+    try:
+        return float(fields['start_s']), float(fields['end_s'])
+    except (KeyError, ValueError):
+        return None
+
+
+def executed_qos() -> QoSProfile:
+    """Every record of a run stays available to a late subscriber (the recorder, a report)."""
+    return QoSProfile(depth=EXECUTED_HISTORY, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def _stamp(t_s: float):
+    return RosTime(nanoseconds=int(round(max(0.0, t_s) * 1e9))).to_msg()
+
+
+def executed_record(action, result, report: Report, log: _PhaseLog, stamp) -> ExecutedJointAction:
+    """The published account of one goal: its phases on the cell's clock and the result's numbers."""
+    phases = log.phases()
+    gripper_s = sum(end - start for name, start, end in phases if name in GRIPPER_PHASES)
+    planned_s = report.planned_s if math.isfinite(report.planned_s) else 0.0
+    msg = ExecutedJointAction(success=bool(result.success), error_code=int(result.error_code),
+                              duration=float(result.duration), gripper_duration=float(gripper_s),
+                              planned_duration=float(planned_s) if result.success else 0.0)
+    msg.header.stamp = stamp
+    msg.action = JointAction(left_task=int(action.left_task), right_task=int(action.right_task))
+    msg.phase_names = [name for name, _, _ in phases]
+    msg.phase_starts = [_stamp(start) for _, start, _ in phases]
+    msg.phase_ends = [_stamp(end) for _, _, end in phases]
+    return msg
+
+
 def main(args=None) -> int:
-    return run_node(ExecutorNode, 'executor', args, threads=4)
+    return run_node(ExecutorNode, 'executor', args, threads=4, specs=SPECS, purpose=purpose_of(__doc__))
 
 
 if __name__ == '__main__':

@@ -20,26 +20,37 @@ from pathlib import Path
 
 import rclpy
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
                        ReliabilityPolicy)
 
+from dual_arm_sim.ros.health import Health
 from dual_arm_sim.ros.main import (EXIT_BAD_CONFIGURATION, STARTUP_ERRORS, exit_process,
                                    init_without_signal_handlers)
+from dual_arm_sim.ros.params import ParamSpec, declare, print_help_if_asked, purpose_of
 from dual_arm_scheduler.tools.bag import (BagTypes, BagWriter, QosOffer, SubscriptionQos,
                                     adapted_subscription_qos, matches_every_offer)
 
 # docs/ros_api.md: the suite's topics and actions (relative names)
 SUITE_TOPICS = ('joint_states', 'workspace/state', 'workspace/markers',
                 'arm_controller/joint_trajectory', 'arm_controller/status',
-                'scheduler/schedule', 'scheduler/status')
+                'scheduler/schedule', 'scheduler/status', 'executor/executed_joint_actions', 'clock',
+                '/diagnostics')
 SUITE_ACTIONS = ('executor/execute_joint_action', 'dual_arm/rearrange')
 INTERFACE_PACKAGES = ('dual_arm_msgs',)
 DRAIN_QUIET_S = 0.3       # at shutdown: stop once nothing arrived for this long
 DRAIN_MAX_S = 1.0         # with the close and the exit, inside every node's 2 s stop bound
+SPECS = (
+    ParamSpec('output_dir', '', "the bag directory to create (must not exist); '' = "
+              'rosbag2_<date-time>', read_only=True),
+    ParamSpec('topics', [], "topics to record (relative names resolve in the namespace); empty = the "
+              "suite's topics and action feedback/status", read_only=True),
+    ParamSpec('discovery_period_s', 0.5, 'how often the ROS graph is searched for the topics [s]',
+              minimum=0.0, above_minimum=True, read_only=True),
+    ParamSpec('flush_period_s', 1.0, 'how often written messages are flushed to the MCAP file [s]: what '
+              'a crash of the recorder can lose', minimum=0.0, above_minimum=True, read_only=True),
+)
 
 
 def suite_topics() -> list[str]:
@@ -92,37 +103,20 @@ class Recorder(Node):
 
     def __init__(self) -> None:
         super().__init__('recorder')
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.declare_parameter('output_dir', '', ParameterDescriptor(
-            description="the bag directory to create (must not exist); '' = rosbag2_<date-time>"))
-        self.declare_parameter('topics', Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-            description='topics to record (relative names resolve in the namespace); unset or '
-                        "empty = the suite's topics and action feedback/status"))
-        self.declare_parameter('discovery_period_s', 0.5, ParameterDescriptor(
-            description='how often the ROS graph is searched for the topics [s], > 0'))
-        self.declare_parameter('flush_period_s', 1.0, ParameterDescriptor(
-            description='how often written messages are flushed to the MCAP file [s], > 0: what a '
-                        'crash of the recorder can lose', read_only=True))
-        given = self.get_parameter_or('topics', Parameter('topics', Parameter.Type.STRING_ARRAY, []))
-        wanted = [t for t in (given.value or []) if t] or suite_topics()
+        params = declare(self, SPECS)
+        wanted = [t for t in params['topics'] if t] or suite_topics()
         self.wanted = sorted({self.resolve_topic_name(t) for t in wanted})
-        path = Path(self.get_parameter('output_dir').value or default_bag_path())
+        path = Path(params['output_dir'] or default_bag_path())
         types = BagTypes([(get_package_share_directory(p), p) for p in INTERFACE_PACKAGES])
         self.bag = BagWriter(path, types)
+        self.health = Health(self)
         self.last_message_s = time.monotonic()
         self._recorded = {}
-        self.create_timer(float(self.get_parameter('discovery_period_s').value), self.discover)
-        self.create_timer(float(self.get_parameter('flush_period_s').value), self.bag.flush)
+        self.create_timer(float(params['discovery_period_s']), self.discover)
+        self.create_timer(float(params['flush_period_s']), self.bag.flush)
         self.discover()
+        self.health.ready()
         self.get_logger().info(f'recording {len(self.wanted)} topics into {path}')
-
-    def _on_set_parameters(self, params) -> SetParametersResult:
-        for p in params:
-            if p.name in ('discovery_period_s', 'flush_period_s') and not (
-                    isinstance(p.value, float) and p.value > 0):
-                return SetParametersResult(successful=False,
-                                           reason=f'{p.name} must be > 0, got {p.value!r}')
-        return SetParametersResult(successful=True)
 
     def discover(self) -> None:
         """Subscribe to every wanted topic that has publishers; re-subscribe when a new publisher's
@@ -176,6 +170,7 @@ class Recorder(Node):
     def _on_message(self, topic: str, data: bytes) -> None:
         self.bag.write(topic, self.get_clock().now().nanoseconds, data)
         self.last_message_s = time.monotonic()
+        self.health.count('messages')
 
     def summary(self) -> str:
         counts = ', '.join(f'{t}: {n}' for t, n in sorted(self.bag.counts.items()))
@@ -191,6 +186,8 @@ def _drain(executor: SingleThreadedExecutor, node: Recorder) -> None:
 
 
 def main(args=None) -> int:
+    if print_help_if_asked(args, 'recorder', purpose_of(__doc__), SPECS):
+        return 0
     # the recorder handles SIGINT/SIGTERM itself (main.StopSignals): rclpy's handler would shut the
     # context down before the last messages are taken and the bag is closed
     stop = init_without_signal_handlers(args)

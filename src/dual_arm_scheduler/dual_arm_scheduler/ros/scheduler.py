@@ -21,7 +21,7 @@ import traceback
 import numpy as np
 from action_msgs.msg import GoalStatus
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
@@ -29,7 +29,9 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from dual_arm_sim.ros.guards import guards_of
+from dual_arm_sim.ros.health import Health
 from dual_arm_sim.ros.main import run_node
+from dual_arm_sim.ros.params import ParamSpec, declare, purpose_of
 from dual_arm_msgs.action import ExecuteJointAction, Rearrange
 from dual_arm_msgs.msg import JointAction, ObjectTask, Schedule, WorkspaceState
 from dual_arm_msgs.srv import PlanSchedule, PredictCostTables
@@ -51,6 +53,22 @@ EXECUTOR_PARAMS_WAIT_S = 2.0  # how long confirm_executor looks for the executor
 SERVER_LOST_S = 1.0           # a server missing from the graph this long during a wait is gone
 HEARTBEAT_PERIOD_S = 0.5      # how often a long wait pings the executor's parameter service
 HEARTBEAT_LOST_S = 3.0        # no ping answered for this long = the executor process is gone
+
+
+BUSY_STATUSES = ('running', 'step-back')   # scheduler/status messages while a goal runs
+SPECS = (
+    ParamSpec('method', 'greedy', f"default method: {', '.join(method_names())}, each optionally +ls"),
+    ParamSpec('allocator_model', '', "RL allocator checkpoint ('' = the shipped models/allocator.pt)"),
+    ParamSpec('server_wait_s', 5.0, 'how long to wait for the predictor / executor to be available [s]',
+              minimum=0.0, above_minimum=True),
+    ParamSpec('predictor_timeout_s', 10.0, 'how long one cost-tables request may take [s]', minimum=0.0,
+              above_minimum=True),
+    ParamSpec('executor_timeout_s', 120.0, 'how long one joint action may take, wall clock [s]',
+              minimum=0.0, above_minimum=True),
+    ParamSpec('max_step_backs', 20, 'failed joint actions tolerated in one rearrangement', minimum=0),
+    ParamSpec('planning_time_limit_s', 60.0, 'time limit of one whole-schedule plan [s]', minimum=0.0,
+              above_minimum=True),
+)
 
 
 class GoalRejected(ValueError):
@@ -251,21 +269,8 @@ class RosJointActionExecutor:
 class SchedulerNode(Node):
     def __init__(self, **node_options):
         super().__init__('scheduler', **node_options)  # node_options: rclpy Node's (context=...)
-        self.declare_parameter('method', 'greedy', ParameterDescriptor(
-            description=f"default method: {', '.join(method_names())}"))
-        self.declare_parameter('allocator_model', '', ParameterDescriptor(
-            description="RL allocator checkpoint ('' = the shipped models/allocator.pt)"))
-        self.declare_parameter('server_wait_s', 5.0, ParameterDescriptor(
-            description='how long to wait for the predictor / executor to be available [s]'))
-        self.declare_parameter('predictor_timeout_s', 10.0, ParameterDescriptor(
-            description='how long one cost-tables request may take [s]'))
-        self.declare_parameter('executor_timeout_s', 120.0, ParameterDescriptor(
-            description='how long one joint action may take, wall clock [s]'))
-        self.declare_parameter('max_step_backs', 20, ParameterDescriptor(
-            description='failed joint actions tolerated in one rearrangement'))
-        self.declare_parameter('planning_time_limit_s', 60.0, ParameterDescriptor(
-            description='time limit of one whole-schedule plan [s]'))
         self.add_on_set_parameters_callback(self.on_set_parameters)
+        declare(self, SPECS)
         self.method = check_method(self.get_parameter('method').value)
         self.read_limits()
         self._cell_checked: set[str] = set()  # allocator checkpoints whose cell was checked
@@ -285,6 +290,7 @@ class SchedulerNode(Node):
         self.executor_params = AsyncParameterClient(self, 'executor', callback_group=clients)
         self.schedule_pub = self.create_publisher(Schedule, 'scheduler/schedule', LATCHED)
         self.status_pub = self.create_publisher(DiagnosticStatus, 'scheduler/status', 10)
+        self.health = Health(self)
         guards = guards_of(self)
         self.plan_service = self.create_service(PlanSchedule, 'dual_arm/plan',
                                                 guards.service(self.on_plan, 'dual_arm/plan'),
@@ -295,6 +301,7 @@ class SchedulerNode(Node):
             goal_callback=lambda goal: GoalResponse.ACCEPT,
             cancel_callback=lambda goal_handle: CancelResponse.ACCEPT, callback_group=servers)
         self.publish_status(DiagnosticStatus.OK, 'idle')
+        self.health.ready()
         self.get_logger().info(f'ready (method {self.method})')
 
     def confirm_executor(self) -> None:
@@ -363,6 +370,9 @@ class SchedulerNode(Node):
                                   hardware_id=self.get_fully_qualified_name())
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         self.status_pub.publish(status)
+        self.health.set_busy(message in BUSY_STATUSES)
+        if level == DiagnosticStatus.ERROR:
+            self.health.error(message)
 
     # ------------------------------------------------------------------ the cost tables
     def call_tables(self, request: PredictCostTables.Request, should_stop=None) -> PredictCostTables.Response:
@@ -377,6 +387,7 @@ class SchedulerNode(Node):
 
     # ------------------------------------------------------------------ dual_arm/plan
     def on_plan(self, request: PlanSchedule.Request, response: PlanSchedule.Response):
+        self.health.count('plan_requests')
         try:
             method = check_method(request.method or self.method)
             state = request.state if (request.state.tasks or request.state.arms) else self.live_state()
@@ -435,6 +446,7 @@ class SchedulerNode(Node):
 
     # ------------------------------------------------------------------ dual_arm/rearrange
     def execute_rearrange(self, goal_handle):
+        self.health.count('rearrange_goals')
         if not self._busy.acquire(blocking=False):
             return self.abort(goal_handle, 'another rearrangement is running: wait for it or cancel it')
         try:
@@ -568,7 +580,7 @@ class SchedulerNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(SchedulerNode, 'scheduler', args, threads=4)
+    return run_node(SchedulerNode, 'scheduler', args, threads=4, specs=SPECS, purpose=purpose_of(__doc__))
 
 
 if __name__ == '__main__':

@@ -1,8 +1,10 @@
 """What a recorded run looked like: a Gantt chart of both arms' phases and an animated GIF, from the bag.
 
 Everything is read back from the rosbag2 the recorder wrote (not from the nodes' memory), so the
-pictures show what was really published: the executor's phase feedback gives the Gantt bars, the
-joint states and workspace states give the animation frames. ROS-free: `rosbags` reads the bag.
+pictures show what was really published: the executor's ExecutedJointAction records (each phase's
+start and end on the cell's clock, the measured duration) give the Gantt bars and the cost rebuilt
+from the bag; the joint states and workspace states give the animation frames. ROS-free: `rosbags`
+reads the bag.
 """
 from __future__ import annotations
 
@@ -19,6 +21,9 @@ JOINT_STATES = '/joint_states'
 WORKSPACE_STATE = '/workspace/state'
 EXECUTOR_FEEDBACK = '/executor/execute_joint_action/_action/feedback'
 EXECUTOR_STATUS = '/executor/execute_joint_action/_action/status'
+EXECUTED = '/executor/executed_joint_actions'
+CLOCK = '/clock'
+MOTION_PHASES = ('transit', 'transfer')
 GOAL_SUCCEEDED = 4
 PHASE_COLOURS = {'planning': '#bbbbbb', 'transit': '#4c72b0', 'grasp': '#dd8452',
                  'transfer': '#55a868', 'release': '#c44e52'}
@@ -44,6 +49,12 @@ class RunRecording:
     joint_q: np.ndarray              # [T, J]
     workspace: list[tuple[float, object]]   # (t_s, WorkspaceState) in time order
     goals: list[GoalTimeline]
+    executed: list = field(default_factory=list)   # ExecutedJointAction records, in publishing order
+
+    def rebuilt_cost_s(self) -> float:
+        """The run's cost from the bag alone: the measured durations of the succeeded joint actions
+        (what the scheduler adds up as the rearrangement's total cost)."""
+        return float(sum(record.duration for record in self.executed if record.success))
 
     def active_window_s(self, margin_s: float = 0.5) -> tuple[float, float]:
         """From the first executor goal to the last one's end (the part worth drawing)."""
@@ -57,23 +68,44 @@ def _namespaced(topic: str, namespace: str) -> str:
     return f"{namespace.rstrip('/')}{topic}" if namespace not in ('', '/') else topic
 
 
+def cell_clock(reader: Reader, typestore: Typestore, clock_topic: str):
+    """bag time [ns] -> cell seconds, from the /clock messages the bag holds (the simulator's clock as
+    it was received, so a changed or paused time_scale is followed); None when it holds none."""
+    connections = [c for c in reader.connections if c.topic == clock_topic]
+    if not connections:
+        return None
+    bag_ns, cell_s = [], []
+    for connection, t_ns, raw in reader.messages(connections=connections):
+        stamp = typestore.deserialize_cdr(raw, connection.msgtype).clock
+        bag_ns.append(t_ns)
+        cell_s.append(stamp.sec + 1e-9 * stamp.nanosec)
+    if not bag_ns:
+        return None
+    bag_ns, cell_s = np.array(bag_ns, np.float64), np.array(cell_s)
+    return lambda t_ns: float(np.interp(float(t_ns), bag_ns, cell_s))
+
+
 def read_recording(bag_dir: Path | str, typestore: Typestore, time_scale: float = 1.0,
                    namespace: str = '') -> RunRecording:
-    """Read a bag written by the recorder; times become cell seconds (wall x time_scale)."""
+    """Read a bag written by the recorder; times become cell seconds since the first message read:
+    through the bag's /clock when it has one, else wall x `time_scale`."""
     topics = {name: _namespaced(name, namespace) for name in
-              (JOINT_STATES, WORKSPACE_STATE, EXECUTOR_FEEDBACK, EXECUTOR_STATUS)}
+              (JOINT_STATES, WORKSPACE_STATE, EXECUTOR_FEEDBACK, EXECUTOR_STATUS, EXECUTED)}
     counts: Counter = Counter()
     joint_names: list[str] = []
     joint_t, joint_q, workspace = [], [], []
     goals: dict[bytes, GoalTimeline] = {}
-    t0_ns = None
+    executed = []
+    t0_s = None
     with Reader(bag_dir) as reader:
+        to_cell_s = cell_clock(reader, typestore, _namespaced(CLOCK, namespace)) or \
+            (lambda t_ns: t_ns * 1e-9 * time_scale)
         for connection, t_ns, raw in reader.messages():
             counts[connection.topic] += 1
             if connection.topic not in topics.values():
                 continue
-            t0_ns = t_ns if t0_ns is None else t0_ns
-            t_s = (t_ns - t0_ns) * 1e-9 * time_scale
+            t0_s = to_cell_s(t_ns) if t0_s is None else t0_s
+            t_s = to_cell_s(t_ns) - t0_s
             msg = typestore.deserialize_cdr(raw, connection.msgtype)
             if connection.topic == topics[JOINT_STATES]:
                 joint_names = list(msg.name)
@@ -81,6 +113,8 @@ def read_recording(bag_dir: Path | str, typestore: Typestore, time_scale: float 
                 joint_q.append(np.asarray(msg.position, float))
             elif connection.topic == topics[WORKSPACE_STATE]:
                 workspace.append((t_s, msg))
+            elif connection.topic == topics[EXECUTED]:
+                executed.append(msg)
             elif connection.topic == topics[EXECUTOR_FEEDBACK]:
                 goal = goals.setdefault(bytes(msg.goal_id.uuid), GoalTimeline(bytes(msg.goal_id.uuid)))
                 if not goal.phase_starts or goal.phase_starts[-1][0] != msg.feedback.phase:
@@ -94,54 +128,63 @@ def read_recording(bag_dir: Path | str, typestore: Typestore, time_scale: float 
                     goal.status = int(status.status)
     ordered = sorted((g for g in goals.values() if g.phase_starts), key=lambda g: g.phase_starts[0][1])
     q = np.array(joint_q) if joint_q else np.zeros((0, len(joint_names)))
-    return RunRecording(dict(counts), joint_names, np.array(joint_t), q, workspace, ordered)
+    return RunRecording(dict(counts), joint_names, np.array(joint_t), q, workspace, ordered, executed)
 
 
-def gantt_chart(recording: RunRecording, steps: Sequence[tuple[int, int]], path: Path | str,
-                title: str = '') -> Path:
-    """Both arms' phases over time: one row per arm, a bar per phase of each succeeded goal.
+def _seconds(stamp) -> float:
+    return stamp.sec + 1e-9 * stamp.nanosec
 
-    `steps` are the executed joint actions (task ids, -1 = idle) in order; the succeeded executor
-    goals are matched to them in order (failed goals, planned but never moved, are drawn grey on
-    both rows), and a goal after the last step is the return home.
-    """
+
+def cost_timeline(executed: Sequence) -> list[tuple[int, object, str, float, float]]:
+    """(step, record, phase, start, end) of every motion phase of the succeeded joint actions, laid
+    end to end on the cost axis: each bar as long as its measured duration on the cell's clock, so
+    the last end is the rebuilt cost (gripper phases and planning are not part of the cost)."""
+    bars, at_s = [], 0.0
+    succeeded = [r for r in executed if r.success]
+    for step, record in enumerate(succeeded, start=1):
+        for name, start, end in zip(record.phase_names, record.phase_starts, record.phase_ends):
+            if name in MOTION_PHASES:
+                length_s = _seconds(end) - _seconds(start)
+                bars.append((step, record, name, at_s, at_s + length_s))
+                at_s += length_s
+    return bars
+
+
+def gantt_chart(recording: RunRecording, path: Path | str, title: str = '') -> Path:
+    """Both arms' motion phases on the cost axis: one row per arm, a bar per transit and transfer of
+    each succeeded joint action (grey where the arm idles), from the bag's ExecutedJointAction
+    records; the chart spans exactly the rebuilt cost."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
+    bars = cost_timeline(recording.executed)
+    if not bars:
+        raise ValueError('the bag holds no succeeded ExecutedJointAction record: nothing to draw')
     fig, ax = plt.subplots(figsize=(11, 2.8))
-    step_index = 0
-    for goal in recording.goals:
-        succeeded = goal.status == GOAL_SUCCEEDED
-        if succeeded and step_index < len(steps):
-            tasks, label = steps[step_index], f'{step_index + 1}'
-            step_index += 1
-        elif succeeded:
-            tasks, label = (-2, -2), 'home'
-        else:
-            tasks, label = (-3, -3), 'x'
-        bounds = [t for _, t in goal.phase_starts[1:]] + [goal.end_s]
-        for (phase, start), end in zip(goal.phase_starts, bounds):
-            if not np.isfinite(end) or end <= start:
-                continue
-            for row, task in enumerate(tasks):
-                moving = task != -1 and (phase in ('planning', 'transit', 'transfer') or task >= 0)
-                colour = PHASE_COLOURS.get(phase, '#999999') if moving else '#eeeeee'
-                ax.barh(1 - row, end - start, left=start, height=0.6, color=colour, edgecolor='white',
-                        linewidth=0.5)
-        first = goal.phase_starts[0][1]
-        ax.text(first, 1.45, label if tasks[0] < -1 else f'{label}', fontsize=7, ha='left')
+    last_step = 0
+    for step, record, phase, start_s, end_s in bars:
+        tasks = (record.action.left_task, record.action.right_task)
+        home = tasks == (-1, -1)
         for row, task in enumerate(tasks):
-            if task >= 0:
-                ax.text(first + 0.05, 1 - row, str(task), fontsize=7, va='center', color='white')
+            colour = PHASE_COLOURS[phase] if task >= 0 or home else '#eeeeee'
+            ax.barh(1 - row, end_s - start_s, left=start_s, height=0.6, color=colour, edgecolor='white',
+                    linewidth=0.5)
+            if task >= 0 and phase == 'transit':
+                ax.text(start_s + 0.05, 1 - row, str(task), fontsize=7, va='center', color='white')
+        if step != last_step:
+            ax.text(start_s, 1.45, 'home' if home else str(step), fontsize=7, ha='left')
+            last_step = step
+    span_s = bars[-1][4]
     ax.set_yticks([1, 0], ['left arm', 'right arm'])
-    ax.set_xlim(*recording.active_window_s())
-    ax.set_xlabel('time since the recording started [s, cell clock]')
+    ax.set_xlim(0.0, span_s)
+    ax.set_xlabel('measured motion time, joint actions end to end [s, cell clock]')
     ax.set_ylim(-0.5, 1.8)
-    handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in PHASE_COLOURS.values()]
-    ax.legend(handles, PHASE_COLOURS.keys(), ncol=5, loc='upper right', fontsize=7, frameon=False,
+    shown = {k: PHASE_COLOURS[k] for k in MOTION_PHASES}
+    handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in shown.values()]
+    ax.legend(handles, shown.keys(), ncol=2, loc='upper right', fontsize=7, frameon=False,
               bbox_to_anchor=(1.0, 1.28))
-    ax.set_title(title, fontsize=9, loc='left')
+    ax.set_title(f'{title}{"; " if title else ""}total {span_s:.2f} s', fontsize=9, loc='left')
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=120)
@@ -149,9 +192,10 @@ def gantt_chart(recording: RunRecording, steps: Sequence[tuple[int, int]], path:
     return path
 
 
-def animation_gif(recording: RunRecording, renderer, path: Path | str, fps: float = 8.0,
+def animation_gif(recording: RunRecording, renderer, path: Path | str, fps: float = 10.0,
                   cell_seconds_per_frame: float = 0.25, joint_order: Sequence[str] | None = None) -> Path:
-    """Frames of the cell every `cell_seconds_per_frame`, boxes where the workspace state puts them."""
+    """Frames of the cell every `cell_seconds_per_frame`, boxes where the workspace state puts them,
+    played at `fps` (GIF delays are whole centiseconds: 1000 / fps should be a multiple of 10 ms)."""
     import imageio.v2 as imageio
 
     from dual_arm_sim.render import BoxView
@@ -171,7 +215,7 @@ def animation_gif(recording: RunRecording, renderer, path: Path | str, fps: floa
             boxes = _box_views(state, renderer, BoxView)
         frames.append(renderer.render(q, boxes))
     path = Path(path)
-    imageio.mimsave(path, frames, duration=1.0 / fps, loop=0)
+    imageio.mimsave(path, frames, duration=1000.0 / fps, loop=0)   # GIF frame delays are in ms
     return path
 
 

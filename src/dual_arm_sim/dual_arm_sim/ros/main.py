@@ -21,7 +21,7 @@ import signal
 import sys
 import threading
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Sequence
 
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
@@ -30,6 +30,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from dual_arm_sim.ros.guards import guards_of
+from dual_arm_sim.ros.params import ParamSpec, print_help_if_asked
 
 EXIT_OK, EXIT_BAD_CONFIGURATION = 0, 2
 STARTUP_ERRORS = (ValueError, OSError, KeyError, InvalidParameterTypeException,
@@ -128,9 +129,13 @@ def exit_process(code: int) -> None:
 
 def run_node(make_node: Callable[[], Node], name: str, args=None, threads: int = 1,
              startup_errors: tuple[type[BaseException], ...] = STARTUP_ERRORS,
-             config: StopConfig = StopConfig()) -> int:
+             config: StopConfig = StopConfig(), specs: Sequence[ParamSpec] = (),
+             purpose: str = '') -> int:
     """Run one node until stopped and return the exit code; when it runs as the process's own main
-    (args None: sys.argv), the process exits right here (exit_process)."""
+    (args None: sys.argv), the process exits right here (exit_process). `--help` prints `purpose`
+    and the parameter table `specs` and returns 0 before anything starts."""
+    if print_help_if_asked(args, name, purpose, specs):
+        return EXIT_OK
     stop = init_without_signal_handlers(args)
     try:
         node = make_node()

@@ -1,9 +1,10 @@
 """simulator: the simulated dual-arm cell on ROS 2, as a pair of real arm drivers would present it.
 
 Publishes `joint_states` (all 12 joints, positions + velocities, `publish_rate_hz`),
-`workspace/state` (latched, republished on every change: tasks, holding, location, fingertip poses)
-and `workspace/markers` (boxes and place targets for RViz). Follows `arm_controller/joint_trajectory`
-as a joint_trajectory_controller would, at `time_scale` x real time, and reports each trajectory on
+`workspace/state` (latched, republished on every change: tasks, holding, location, fingertip poses),
+`workspace/markers` (boxes and place targets for RViz), `robot/markers` (both arms as stick models
+posed by forward kinematics, `ros/robot_markers.py`) and `/clock` (the cell's clock). Follows
+`arm_controller/joint_trajectory` as a joint_trajectory_controller would, at `time_scale` x real time, and reports each trajectory on
 `arm_controller/status`. Serves `gripper/{left,right}/command` (std_srvs/SetBool),
 `simulator/load_scenario` and `simulator/reset`. The logic lives in ROS-free cores:
 `trajectory` (validation), `trajectory_follower` (interpolation), `world` (boxes), `cell` (FK), `scenario`.
@@ -19,18 +20,22 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
-from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
+from rclpy.time import Time as RosTime
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
 from dual_arm_sim.ros.guards import guards_of
+from dual_arm_sim.ros.health import Health
 from dual_arm_sim.ros.main import run_node
+from dual_arm_sim.ros.robot_markers import robot_marker_array
+from dual_arm_sim.ros.params import ParamSpec, declare, purpose_of
 from dual_arm_msgs.msg import ArmState, ObjectTask, WorkspaceState
 from dual_arm_msgs.srv import LoadScenario
 from dual_arm_sim.cell import LEFT, RIGHT, Cell, load_cell_config
@@ -46,26 +51,28 @@ HOME_TOLERANCE_RAD = 0.01
 MARKER_PERIOD_S = 0.1          # held boxes move: markers at most this often meanwhile
 _COLOURS = {0: (0.85, 0.45, 0.1, 1.0), ACTIVE: (0.95, 0.85, 0.1, 1.0), DONE: (0.2, 0.7, 0.25, 1.0)}
 
-# name: (default, description, runtime changeable)
-PARAMETERS = {
-    'scenario_file': ('', "scenario JSON (dual_arm_sim.scenario schema); '' = sample n_tasks with seed",
-                      False),
-    'n_tasks': (10, 'boxes to sample when scenario_file is empty (>= 1)', False),
-    'seed': (0, 'sampling seed when scenario_file is empty (>= 0)', False),
-    'cell_config': ('', "cell YAML; '' = the package's config/cell.yaml", False),
-    'publish_rate_hz': (100.0, 'joint_states rate [Hz], (0, 1000]', False),
-    'time_scale': (1.0, 'cell seconds per real second, (0, 100]', True),
-    'grasp_reach_m': (0.07, 'largest fingertip height above a box top that still grasps it [m], > 0',
-                      True),
-    'place_tolerance_m': (0.01, 'a box released this close to its place pose is DONE [m], > 0', True),
-    'start_tolerance_rad': (0.05, "largest distance of a trajectory's first point (wherever it lies "
-                                  'in time) from the current state [rad], > 0', True),
-    'gui': (False, 'show the cell in a PyBullet GUI window (needs a display)', False),
-    'check_collisions': (True, 'log a warning when a followed trajectory makes the arms (or a held '
-                               'box) collide; the motion goes on, as commanded', True),
-}
-_POSITIVE = {'time_scale': 100.0, 'publish_rate_hz': 1000.0, 'grasp_reach_m': math.inf,
-             'place_tolerance_m': math.inf, 'start_tolerance_rad': math.inf}
+SPECS = (
+    ParamSpec('scenario_file', '', "scenario JSON (dual_arm_sim.scenario schema); '' = sample n_tasks "
+              'with seed', read_only=True),
+    ParamSpec('n_tasks', 10, 'boxes to sample when scenario_file is empty', minimum=1, read_only=True),
+    ParamSpec('seed', 0, 'sampling seed when scenario_file is empty', minimum=0, read_only=True),
+    ParamSpec('cell_config', '', "cell YAML; '' = the package's config/cell.yaml", read_only=True),
+    ParamSpec('publish_rate_hz', 100.0, 'joint_states rate [Hz]', minimum=0.0, above_minimum=True,
+              maximum=1000.0, read_only=True),
+    ParamSpec('time_scale', 1.0, 'cell seconds per real second', minimum=0.0, above_minimum=True,
+              maximum=100.0),
+    ParamSpec('grasp_reach_m', 0.07, "largest fingertip height above a box top that still grasps it "
+              "[m]; must exceed the cell's approach_height_m", minimum=0.0, above_minimum=True),
+    ParamSpec('place_tolerance_m', 0.01, 'a box released this close to its place pose is DONE [m]',
+              minimum=0.0, above_minimum=True),
+    ParamSpec('start_tolerance_rad', 0.05, "largest distance of a trajectory's first point (wherever it "
+              'lies in time) from the current state [rad]', minimum=0.0, above_minimum=True),
+    ParamSpec('gui', False, 'show the cell in a PyBullet GUI window (needs a display)', read_only=True),
+    ParamSpec('paused', False, "stop the cell's clock (/clock holds, motions freeze where they are) until "
+              'set false again'),
+    ParamSpec('check_collisions', True, 'log a warning when a followed trajectory makes the arms (or a '
+              'held box) collide; the motion goes on, as commanded'),
+)
 
 
 def _latched_qos() -> QoSProfile:
@@ -85,18 +92,15 @@ def _box_pose_msg(box: BoxPose) -> Pose:
     return _pose_msg(box.xyz(), box_quat(box))
 
 
-def check_parameter(name: str, value) -> str:
-    """'' when a parameter value is acceptable, else why not (shared by start-up and run time)."""
-    if name in _POSITIVE:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            return f'{name} must be a finite number, got {value!r}'
-        if not 0.0 < value <= _POSITIVE[name]:
-            return f'{name} must be in (0, {_POSITIVE[name]}], got {value}'
-    elif name == 'n_tasks' and value < 1:
-        return f'n_tasks must be >= 1, got {value}'
-    elif name == 'seed' and value < 0:
-        return f'seed must be >= 0, got {value}'
-    return ''
+def cell_stamp(cell_s: float):
+    """A time on the cell's clock (what /clock publishes) as a message stamp."""
+    return RosTime(nanoseconds=int(round(max(0.0, cell_s) * 1e9))).to_msg()
+
+
+def _span_values(span_s: tuple[float, float] | None) -> list[KeyValue]:
+    if span_s is None:
+        return []
+    return [KeyValue(key='start_s', value=f'{span_s[0]:.9f}'), KeyValue(key='end_s', value=f'{span_s[1]:.9f}')]
 
 
 def workspace_state_msg(world: World, cell: Cell, q: np.ndarray, tips, stamp) -> WorkspaceState:
@@ -146,21 +150,19 @@ class SimulatorNode(Node):
     def __init__(self) -> None:
         super().__init__('simulator')
         self._started = False
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._rejection = ''
-        try:
-            for name, (default, description, _) in PARAMETERS.items():
-                self.declare_parameter(name, default, ParameterDescriptor(
-                    description=description, dynamic_typing=isinstance(default, float)))
-        except InvalidParameterValueException:
-            raise ValueError(f'invalid parameter: {self._rejection}') from None
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        self.add_on_set_parameters_callback(self._check_grasp_reach)
+        p = declare(self, SPECS)
         self.cell = Cell(load_cell_config(p['cell_config'] or None))
+        reason = self._grasp_reach_reason(p['grasp_reach_m'])
+        if reason:
+            raise ValueError(reason)
+        self.add_post_set_parameters_callback(self._apply_runtime_parameters)
         self.joint_names = list(self.cell.all_joint_names)
         self.limits = JointLimits.from_cell(self.cell)
         self.world = self._make_world(self._scenario_from(p['scenario_file'], p['n_tasks'], p['seed']))
         self.follower = TrajectoryFollower(self.cell.home_q())
         self.time_scale = float(p['time_scale'])
+        self.paused = bool(p['paused'])
         self.check_collisions = bool(p['check_collisions'])
         self._anchor = (self._ros_now_s(), 0.0)  # (ROS seconds, cell seconds) of the last re-anchor
         self._was_moving = False
@@ -171,7 +173,12 @@ class SimulatorNode(Node):
         self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
         self.state_pub = self.create_publisher(WorkspaceState, 'workspace/state', _latched_qos())
         self.marker_pub = self.create_publisher(MarkerArray, 'workspace/markers', _latched_qos())
+        self.robot_marker_pub = self.create_publisher(MarkerArray, 'robot/markers', _latched_qos())
+        self._last_robot_markers_s = -math.inf
         self.status_pub = self.create_publisher(DiagnosticStatus, 'arm_controller/status', 10)
+        self.health = Health(self, 'dual_arm_sim')
+        self.clock_pub = self.create_publisher(Clock, 'clock', 10)   # /clock; bringup remaps it in a namespace
+        self._following: tuple[float, float] | None = None   # (start, end) cell s of the running motion
         self.create_subscription(JointTrajectory, 'arm_controller/joint_trajectory',
                                  self._on_trajectory, 10)
         guard = guards_of(self).service
@@ -185,30 +192,34 @@ class SimulatorNode(Node):
         self.create_timer(1.0 / float(p['publish_rate_hz']), self._on_tick)
         self._started = True
         self._publish_world()
+        self.health.ready()
         self.get_logger().info(f'{self._summary()}; joint_states at {p["publish_rate_hz"]} Hz, '
                                f'time_scale {self.time_scale}')
 
     # ------------------------------------------------------------------ set-up
-    def _on_set_parameters(self, params) -> SetParametersResult:
+    def _grasp_reach_reason(self, grasp_reach_m: float) -> str:
+        approach_m = self.cell.config.approach_height_m
+        if grasp_reach_m <= approach_m:
+            return (f'grasp_reach_m must exceed the approach height {approach_m:g} m of the cell, '
+                    f'got {grasp_reach_m:g}')
+        return ''
+
+    def _check_grasp_reach(self, params) -> SetParametersResult:
+        """At run time, grasp_reach_m must still exceed the cell's approach height."""
         for param in params:
-            if param.name not in PARAMETERS:
-                continue
-            if self._started and not PARAMETERS[param.name][2]:
-                return SetParametersResult(successful=False, reason=(
-                    f'{param.name} is read at start-up (use simulator/load_scenario for a new '
-                    'scenario)'))
-            reason = check_parameter(param.name, param.value)
-            if reason:
-                self._rejection = reason
-                return SetParametersResult(successful=False, reason=reason)
-        if self._started:   # every value is valid: the whole set will be applied
-            self._apply_runtime_parameters({p.name: p.value for p in params})
+            if param.name == 'grasp_reach_m' and self._started:
+                reason = self._grasp_reach_reason(float(param.value))
+                if reason:
+                    return SetParametersResult(successful=False, reason=reason)
         return SetParametersResult(successful=True)
 
-    def _apply_runtime_parameters(self, values: dict) -> None:
-        if 'time_scale' in values:
+    def _apply_runtime_parameters(self, params) -> None:
+        """Post-set: every value was validated; those that can change at run time take effect."""
+        values = {p.name: p.value for p in params}
+        if 'time_scale' in values or 'paused' in values:
             self._anchor = (self._ros_now_s(), self._cell_time_s())
-            self.time_scale = float(values['time_scale'])
+            self.time_scale = float(values.get('time_scale', self.time_scale))
+            self.paused = bool(values.get('paused', self.paused))
         if 'check_collisions' in values:
             self.check_collisions = bool(values['check_collisions'])
         changes = {k: float(values[k]) for k in ('grasp_reach_m', 'place_tolerance_m') if k in values}
@@ -253,13 +264,15 @@ class SimulatorNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _cell_time_s(self) -> float:
-        """Cell seconds: ROS time since the last re-anchor x time_scale."""
+        """Cell seconds: ROS time since the last re-anchor x time_scale (0 while paused)."""
         ros_s, cell_s = self._anchor
-        return cell_s + (self._ros_now_s() - ros_s) * self.time_scale
+        return cell_s if self.paused else cell_s + (self._ros_now_s() - ros_s) * self.time_scale
 
     # ------------------------------------------------------------------ callbacks
     def _on_tick(self) -> None:
         t = self._cell_time_s()
+        self.clock_pub.publish(Clock(clock=cell_stamp(t)))
+        self.health.count('joint_states')
         q, v = self.follower.sample(t)
         msg = JointState(name=self.joint_names)
         msg.header.stamp = self.get_clock().now().to_msg()
@@ -270,11 +283,15 @@ class SimulatorNode(Node):
         if moving and self.check_collisions and not self._collision_logged:
             self._check_collision(q)
         if self._was_moving and not moving:
+            self._report_arrival()
             self._arrived(q)
         elif any(self.world.holding(arm) is not None for arm in (LEFT, RIGHT)) and moving:
             if time.monotonic() - self._last_markers_s >= MARKER_PERIOD_S:
                 self._publish_markers(q)
+        if moving and time.monotonic() - self._last_robot_markers_s >= MARKER_PERIOD_S:
+            self._publish_robot_markers(q)
         self._was_moving = moving
+        self.health.set_busy(moving)
         if self.viewer is not None:
             self.viewer.update(q, self._box_views(q))
 
@@ -311,22 +328,39 @@ class SimulatorNode(Node):
             traj = validate_trajectory(list(msg.joint_names), points, self.limits, q_now, tolerances, delay_s)
         except TrajectoryRejected as error:
             self.get_logger().error(f'rejected trajectory: {error}')
+            self.health.error(f'rejected trajectory: {error}')
             self._report(DiagnosticStatus.ERROR, str(error), msg)
             return
         self.follower.start(traj, t)
+        self.health.count('trajectories')
+        self._following = (t + traj.start_delay_s, self.follower.end_time_s())
         self._was_moving = True
         self._collision_logged = False
-        self._report(DiagnosticStatus.OK, 'accepted', msg, traj.duration_s)
+        self._report(DiagnosticStatus.OK, 'accepted', msg, traj.duration_s, self._following)
         self.get_logger().info(f'following a trajectory of {len(points)} points, '
                                f'{traj.duration_s:.3f} s, {len(msg.joint_names)} joints')
 
-    def _report(self, level: bytes, message: str, msg: JointTrajectory, duration_s: float = math.nan):
+    def _report(self, level: bytes, message: str, msg: JointTrajectory, duration_s: float = math.nan,
+                span_s: tuple[float, float] | None = None):
         status = DiagnosticStatus(level=level, name='arm_controller', message=message,
                                   hardware_id='dual_arm_sim')
         status.values = [KeyValue(key='points', value=str(len(msg.points))),
                          KeyValue(key='joints', value=str(len(msg.joint_names))),
-                         KeyValue(key='duration_s', value=f'{duration_s:.6f}')]
+                         KeyValue(key='duration_s', value=f'{duration_s:.6f}')] + _span_values(span_s)
         self.status_pub.publish(status)
+
+    def _report_arrival(self) -> None:
+        """'arrived': the followed trajectory reached its last point; start and end on the cell's
+        clock (/clock), so a client measures the motion's duration without its own latency."""
+        if self._following is None:
+            return
+        start_s, end_s = self._following
+        status = DiagnosticStatus(level=DiagnosticStatus.OK, name='arm_controller', message='arrived',
+                                  hardware_id='dual_arm_sim',
+                                  values=[KeyValue(key='duration_s', value=f'{end_s - start_s:.6f}')]
+                                  + _span_values(self._following))
+        self.status_pub.publish(status)
+        self._following = None
 
     def _on_gripper(self, arm: int, request: SetBool.Request, response: SetBool.Response):
         q, _ = self.follower.sample(self._cell_time_s())
@@ -342,6 +376,7 @@ class SimulatorNode(Node):
                 response.message = (f'{name} gripper opened' if k is None else self._released(name, k))
             response.success = True
         except GripperRefused as refusal:
+            self.health.error(f'gripper {name}: {refusal}')
             response.success = False
             response.message = f'{name} gripper refused to {"close" if request.data else "open"}: {refusal}'
             self.get_logger().warning(response.message)
@@ -394,6 +429,14 @@ class SimulatorNode(Node):
         self.state_pub.publish(workspace_state_msg(self.world, self.cell, q, tips,
                                                    self.get_clock().now().to_msg()))
         self._publish_markers(q, tips)
+        self._publish_robot_markers(q)
+
+    def _publish_robot_markers(self, q: np.ndarray) -> None:
+        """Both arms as stick models posed by forward kinematics (no TF needed in RViz)."""
+        n = self.cell.n_joints
+        chains = [self.cell.link_chain(arm, q[arm * n:(arm + 1) * n]) for arm in (LEFT, RIGHT)]
+        self.robot_marker_pub.publish(robot_marker_array(chains, ARM_NAMES, self.get_clock().now().to_msg()))
+        self._last_robot_markers_s = time.monotonic()
 
     def _publish_markers(self, q: np.ndarray, tips=None) -> None:
         tips = tips if tips is not None else self._tips(q)
@@ -408,7 +451,7 @@ class SimulatorNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(SimulatorNode, 'simulator', args)
+    return run_node(SimulatorNode, 'simulator', args, specs=SPECS, purpose=purpose_of(__doc__))
 
 
 if __name__ == '__main__':
