@@ -283,7 +283,7 @@ def test_bringup_bad_parameters_exit_2_in_one_line(tmp_path):
     done = _run(bringup + ['-r', '__ns:=/badchild', '-p', f'params_file:={params}',
                            '-p', f'output_dir:={tmp_path}'])
     assert done.returncode == 2, done.stderr[-2000:]
-    assert 'cost_predictor: bad configuration: cost_predictor: max_tasks must be in 1..200, got -5' \
+    assert 'cost_predictor: bad configuration: cost_predictor: max_tasks must be in [1, 200], got -5' \
         in done.stderr
     assert wait_for(lambda: not _pids_with(str(params)), 5.0)
 
