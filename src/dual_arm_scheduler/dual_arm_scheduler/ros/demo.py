@@ -27,7 +27,8 @@ from dual_arm_scheduler.paths import package_data_dir
 
 DEFAULT_OUT = 'runs/demo'
 LOG_TAIL_LINES = 15
-CHILD_EXITED = re.compile(r'(\w+) exited with code (-?\d+)')
+# how bringup's log names a child that exited: a bad configuration (exit 2, its one line), or any code
+CHILD_EXITED = re.compile(r'bringup: (\w+): bad configuration|(\w+) exited with code (-?\d+)')
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
@@ -116,7 +117,8 @@ def exit_report(bringup: subprocess.Popen, out: Path) -> str:
     bringup_log = (out / 'bringup.log').read_text(errors='replace') if (out / 'bringup.log').is_file() else ''
     found = CHILD_EXITED.findall(bringup_log)
     if found:
-        name, code = found[-1]
+        bad_name, name, code = found[-1]
+        name, code = (bad_name, '2') if bad_name else (name, code)
         return (f'{name} exited with code {code}; last lines of {out}/logs/{name}.log:\n'
                 + log_tail(out / 'logs' / f'{name}.log'))
     return (f'bringup exited with code {bringup.returncode}; last lines of {out}/bringup.log:\n'
