@@ -41,7 +41,9 @@ def test_namespaced_suite_and_a_crashed_child_stop_everything(ros_context, spin_
         assert wait_for(lambda: '/cell2/dual_arm/rearrange/_action/send_goal' in services(), 120.0), \
             'the namespaced suite never came up'
         assert '/dual_arm/rearrange/_action/send_goal' not in services(), 'a node ignored the namespace'
-        assert {'/cell2/cost_predictor/predict_costs', '/cell2/simulator/reset'} <= services()
+        # the scheduler (no physics engine) comes up before the cost predictor has loaded its model
+        assert wait_for(lambda: {'/cell2/cost_predictor/predict_costs', '/cell2/simulator/reset'} <= services(),
+                        120.0), 'the namespaced predictor or simulator never came up'
         children = [pid for pid in _processes_with(str(params_file)) if pid != bringup.pid]
         assert len(children) == 4, f'expected 4 children, found {children}'
         (executor,) = [pid for pid in children

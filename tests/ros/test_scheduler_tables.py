@@ -169,7 +169,7 @@ def test_scheduler_parameters_take_effect_or_are_refused(nodes, scenario):
     set_param = _parameter_setter(nodes['node'], 'scheduler')
 
     refused = set_param('planning_time_limit_s', 0.0)
-    assert not refused.successful and 'must be > 0' in refused.reason
+    assert not refused.successful and 'must be in (0, inf)' in refused.reason
     assert not set_param('method', 'no-such-method').successful
     assert set_param('planning_time_limit_s', 1e-9).successful
     try:
