@@ -15,6 +15,7 @@
 
 /**/cost_predictor:
   ros__parameters:
+    use_sim_time: true         # the cell's clock: /clock from the simulator (which owns it: not here)
     model_path: ''             # '' = the shipped models/cost_predictor.pt
     max_tasks: 40
     torch_threads: 1
@@ -22,6 +23,7 @@
 
 /**/executor:
   ros__parameters:
+    use_sim_time: true         # phases stamped on the cell's clock (/clock)
     goal_tolerance_rad: 0.01
     # Path tolerance unchecked (<= 0, joint_trajectory_controller's default) for the simulated cell,
     # whose follower can lag on a loaded machine when run faster than real time (at time_scale 5 a
@@ -33,6 +35,7 @@
 
 /**/scheduler:
   ros__parameters:
+    use_sim_time: true
     method: portfolio+ls       # portfolio, rl, greedy, matching, exact, mtsp, each optionally +ls
     allocator_model: ''        # '' = the shipped models/allocator.pt
     server_wait_s: 5.0

@@ -31,7 +31,6 @@ from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.time import Time as RosTime
-from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
 from trajectory_msgs.msg import JointTrajectory
@@ -214,10 +213,6 @@ class ExecutorNode(Node):
                                  QoSProfile(depth=10), callback_group=group)
         self._trajectory_pub = self.create_publisher(JointTrajectory, 'arm_controller/joint_trajectory',
                                                      QoSProfile(depth=10))
-        self._cell_clock_s: float | None = None
-        # the cell's clock read directly: with use_sim_time on this node, a restarted executor did not
-        # answer the scheduler's parameter round trip within 3 s (test_faults), cause not isolated
-        self.create_subscription(Clock, 'clock', self._on_clock, QoSProfile(depth=1), callback_group=group)
         self._executed_pub = self.create_publisher(ExecutedJointAction, 'executor/executed_joint_actions',
                                                    executed_qos())
         self._grippers = [self.create_client(SetBool, f'gripper/{name}/command', callback_group=group)
@@ -370,12 +365,8 @@ class ExecutorNode(Node):
 
     # ------------------------------------------------------------------ the cell's clock
     def _now_s(self) -> float:
-        """Now on the cell's clock: the latest /clock (the simulator's), else the node's clock."""
-        latest = self._cell_clock_s
-        return latest if latest is not None else self.get_clock().now().nanoseconds * 1e-9
-
-    def _on_clock(self, msg: Clock) -> None:
-        self._cell_clock_s = msg.clock.sec + 1e-9 * msg.clock.nanosec
+        """Now on the node's clock: the cell's (/clock) under use_sim_time, else system time."""
+        return self.get_clock().now().nanoseconds * 1e-9
 
     def _match_arrivals(self) -> None:
         """Give each trajectory sent the controller's 'arrived' span that came after it (and before
