@@ -4,6 +4,7 @@ import sys
 import time
 
 from dual_arm_scheduler.ros.supervisor import ChildSpec, Supervisor
+from harness import wait_for
 
 SLEEPER = (sys.executable, '-c', 'import time; time.sleep(60)')
 # a child that ignores SIGINT and has a grandchild: only SIGKILL of the group ends both
@@ -72,10 +73,7 @@ def test_children_die_with_a_killed_supervisor_and_start_with_sigint_at_its_defa
         assert _sigint_ignored(supervisor.pid) and not _sigint_ignored(child_pid)
         supervisor.kill()                                   # no chance to stop its children
         supervisor.wait(timeout=10)
-        deadline = time.monotonic() + 5.0
-        while _alive(child_pid) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert not _alive(child_pid), 'the child outlived its SIGKILLed supervisor'
+        assert wait_for(lambda: not _alive(child_pid), 5.0), 'the child outlived its SIGKILLed supervisor'
     finally:
         supervisor.kill()
         supervisor.wait(timeout=10)
@@ -100,10 +98,8 @@ def test_stop_all_stops_the_last_started_first_the_first_started_last_and_the_re
     names = ['recorder', 'simulator', 'executor', 'scheduler']
     for name in names:
         supervisor.start(ChildSpec(name, _stamping_child(tmp_path / name, linger_s=0.3)))
-    deadline = time.monotonic() + 30.0
-    while not all((tmp_path / f'{name}.ready').exists() for name in names):
-        assert time.monotonic() < deadline, 'children did not start'
-        time.sleep(0.05)
+    assert wait_for(lambda: all((tmp_path / f'{name}.ready').exists() for name in names), 30.0), \
+        'children did not start'
     assert supervisor.stop_all() == {name: 0 for name in names}
     got, left = {}, {}
     for name in names:

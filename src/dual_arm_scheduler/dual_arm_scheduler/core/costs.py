@@ -102,6 +102,26 @@ class EuclideanConfig:
             raise ValueError(f"EuclideanConfig.speed_scale must be in (0, 1], got {self.speed_scale}")
 
 
+def assemble_step_costs(index_pairs, n: int, pair_costs) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The four [B, n+1, n+1] arrays of `CostModel.step_costs_batch` from per-pair answers.
+
+    index_pairs: B (left, right) location indices (n = home); pair_costs(a, c) gives that pair's
+    (transit_s, transit_ok, transfer_s, transfer_ok), or None for a pair the arms cannot be in,
+    which keeps durations 0 and all-False masks. Shared by the table-backed models so that their
+    batched answers are assembled one way."""
+    index_pairs = list(index_pairs)
+    b, n1 = len(index_pairs), n + 1
+    transit_s = np.zeros((b, n1, n1), np.float32)
+    transit_ok = np.zeros((b, n1, n1), bool)
+    transfer_s = np.zeros((b, n1, n1), np.float32)
+    transfer_ok = np.zeros((b, n1, n1), bool)
+    for k, (a, c) in enumerate(index_pairs):
+        costs = pair_costs(a, c)
+        if costs is not None:
+            transit_s[k], transit_ok[k], transfer_s[k], transfer_ok[k] = costs
+    return transit_s, transit_ok, transfer_s, transfer_ok
+
+
 class BatchedCostViews:
     """`transit` / `transfer` of one state as views of `step_costs_batch` (for models whose batched
     call is the primary one: one code path, so single-state and batched answers cannot differ)."""

@@ -23,8 +23,9 @@ from typing import Protocol
 
 import numpy as np
 
-from dual_arm_scheduler.core.costs import HOME, BatchedCostViews
+from dual_arm_scheduler.core.costs import HOME, BatchedCostViews, assemble_step_costs
 from dual_arm_scheduler.core.problem import RearrangementInstance
+from dual_arm_sim import rules
 
 
 @dataclass(frozen=True)
@@ -104,8 +105,8 @@ class TableCostModel(BatchedCostViews):
         return HOME if index == self.n else int(index)
 
     def _possible(self, il: int, ir: int) -> bool:
-        """Both arms can rest at these location indices (reachable, not the same task)."""
-        return bool(self._reach_ext[0, il] and self._reach_ext[1, ir] and (il != ir or il == self.n))
+        """Whether both arms can rest at these location indices (`rules.locations_possible`)."""
+        return rules.locations_possible(self.tables.reachable, il, ir)
 
     def location_q(self, loc_left: int, loc_right: int) -> np.ndarray:
         """Both arms' configurations [2J] at these locations (-1 = home)."""
@@ -144,16 +145,13 @@ class TableCostModel(BatchedCostViews):
         if il.ndim != 1 or il.shape != ir.shape:
             raise ValueError(f'loc_left and loc_right must be [B] of equal length, got {il.shape} and {ir.shape}')
         self._fetch_pairs(il, ir)
-        b, n1 = il.shape[0], self.n + 1
-        transit_s = np.zeros((b, n1, n1), np.float32)
-        transit_ok = np.zeros((b, n1, n1), bool)
-        transfer_s = np.zeros((b, n1, n1), np.float32)
-        transfer_ok = np.zeros((b, n1, n1), bool)
-        for k, (a, c) in enumerate(zip(il.tolist(), ir.tolist())):
-            if self._possible(a, c):
-                transit_s[k], transit_ok[k] = self._transit[(a, c)]
-                transfer_s[k], transfer_ok[k] = self._transfer_at(a, c)
-        return transit_s, transit_ok, transfer_s, transfer_ok
+        return assemble_step_costs(zip(il.tolist(), ir.tolist()), self.n, self._pair_costs)
+
+    def _pair_costs(self, il: int, ir: int):
+        """One possible pair's (transit_s, transit_ok, transfer_s, transfer_ok); None otherwise."""
+        if not self._possible(il, ir):
+            return None
+        return (*self._transit[(il, ir)], *self._transfer_at(il, ir))
 
     def step_cells(self, loc_left, loc_right, left_cell, right_cell) -> tuple[np.ndarray, np.ndarray]:
         """Single joint actions: [B] locations and cells (n = idle) -> (transit_s + transfer_s [B],

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dual_arm_scheduler.core.costs import BatchedCostViews
+from dual_arm_scheduler.core.costs import BatchedCostViews, assemble_step_costs
 from dual_arm_scheduler.learning.predictor.features import TRANSFER, TRANSIT, MotionLayout, encode_motions
 from dual_arm_scheduler.learning.predictor.model import CheckpointInfo, CostPredictorNet, load_checkpoint
 from dual_arm_sim import rules
@@ -475,17 +475,13 @@ class PredictedCostModel(BatchedCostViews):
         if il.ndim != 1 or il.shape != ir.shape:
             raise InferenceInputError(f"loc_left and loc_right must be [B] of equal length, got {il.shape} and {ir.shape}")
         self._transit_pairs(il, ir)
-        b, n1 = il.shape[0], self.n + 1
-        transit_s = np.zeros((b, n1, n1), np.float32)
-        transit_ok = np.zeros((b, n1, n1), bool)
-        transfer_s = np.zeros((b, n1, n1), np.float32)
-        transfer_ok = np.zeros((b, n1, n1), bool)
-        for k, (a, c) in enumerate(zip(il.tolist(), ir.tolist())):
-            if not self._possible(a, c):
-                continue
-            transit_s[k], transit_ok[k] = self._transit_cache[(a, c)]
-            transfer_s[k], transfer_ok[k] = self._transfer_at(a, c)
-        return transit_s, transit_ok, transfer_s, transfer_ok
+        return assemble_step_costs(zip(il.tolist(), ir.tolist()), self.n, self._pair_costs)
+
+    def _pair_costs(self, il: int, ir: int):
+        """One possible pair's (transit_s, transit_ok, transfer_s, transfer_ok); None otherwise."""
+        if not self._possible(il, ir):
+            return None
+        return (*self._transit_cache[(il, ir)], *self._transfer_at(il, ir))
 
     def step_cells(self, loc_left, loc_right, left_cell, right_cell) -> tuple[np.ndarray, np.ndarray]:
         """Single joint actions instead of whole matrices: [B] locations and cells (index n = idle)
