@@ -18,12 +18,13 @@ from dataclasses import dataclass
 
 import numpy as np
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
 
 from dual_arm_sim.ros.guards import guards_of
 from dual_arm_sim.ros.health import Health
 from dual_arm_sim.ros.main import STARTUP_ERRORS, run_node
 from dual_arm_sim.ros.params import ParamSpec, declare, purpose_of
+from dual_arm_sim.ros.qos import latched_qos
 from dual_arm_msgs.msg import CostMatrix, ObjectTask, WorkspaceState
 from dual_arm_msgs.srv import PredictCosts, PredictCostTables
 from dual_arm_scheduler.core.problem import RearrangementInstance
@@ -39,7 +40,6 @@ from dual_arm_sim.cell import Cell, load_cell_config
 from dual_arm_sim.motion import MotionOracle
 
 _GEOMETRY_CACHE_SIZE = 8
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 @dataclass
@@ -97,7 +97,7 @@ class CostPredictorNode(Node):
             PredictCostTables, 'cost_predictor/predict_cost_tables',
             guards_of(self).service(self.on_predict_tables, 'cost_predictor/predict_cost_tables'))
         if self.get_parameter('prepare_from_workspace_state').value:
-            self.create_subscription(WorkspaceState, 'workspace/state', self.on_workspace_state, LATCHED)
+            self.create_subscription(WorkspaceState, 'workspace/state', self.on_workspace_state, latched_qos())
         # Startup objects (torch, the model, the cell) are frozen out of the cyclic GC: a full
         # collection would traverse them all and add tens of ms to an unlucky request.
         gc.freeze()

@@ -29,7 +29,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from rclpy.time import Time as RosTime
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
@@ -39,6 +39,7 @@ from dual_arm_sim.ros.guards import guards_of
 from dual_arm_sim.ros.health import Health
 from dual_arm_sim.ros.main import run_node
 from dual_arm_sim.ros.params import ParamSpec, declare, purpose_of, values
+from dual_arm_sim.ros.qos import latched_qos
 from dual_arm_msgs.action import ExecuteJointAction
 from dual_arm_msgs.msg import ExecutedJointAction, JointAction, WorkspaceState
 from dual_arm_scheduler.core.execution import (ARM_NAMES, ExecutionConfig, FaultInjector, WorkspaceSnapshot,
@@ -86,11 +87,6 @@ SPECS = (
 )
 _CODES_MATCH = all(getattr(Result, code.name) == code.value for code in ErrorCode)
 assert _CODES_MATCH, 'core.sequencer.ErrorCode differs from ExecuteJointAction.action'
-
-
-def latched_qos() -> QoSProfile:
-    return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class _GoalPort:
@@ -213,8 +209,9 @@ class ExecutorNode(Node):
                                  QoSProfile(depth=10), callback_group=group)
         self._trajectory_pub = self.create_publisher(JointTrajectory, 'arm_controller/joint_trajectory',
                                                      QoSProfile(depth=10))
+        # every record of a run stays available to a late subscriber (the recorder, a report)
         self._executed_pub = self.create_publisher(ExecutedJointAction, 'executor/executed_joint_actions',
-                                                   executed_qos())
+                                                   latched_qos(EXECUTED_HISTORY))
         self._grippers = [self.create_client(SetBool, f'gripper/{name}/command', callback_group=group)
                           for name in ARM_NAMES]
         self._action_server = ActionServer(
@@ -401,12 +398,6 @@ def controller_span(msg: DiagnosticStatus) -> tuple[float, float] | None:
         return float(fields['start_s']), float(fields['end_s'])
     except (KeyError, ValueError):
         return None
-
-
-def executed_qos() -> QoSProfile:
-    """Every record of a run stays available to a late subscriber (the recorder, a report)."""
-    return QoSProfile(depth=EXECUTED_HISTORY, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def _stamp(t_s: float):

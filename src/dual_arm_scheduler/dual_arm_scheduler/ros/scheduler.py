@@ -26,12 +26,13 @@ from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
 
 from dual_arm_sim.ros.guards import guards_of
 from dual_arm_sim.ros.health import Health
 from dual_arm_sim.ros.main import run_node
 from dual_arm_sim.ros.params import ParamSpec, declare, purpose_of
+from dual_arm_sim.ros.qos import latched_qos
 from dual_arm_msgs.action import ExecuteJointAction, Rearrange
 from dual_arm_msgs.msg import JointAction, ObjectTask, Schedule, WorkspaceState
 from dual_arm_msgs.srv import PlanSchedule, PredictCostTables
@@ -45,8 +46,6 @@ from dual_arm_scheduler.core.costs import HOME
 from dual_arm_scheduler.core.state import IDLE, RearrangementState, cell_to_task, task_to_cell
 from dual_arm_scheduler.core.table_costs import TableCostModel
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 STEP_BACK = ExecuteJointAction.Result.PLANNING_FAILED   # with cell_moved False: mask it, re-decide
 STOP_WAIT_S = 10.0           # wall seconds a canceled joint action may take to hold and answer
 EXECUTOR_PARAMS_WAIT_S = 2.0  # how long confirm_executor looks for the executor's parameter services
@@ -280,7 +279,7 @@ class SchedulerNode(Node):
 
         clients = ReentrantCallbackGroup()
         servers = ReentrantCallbackGroup()
-        self.create_subscription(WorkspaceState, 'workspace/state', self.on_workspace_state, LATCHED,
+        self.create_subscription(WorkspaceState, 'workspace/state', self.on_workspace_state, latched_qos(),
                                  callback_group=clients)
         self.tables_client = self.create_client(PredictCostTables, 'cost_predictor/predict_cost_tables',
                                                 callback_group=clients)
@@ -288,7 +287,7 @@ class SchedulerNode(Node):
                                                    callback_group=clients)
         # created after the action client, for confirm_executor
         self.executor_params = AsyncParameterClient(self, 'executor', callback_group=clients)
-        self.schedule_pub = self.create_publisher(Schedule, 'scheduler/schedule', LATCHED)
+        self.schedule_pub = self.create_publisher(Schedule, 'scheduler/schedule', latched_qos())
         self.status_pub = self.create_publisher(DiagnosticStatus, 'scheduler/status', 10)
         self.health = Health(self)
         guards = guards_of(self)
@@ -391,8 +390,7 @@ class SchedulerNode(Node):
         try:
             method = check_method(request.method or self.method)
             state = request.state if (request.state.tasks or request.state.arms) else self.live_state()
-            context = RearrangementContext(self, state, [])
-            refuse_if_holding(context)
+            context = RearrangementContext(self, state, [])   # refuses a state with a box held
             model = context.model
             plan = run_planning(context.instance, model, self.make_allocator(method, context.cell_hash),
                                 config=PlanningConfig(time_limit_s=self.planning_time_limit_s),

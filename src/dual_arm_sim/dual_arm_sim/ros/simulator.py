@@ -24,7 +24,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.time import Time as RosTime
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
@@ -34,6 +34,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from dual_arm_sim.ros.guards import guards_of
 from dual_arm_sim.ros.health import Health
 from dual_arm_sim.ros.main import run_node
+from dual_arm_sim.ros.qos import latched_qos
 from dual_arm_sim.ros.robot_markers import robot_marker_array
 from dual_arm_sim.ros.params import ParamSpec, declare, purpose_of
 from dual_arm_msgs.msg import ArmState, ObjectTask, WorkspaceState
@@ -73,11 +74,6 @@ SPECS = (
     ParamSpec('check_collisions', True, 'log a warning when a followed trajectory makes the arms (or a '
               'held box) collide; the motion goes on, as commanded'),
 )
-
-
-def _latched_qos() -> QoSProfile:
-    return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def _pose_msg(xyz, quat) -> Pose:
@@ -171,9 +167,9 @@ class SimulatorNode(Node):
         self.viewer = self._make_viewer() if p['gui'] else None
 
         self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
-        self.state_pub = self.create_publisher(WorkspaceState, 'workspace/state', _latched_qos())
-        self.marker_pub = self.create_publisher(MarkerArray, 'workspace/markers', _latched_qos())
-        self.robot_marker_pub = self.create_publisher(MarkerArray, 'robot/markers', _latched_qos())
+        self.state_pub = self.create_publisher(WorkspaceState, 'workspace/state', latched_qos())
+        self.marker_pub = self.create_publisher(MarkerArray, 'workspace/markers', latched_qos())
+        self.robot_marker_pub = self.create_publisher(MarkerArray, 'robot/markers', latched_qos())
         self._last_robot_markers_s = -math.inf
         self.status_pub = self.create_publisher(DiagnosticStatus, 'arm_controller/status', 10)
         self.health = Health(self, 'dual_arm_sim')
