@@ -276,6 +276,11 @@ def test_geometry_from_the_oracle_and_the_per_scenario_cache():
         assert g.reachable.any(axis=0).all(), "every sampled task is reachable by some arm"
         m = cache.matrices(scenario, np.concatenate([cell.home(0), cell.home(1)]), np.zeros(3, bool))
         assert m.feasible.shape == (4, 4)
+        prepared = cache.scenario_for(scenario)
+        assert not prepared.prepared
+        tables = prepared.tables(cell)
+        assert prepared.prepared and prepared.tables(cell) is tables, "tables are computed once"
+        assert list(tables.instance.task_ids) == [t.id for t in scenario.tasks]
         other = sample_scenario(cell, 3, seed=12)
         assert cache.model_for(other) is not model
         assert cache.model_for(scenario) is not model, "max_scenarios=1 keeps only the latest"

@@ -14,7 +14,6 @@ from __future__ import annotations
 import gc
 import sys
 import time
-from dataclasses import dataclass
 
 import numpy as np
 from rclpy.node import Node
@@ -27,39 +26,15 @@ from dual_arm_sim.ros.params import ParamSpec, declare, purpose_of
 from dual_arm_sim.ros.qos import latched_qos
 from dual_arm_msgs.msg import CostMatrix, ObjectTask, WorkspaceState
 from dual_arm_msgs.srv import PredictCosts, PredictCostTables
-from dual_arm_scheduler.core.problem import RearrangementInstance
-from dual_arm_scheduler.core.table_costs import ScenarioTables
 from dual_arm_scheduler.ros.cost_tables import fill_scenario, fill_transit
 from dual_arm_scheduler.core.validation import WorkspaceRules
 from dual_arm_scheduler.ros.conversions import validated_snapshot
 from dual_arm_scheduler.paths import shipped_model
 from dual_arm_scheduler.learning.cell_binding import check_predictor_cell
 from dual_arm_scheduler.learning.predictor.inference import (CostPredictor, InferenceInputError,
-                                                    PredictedCostModel)
+                                                             PredictedCostCache, PredictedCostModel,
+                                                             PreparedScenario)
 from dual_arm_sim.cell import Cell, load_cell_config
-from dual_arm_sim.motion import MotionOracle
-
-_GEOMETRY_CACHE_SIZE = 8
-
-
-@dataclass
-class KnownScenario:
-    """One scenario's oracle (IK cached), predicted cost model and, once asked for, its tables."""
-
-    scenario: object
-    oracle: MotionOracle
-    model: PredictedCostModel
-    _tables: ScenarioTables | None = None
-
-    @property
-    def prepared(self) -> bool:
-        return self._tables is not None
-
-    def tables(self, cell: Cell) -> ScenarioTables:
-        if self._tables is None:
-            instance = RearrangementInstance.from_scenario(self.scenario, cell, self.oracle)
-            self._tables = self.model.scenario_tables(instance)
-        return self._tables
 
 
 SPECS = (
@@ -89,7 +64,7 @@ class CostPredictorNode(Node):
         self.predictor = self.load_predictor(p['model_path'] or str(shipped_model('cost_predictor.pt')))
         self.cell = Cell(load_cell_config(p['cell_config'] or None))
         self.check_cell()
-        self._scenarios: dict[tuple, KnownScenario] = {}
+        self.scenarios = PredictedCostCache(self.predictor, self.cell)   # IK and tables once per scenario
         self.health = Health(self)
         self.service = self.create_service(PredictCosts, 'cost_predictor/predict_costs', guards_of(self).service(
             self.on_predict, 'cost_predictor/predict_costs'))
@@ -203,18 +178,9 @@ class CostPredictorNode(Node):
     def model_for(self, snapshot) -> PredictedCostModel:
         return self.scenario_for(snapshot).model
 
-    def scenario_for(self, snapshot) -> 'KnownScenario':
-        """What this node keeps of a scenario's geometry (IK once per scenario, LRU-cached)."""
-        key = tuple((t.id, t.pick, t.place, t.size_m) for t in snapshot.tasks)
-        known = self._scenarios.pop(key, None)
-        if known is None:
-            scenario = snapshot.scenario(self.cell.config.config_hash())
-            oracle = MotionOracle(self.cell, scenario)
-            known = KnownScenario(scenario, oracle, PredictedCostModel.from_oracle(self.predictor, oracle, scenario))
-        self._scenarios[key] = known  # most recently used last
-        while len(self._scenarios) > _GEOMETRY_CACHE_SIZE:
-            self._scenarios.pop(next(iter(self._scenarios)))
-        return known
+    def scenario_for(self, snapshot) -> PreparedScenario:
+        """What this node keeps of a scenario's geometry (`PredictedCostCache`)."""
+        return self.scenarios.scenario_for(snapshot.scenario(self.cell.config.config_hash()))
 
     @staticmethod
     def to_msg(state: WorkspaceState, matrices, home_s: float, home_ok: bool) -> CostMatrix:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -30,6 +31,9 @@ from dual_arm_scheduler.learning.predictor.features import TRANSFER, TRANSIT, Mo
 from dual_arm_scheduler.learning.predictor.model import CheckpointInfo, CostPredictorNet, load_checkpoint
 from dual_arm_sim import rules
 from dual_arm_sim.rules import HOME, SAFETY_DISTANCE_M
+
+if TYPE_CHECKING:   # the table types import this module's neighbours; named in annotations only
+    from dual_arm_scheduler.core.table_costs import ScenarioTables, TableCostModel
 DEFAULT_CHUNK_ROWS = 16384
 
 
@@ -631,11 +635,37 @@ def predict_cost_matrices(
     return PredictedCostModel(predictor, geometry, safety_distance_m).matrices(q_current, done)
 
 
+@dataclass
+class PreparedScenario:
+    """One scenario's oracle (IK cached), its predicted cost model and, once asked for, its
+    state-independent tables (`table_costs.ScenarioTables`)."""
+
+    scenario: object
+    oracle: object
+    model: PredictedCostModel
+    _tables: "ScenarioTables | None" = None
+
+    @property
+    def prepared(self) -> bool:
+        """Whether the tables were computed already."""
+        return self._tables is not None
+
+    def tables(self, cell) -> "ScenarioTables":
+        """The scenario's tables, computed on the first call."""
+        if self._tables is None:
+            from dual_arm_scheduler.core.problem import RearrangementInstance
+
+            instance = RearrangementInstance.from_scenario(self.scenario, cell, self.oracle)
+            self._tables = self.model.scenario_tables(instance)
+        return self._tables
+
+
 class PredictedCostCache:
-    """One `PredictedCostModel` per scenario, built once and reused while the tasks stay the same.
+    """One `PreparedScenario` per scenario, built once and reused while the tasks stay the same.
 
     What the cost_predictor node needs: a request carries the tasks and the arms' configurations;
-    IK of the tasks (the slow part, seconds at n = 40) runs only when the task set changes.
+    IK of the tasks (the slow part, seconds at n = 40) and the scenario's tables are computed only
+    when the task set changes; the least recently used scenarios beyond `max_scenarios` go.
     """
 
     def __init__(self, predictor: CostPredictor, cell, max_scenarios: int = 8) -> None:
@@ -644,21 +674,25 @@ class PredictedCostCache:
         self.predictor = predictor
         self.cell = cell
         self.max_scenarios = int(max_scenarios)
-        self._models: dict = {}
+        self._scenarios: dict = {}
 
-    def model_for(self, scenario) -> PredictedCostModel:
-        """The cost model of `scenario` (a `dual_arm_sim.scenario.Scenario`), cached by its tasks."""
+    def scenario_for(self, scenario) -> PreparedScenario:
+        """What is kept of `scenario` (a `dual_arm_sim.scenario.Scenario`), cached by its tasks."""
         key = scenario.tasks
-        model = self._models.pop(key, None)
-        if model is None:
+        prepared = self._scenarios.pop(key, None)
+        if prepared is None:
             from dual_arm_sim.motion import MotionOracle, OracleConfig
 
             oracle = MotionOracle(self.cell, scenario, OracleConfig(build_trajectories=False))
-            model = PredictedCostModel.from_oracle(self.predictor, oracle, scenario)
-        self._models[key] = model  # most recently used last
-        while len(self._models) > self.max_scenarios:
-            self._models.pop(next(iter(self._models)))
-        return model
+            prepared = PreparedScenario(scenario, oracle, PredictedCostModel.from_oracle(self.predictor, oracle, scenario))
+        self._scenarios[key] = prepared  # most recently used last
+        while len(self._scenarios) > self.max_scenarios:
+            self._scenarios.pop(next(iter(self._scenarios)))
+        return prepared
+
+    def model_for(self, scenario) -> PredictedCostModel:
+        """The cost model of `scenario`."""
+        return self.scenario_for(scenario).model
 
     def matrices(self, scenario, q_current: np.ndarray, done: np.ndarray) -> CostMatrices:
         """Transit, transfer and feasibility matrices of a state (see `PredictedCostModel.matrices`)."""
