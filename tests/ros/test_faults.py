@@ -94,6 +94,8 @@ class Cell:
         self.predict = self.node.create_client(PredictCosts, 'cost_predictor/predict_costs')
         self.load = self.node.create_client(LoadScenario, 'simulator/load_scenario')
         self.reset = self.node.create_client(Trigger, 'simulator/reset')
+        from rclpy.parameter_client import AsyncParameterClient
+        self.executor_params = AsyncParameterClient(self.node, 'executor')
         self.executor = MultiThreadedExecutor(num_threads=3, context=context)
         self.executor.add_node(self.node)
         import threading
@@ -138,8 +140,21 @@ class Cell:
         assert handle.accepted
         return handle
 
-    def wait_moving(self, before: int) -> None:
-        assert wait_for(lambda: len(self.trajectories) > before, 60.0), 'the arms never got a trajectory'
+    def wait_moving(self, before: int, handle) -> None:
+        """Wait for the goal's first trajectory; a goal that ends first fails with its message."""
+        result = handle.get_result_async()
+        assert wait_for(lambda: len(self.trajectories) > before or result.done(), 60.0), \
+            'the arms never got a trajectory'
+        assert len(self.trajectories) > before, f'the goal ended before moving: {result.result().result.message}'
+
+    def executor_answers(self, timeout_s: float) -> bool:
+        """Whether the executor node answers a parameter request (sent again every 0.5 s: one
+        sent while discovery is under way can be lost) within `timeout_s`."""
+        deadline_s = time.monotonic() + timeout_s
+        while time.monotonic() < deadline_s:
+            if wait_for(self.executor_params.get_parameters(['use_sim_time']).done, 0.5):
+                return True
+        return False
 
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=2.0)
@@ -171,22 +186,25 @@ def cell(tmp_path_factory):
 
 def _stop_with(signum: int, children: dict[str, subprocess.Popen]) -> dict[str, str]:
     """Signal every running child at once; {name: what went wrong} for those that did not exit 0
-    within STOP_BOUND_S."""
+    within STOP_BOUND_S. Each child's exit is timed on its own (all are polled together)."""
     running = {name: child for name, child in children.items() if child.poll() is None}
     sent_s = {}
     for name, child in running.items():
         sent_s[name] = time.monotonic()
         child.send_signal(signum)
+    took_s = {}
+    deadline_s = time.monotonic() + 10.0
+    while len(took_s) < len(running) and time.monotonic() < deadline_s:
+        for name, child in running.items():
+            if name not in took_s and child.poll() is not None:
+                took_s[name] = time.monotonic() - sent_s[name]
+        time.sleep(0.01)
     problems = {}
     for name, child in running.items():
-        try:
-            child.wait(timeout=10.0)
-        except subprocess.TimeoutExpired:
+        if name not in took_s:
             problems[name] = 'still running after 10 s'
-            continue
-        took_s = time.monotonic() - sent_s[name]
-        if child.returncode != 0 or took_s >= STOP_BOUND_S:
-            problems[name] = f'exit {child.returncode} after {took_s:.2f} s'
+        elif child.returncode != 0 or took_s[name] >= STOP_BOUND_S:
+            problems[name] = f'exit {child.returncode} after {took_s[name]:.2f} s'
     return problems
 
 
@@ -198,6 +216,10 @@ def _restart(cell: Cell, name: str) -> None:
     its DDS lease expires, so the graph alone does not tell)."""
     child = cell.start(name)
     assert wait_for(lambda: any(w in child.log_path.read_text() for w in READY_WORDS), START_TIMEOUT_S)
+    if name == 'cost_predictor':   # back = serving: IK and tables of the live scenario are ready
+        assert wait_for(lambda: 'prepared the scenario' in child.log_path.read_text(), START_TIMEOUT_S)
+    if name == 'executor':         # back = answering requests
+        assert cell.executor_answers(START_TIMEOUT_S), 'the restarted executor answers no request'
     cell.wait_up()
 
 
@@ -351,7 +373,7 @@ def test_a_killed_executor_ends_the_goal_and_the_next_goal_works_once_it_is_back
     cell.fresh_scenario()
     before = len(cell.trajectories)
     handle = cell.send_goal()
-    cell.wait_moving(before)
+    cell.wait_moving(before, handle)
     cell.processes['executor'].kill()
     killed_s = time.monotonic()
     outcome = cell.call(handle.get_result_async(), GOAL_END_BOUND_S, 'the goal after the executor died')
@@ -393,7 +415,7 @@ def test_sigterm_of_the_executor_mid_motion_ends_both_goals_with_its_reason(cell
     cell.fresh_scenario()
     before = len(cell.trajectories)
     handle = cell.send_goal()
-    cell.wait_moving(before)
+    cell.wait_moving(before, handle)
     executor = cell.processes['executor']
     sent_s = time.monotonic()
     executor.send_signal(signal.SIGTERM)
@@ -413,7 +435,7 @@ def test_sigint_while_a_goal_runs_aborts_it_with_a_message_and_stops_the_schedul
     cell.fresh_scenario()
     before = len(cell.trajectories)
     handle = cell.send_goal()
-    cell.wait_moving(before)
+    cell.wait_moving(before, handle)
     scheduler = cell.processes['scheduler']
     sent_s = time.monotonic()
     scheduler.send_signal(signal.SIGINT)

@@ -53,6 +53,7 @@ from dual_arm_sim.trajectory import JointLimits
 
 Result = ExecuteJointAction.Result
 GRIPPER_TIMEOUT_S = 5.0       # wall seconds for a gripper service to answer
+SPAN_MATCH_S = 1e-6          # cell s: an 'arrived' span is the accepted one, printed to 1 ns
 ARRIVAL_WAIT_S = 1.0          # wall seconds for the controller's 'arrived' report after a goal's motions
 EXECUTED_HISTORY = 1000       # executed_joint_actions records kept for late subscribers
 MOTION_PHASES = ('transit', 'transfer')   # the return home is one 'transit'
@@ -154,7 +155,10 @@ class ExecutorNode(Node):
         self._oracle: MotionOracle | None = None
         self._busy = False
         self._log = _PhaseLog()
-        self._arrivals: collections.deque = collections.deque(maxlen=8)   # (wall s, (start, end) cell s)
+        # the controller's reports: (wall s received, (start, end) cell s) of each trajectory it
+        # accepted, and the (start, end) of each it followed to its last point
+        self._acceptances: collections.deque = collections.deque(maxlen=8)
+        self._arrivals: collections.deque = collections.deque(maxlen=8)
         self.health = Health(self)
         self._sequencer = Sequencer(self._limits, self._oracle_for, config, FaultInjector(fail),
                                     log=self.get_logger().error)
@@ -242,10 +246,11 @@ class ExecutorNode(Node):
     def _on_controller_status(self, msg: DiagnosticStatus) -> None:
         if msg.level == DiagnosticStatus.ERROR:
             self._controller_error = (time.monotonic(), msg.message)
-        elif msg.message == 'arrived':
+        elif msg.message in ('accepted', 'arrived'):
             span = controller_span(msg)
             if span is not None:
-                self._arrivals.append((time.monotonic(), span))
+                reports = self._acceptances if msg.message == 'accepted' else self._arrivals
+                reports.append((time.monotonic(), span))
 
     def _on_goal(self, goal_request) -> GoalResponse:
         with self._lock:
@@ -366,16 +371,21 @@ class ExecutorNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _match_arrivals(self) -> None:
-        """Give each trajectory sent the controller's 'arrived' span that came after it (and before
-        the next one); wait a little for the last one, reported on the tick its motion ended."""
+        """Give each trajectory sent the span the controller reported for it: the span it accepted
+        the trajectory with (the first acceptance after the send, reported as the motion starts),
+        once an 'arrived' with that span confirms the motion reached its last point. An 'arrived'
+        may come after the next trajectory went out (it travels apart from joint_states), so it
+        is matched by its span, not by when it came; a preempted motion never arrives. Waits a
+        little for the last one, reported on the tick its motion ended."""
         motions = self._log.motions
         deadline = time.monotonic() + ARRIVAL_WAIT_S
         while True:
-            arrivals = list(self._arrivals)
+            acceptances, arrived = list(self._acceptances), [span for _, span in self._arrivals]
             for k, motion in enumerate(motions):
                 until = motions[k + 1]['sent_wall_s'] if k + 1 < len(motions) else math.inf
-                spans = [span for wall_s, span in arrivals if motion['sent_wall_s'] <= wall_s < until]
-                motion['span'] = spans[-1] if spans else None
+                accepted = [span for wall_s, span in acceptances if motion['sent_wall_s'] <= wall_s < until]
+                motion['span'] = next((span for span in arrived if accepted
+                                       and abs(span[0] - accepted[0][0]) < SPAN_MATCH_S), None)
             waiting = [m for m in motions if m['name'] and m['span'] is None]
             if not waiting or time.monotonic() > deadline:
                 return

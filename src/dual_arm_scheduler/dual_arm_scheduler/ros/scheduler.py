@@ -49,6 +49,8 @@ from dual_arm_scheduler.core.table_costs import TableCostModel
 STEP_BACK = ExecuteJointAction.Result.PLANNING_FAILED   # with cell_moved False: mask it, re-decide
 STOP_WAIT_S = 10.0           # wall seconds a canceled joint action may take to hold and answer
 EXECUTOR_PARAMS_WAIT_S = 2.0  # how long confirm_executor looks for the executor's parameter services
+CONFIRM_RESEND_S = 0.5        # confirm_executor sends its request again this often until one is answered
+TABLES_RESEND_S = 1.0         # a cost-tables request is sent again this often until one is answered
 SERVER_LOST_S = 1.0           # a server missing from the graph this long during a wait is gone
 HEARTBEAT_PERIOD_S = 0.5      # how often a long wait pings the executor's parameter service
 HEARTBEAT_LOST_S = 3.0        # no ping answered for this long = the executor process is gone
@@ -81,22 +83,49 @@ class ServerLost(GoalRejected):
 def wait_future(future, timeout_s: float, what: str, should_stop=None, server_ready=None):
     """Block this (worker) thread until `future` is done; GoalRejected naming `what` on timeout,
     ServerLost when `server_ready()` stays false for SERVER_LOST_S (a dead server never answers)."""
+    return call_resending(lambda: future, timeout_s, what, math.inf, should_stop, server_ready)
+
+
+def call_resending(send, timeout_s: float, what: str, resend_s: float, should_stop=None,
+                   server_ready=None, forget=None):
+    """Block this (worker) thread until one of the requests `send()` makes is answered, sending
+    again every `resend_s`; for idempotent requests only.
+
+    A request sent while discovery with a (re)started server is under way can be lost without a
+    trace: the dead predecessor still matches until its DDS lease expires, and the new server has
+    not matched this client yet. The first answer wins; `forget(future)` drops the others. Raises
+    GoalRejected naming `what` on timeout, ServerLost when `server_ready()` stays false for
+    SERVER_LOST_S, StopRequested when `should_stop()`.
+    """
     done = threading.Event()
-    future.add_done_callback(lambda _: done.set())
-    deadline = time.monotonic() + timeout_s
-    last_seen = time.monotonic()
+    futures = []
+
+    def send_one() -> None:
+        future = send()
+        future.add_done_callback(lambda _: done.set())
+        futures.append(future)
+
+    send_one()
+    started_s = last_seen = last_sent_s = time.monotonic()
     while not done.wait(timeout=0.05):
         now = time.monotonic()
         if should_stop is not None and should_stop():
             raise StopRequested()
-        if now > deadline:
+        if now - started_s > timeout_s:
             raise GoalRejected(f'{what} did not answer within {timeout_s:.1f} s')
         if server_ready is None or server_ready():
             last_seen = now
         elif now - last_seen > SERVER_LOST_S:
             raise ServerLost(f'{what} went away before answering (left the ROS graph or stopped '
                              'answering pings)')
-    return future.result()
+        if now - last_sent_s >= resend_s:
+            send_one()
+            last_sent_s = now
+    answered = next(future for future in futures if future.done())
+    for future in futures:
+        if future is not answered and forget is not None:
+            forget(future)
+    return answered.result()
 
 
 class Heartbeat:
@@ -311,15 +340,18 @@ class SchedulerNode(Node):
         but its acceptance can be dropped ("failed to send response (timeout)"), and the scheduler
         would give up on a goal that moves the cell. A reply from the executor's parameter services,
         whose client this node created after the action client, shows that discovery has come back
-        this way. An executor without them (another implementation of the action, a remapped name)
-        is not refused: the check is skipped with a warning.
+        this way. A request can itself be lost while discovery is under way (a restarted executor,
+        whose dead predecessor lingers on the graph until its lease expires), so it is resent every
+        CONFIRM_RESEND_S until one is answered or server_wait_s has passed. An executor without
+        them (another implementation of the action, a remapped name) is not refused: the check is
+        skipped with a warning.
         """
         if not self.executor_params.wait_for_services(timeout_sec=min(self.server_wait_s, EXECUTOR_PARAMS_WAIT_S)):
             self.get_logger().warning('no parameter services of node "executor": sending goals without '
                                       'the discovery round trip', once=True)
             return
-        wait_future(self.executor_params.get_parameters(['use_sim_time']), self.server_wait_s,
-                    'the executor (parameter round trip)')
+        call_resending(lambda: self.executor_params.get_parameters(['use_sim_time']), self.server_wait_s,
+                       'the executor (parameter round trip)', CONFIRM_RESEND_S)
 
     # ------------------------------------------------------------------ parameters and state
     LIMITS = {'server_wait_s': float, 'predictor_timeout_s': float, 'executor_timeout_s': float,
@@ -375,14 +407,17 @@ class SchedulerNode(Node):
 
     # ------------------------------------------------------------------ the cost tables
     def call_tables(self, request: PredictCostTables.Request, should_stop=None) -> PredictCostTables.Response:
-        """One PredictCostTables round trip (from a worker thread); GoalRejected when the predictor
-        is not there, goes away or does not answer in time."""
+        """One PredictCostTables answer (from a worker thread); GoalRejected when the predictor
+        is not there, goes away or does not answer in time. The request is sent again every
+        TABLES_RESEND_S until answered (see call_resending): the predictor serves its requests one
+        at a time from a cache of prepared scenarios, so a repeat is answered cheaply."""
         if not self.tables_client.service_is_ready() and \
                 not self.tables_client.wait_for_service(timeout_sec=self.server_wait_s):
             raise GoalRejected(f'cost predictor unavailable: no cost_predictor/predict_cost_tables '
                                f'service within {self.server_wait_s:.1f} s')
-        return wait_future(self.tables_client.call_async(request), self.predictor_timeout_s,
-                           'the cost predictor', should_stop, self.tables_client.service_is_ready)
+        return call_resending(lambda: self.tables_client.call_async(request), self.predictor_timeout_s,
+                              'the cost predictor', TABLES_RESEND_S, should_stop,
+                              self.tables_client.service_is_ready, self.tables_client.remove_pending_request)
 
     # ------------------------------------------------------------------ dual_arm/plan
     def on_plan(self, request: PlanSchedule.Request, response: PlanSchedule.Response):
