@@ -117,3 +117,23 @@ def test_cli_mixture_reaches_n40_on_predicted_costs_with_lazy_tables(tmp_path):
     env = pool["envs"][0]
     # cached before any episode: the lazy tables cost nothing up front
     assert env.n == 40 and env.tables.lazy and env.tables.tabulated_pairs == 0
+
+
+def test_a_batch_with_no_legal_first_action_is_skipped_not_an_index_error():
+    """Every episode dead at the start (a cost model that reaches nothing): no update, no crash."""
+    inst, model = synthetic_instance(4, seed=7)
+    inst.static_mask[:] = False
+    env = BatchedRearrangementEnv([inst] * 4, [model] * 4)
+    args = ppo.Args(d_model=16, n_heads=2, d_coop=8)
+    probe = env.reset()
+    assert bool(probe.finished.all())
+    policy = AllocatorPolicy(ppo.policy_config(args, probe.task_features.shape[-1] + 1,
+                                               probe.depot_features.shape[-1]))
+    optimizer = torch.optim.Adam(policy.parameters())
+    weights = [p.clone() for p in policy.parameters()]
+    rollout = ppo.collect_rollout(policy, env)
+    assert len(rollout.obs) == 0 and not bool(rollout.success.any())
+    metrics = ppo.ppo_update(policy, optimizer, rollout, args)
+    assert metrics["charts/transitions"] == 0.0 and metrics["losses/epochs"] == 0.0
+    assert metrics["losses/approx_kl"] != metrics["losses/approx_kl"]   # NaN: nothing measured
+    assert all(torch.equal(a, b) for a, b in zip(weights, policy.parameters()))

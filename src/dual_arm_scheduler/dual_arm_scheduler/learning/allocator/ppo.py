@@ -333,9 +333,18 @@ def compute_gae(rewards: torch.Tensor, values: torch.Tensor, alive: torch.Tensor
     return adv, adv + values
 
 
+LOSS_METRICS = ("losses/value_loss", "losses/policy_loss", "losses/entropy", "losses/old_approx_kl",
+                "losses/approx_kl", "losses/clipfrac", "losses/explained_variance")
+
+
 def ppo_update(policy: AllocatorPolicy, optimizer: torch.optim.Optimizer, rollout: Rollout,
                args: Args, generator: torch.Generator | None = None) -> dict[str, float]:
-    """Clipped PPO epochs over the live steps of ``rollout``; returns CleanRL-named metrics."""
+    """Clipped PPO epochs over the live steps of ``rollout``; returns CleanRL-named metrics.
+
+    A rollout with no live step (no episode had a legal first action: a cost model that finds
+    every cell unreachable) teaches nothing: no update, NaN losses and 0 transitions."""
+    if not bool(rollout.alive.any()):
+        return {**dict.fromkeys(LOSS_METRICS, float("nan")), "losses/epochs": 0.0, "charts/transitions": 0.0}
     adv, returns = compute_gae(rollout.rewards, rollout.values, rollout.alive, args.gamma,
                                args.gae_lambda)
     live = rollout.alive
@@ -545,6 +554,10 @@ def train(args: Args) -> Path:
         rollout = collect_rollout(policy, pool.next_env(), failure_penalty=args.failure_penalty)
         policy.train()
         metrics = ppo_update(policy, optimizer, rollout, args)
+        if not metrics["charts/transitions"]:
+            print(f"warning: iteration {counters['iteration'] + 1}: no instance of the batch (n = {size}) "
+                  "has a legal first action, nothing to learn from; check the costs (--costs, the "
+                  "predictor's cell)", flush=True)
         if (counters["iteration"] + 1) % max(args.refresh_every, 1) == 0:
             pool.refresh(args.pool_refresh)
         counters["next_seed"] = max(p.next_seed for p in pools.values())
