@@ -119,7 +119,9 @@ def suite(tmp_path_factory):
     params['/**']['ros__parameters']['time_scale'] = TIME_SCALE
     params['/**/simulator']['ros__parameters'].update(n_tasks=N_TASKS, seed=SEED)
     params['/**/cost_predictor']['ros__parameters']['model_path'] = predictor_model()
-    params['/**/scheduler']['ros__parameters']['method'] = METHOD
+    # the scheduler discovers the predictor on its own schedule, which on a loaded machine can lag
+    # the test node's view by seconds: the first plan waits for it (an absent server is test_faults')
+    params['/**/scheduler']['ros__parameters'].update(method=METHOD, server_wait_s=SUITE_TIMEOUT_S / 4)
     params_file = out / 'params.yaml'
     params_file.write_text(yaml.safe_dump(params))
 
