@@ -329,6 +329,49 @@ def test_cancel_mid_transfer_leaves_the_boxes_held_and_placing_them_succeeds(ros
     assert wait_for(lambda: all(client.task(t).status == ObjectTask.DONE for t in (left, right)), 5.0)
 
 
+def test_a_paused_cell_clock_fires_no_timeout_and_the_action_finishes_after_it(ros_process, client, actions):
+    """Under use_sim_time the executor's motion time limits run on /clock: the simulator paused
+    mid-transfer (its clock holds, joint_states keep coming, the arms frozen) for longer than the
+    transfer's time limit times nothing out; resumed, the joint action succeeds, and its measured
+    motion time leaves the pause out. (On wall time the limit runs out during the pause.)"""
+    from action_msgs.msg import GoalStatus
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    _start(ros_process, 1.0, executor_params=('use_sim_time:=true',))
+    client.wait_ready()
+    simulator = AsyncParameterClient(client.node, 'simulator')
+    assert simulator.wait_for_services(timeout_sec=START_TIMEOUT_S)
+
+    def set_paused(paused: bool) -> None:
+        answer = simulator.set_parameters([Parameter('paused', value=paused)])
+        assert wait_for(answer.done, 10.0) and answer.result().results[0].successful
+
+    feedback = []
+    handle = client.send(*actions['feasible'], feedback)
+    assert handle.accepted
+    assert _wait_phase(feedback, 'transfer', 0.3, 60.0), 'the transfer never got under way'
+    set_paused(True)
+    paused_s = time.monotonic()
+    transfer = client.trajectories[-1]
+    duration_s = transfer.points[-1].time_from_start.sec + 1e-9 * transfer.points[-1].time_from_start.nanosec
+    limit_s = duration_s * 1.5 + TIME_LIMIT_MARGIN_S            # the executor's, at time_scale 1
+    outcome = handle.get_result_async()
+    seen = len(client.joint_states)
+    # the stimulus is the pause itself, held past the limit; the goal must still be running then
+    assert not wait_for(outcome.done, limit_s + 1.0), 'the goal ended while the cell was paused'
+    frozen = [q for t, q, _ in client.joint_states[seen:] if t > paused_s + 0.5]
+    assert len(frozen) > 10, 'joint_states stopped coming during the pause'
+    assert max(np.max(np.abs(q - frozen[0])) for q in frozen) < 1e-9, 'the arms moved while paused'
+    set_paused(False)
+    assert wait_for(outcome.done, 60.0), 'no result after the pause'
+    result = outcome.result().result
+    assert outcome.result().status == GoalStatus.STATUS_SUCCEEDED, result.message
+    planned_s = sum(t.points[-1].time_from_start.sec + 1e-9 * t.points[-1].time_from_start.nanosec
+                    for t in client.trajectories[-2:])
+    assert result.duration == pytest.approx(planned_s, abs=0.2), (result.duration, planned_s)
+
+
 def test_a_stalled_simulator_gets_no_hold_from_stale_joint_states(ros_process, client, actions):
     """The simulator stopped (SIGSTOP) mid-transfer: joint_states stop, the time limit runs out,
     and the executor refuses to build a hold from the old states (HOLD_UNSAFE), sending nothing

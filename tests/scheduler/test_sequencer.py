@@ -39,44 +39,57 @@ class VirtualCell:
         self.rejected: list[str] = []
         self.stall_after_s = math.inf
         self._bump = np.zeros(len(self.limits.joint_names))
+        self.cell_clock = False                 # motion limits on the cell's clock (cell_s)?
+        self.paused = (math.inf, math.inf)      # wall span (t_s) over which the cell's clock stops
+
+    def cell_s(self) -> float:
+        """The cell's clock: wall time less the time it was paused (its motions freeze)."""
+        start, end = self.paused
+        return self.t_s - max(0.0, min(self.t_s, end) - start)
 
     # CellPort
     def now_s(self) -> float:
         return self.t_s
+
+    def motion_now_s(self) -> float:
+        return self.cell_s() if self.cell_clock else self.t_s
+
+    def motion_clock_is_cell(self) -> bool:
+        return self.cell_clock
 
     def sleep(self, duration_s: float) -> None:
         self.t_s += duration_s
 
     def measured(self) -> Measured:
         t = min(self.t_s, self.stall_after_s)
-        q, v = self.follower.sample(t)
+        q, v = self.follower.sample(self.cell_s() - (self.t_s - t))
         return Measured(q + self._bump, v, self.t_s - t)
 
     def workspace(self) -> WorkspaceSnapshot:
         w = self.world
         tasks = tuple(Task(t.id, w.picks[k], t.place, t.size_m) for k, t in enumerate(w.scenario.tasks))
         holding = tuple(IDLE if w.holding(a) is None else w.scenario.tasks[w.holding(a)].id for a in (LEFT, RIGHT))
-        q, _ = self.follower.sample(self.t_s)
+        q, _ = self.follower.sample(self.cell_s())
         return WorkspaceSnapshot(tasks, tuple(w.status), tuple(self.limits.joint_names), q, holding,
                                  tuple(w.location))
 
     def send(self, trajectory) -> None:
         """What the simulator does with a trajectory: validate against its state, then follow."""
         self.sent.append(trajectory)
-        q_now, _ = self.follower.sample(self.t_s)
+        q_now, _ = self.follower.sample(self.cell_s())
         try:
             checked = validate_trajectory(trajectory.joint_names, points_of(trajectory), self.limits, q_now,
                                           Tolerances(0.05))
         except TrajectoryRejected as error:
             self.rejected.append(str(error))
             return
-        self.follower.start(checked, self.t_s)
+        self.follower.start(checked, self.cell_s())
 
     def controller_error_since(self, wall_s: float) -> str:
         return self.rejected[-1] if self.rejected else ''
 
     def command_grippers(self, arms, close: bool):
-        q, _ = self.follower.sample(self.t_s)
+        q, _ = self.follower.sample(self.cell_s())
         n = self.cell.n_joints
         out = []
         for arm in arms:
@@ -224,3 +237,31 @@ def test_a_hold_from_fresh_states_stops_the_arms_without_a_jump(setup):
     assert len(port.sent) == 2 and not port.rejected             # transit, then the accepted hold
     hold = port.sent[-1]
     assert hold.times_s[0] == 0.0 and not np.any(hold.velocities[-1])
+
+
+@pytest.mark.parametrize('cell_clock', [True, False])
+def test_a_paused_cell_fires_no_motion_timeout_on_its_own_clock(setup, cell_clock):
+    """The cell's clock stops for 10 s mid-transit (a paused simulation; joint_states keep coming,
+    the arms frozen): on the cell's clock the time limit waits and the joint action succeeds, its
+    motion time the trajectories' own; on wall time it times out, as it must for a cell without one."""
+    cell, scenario, pair = setup
+    port = VirtualCell(cell, scenario)
+    port.cell_clock = cell_clock
+    # on wall time the path tolerance would end it first (the arms frozen off the commanded path)
+    config = SequencerConfig(execution=ExecutionConfig(time_limit_scaling=1.1, time_limit_margin_s=0.5,
+                                                       path_tolerance_rad=0.1 if cell_clock else 0.0))
+    seq = _sequencer(cell, config)
+    real_send = port.send
+
+    def send_then_pause(trajectory) -> None:
+        real_send(trajectory)
+        if len(port.sent) == 1:                  # the transit: pause the cell 0.2 s into it, for 10 s
+            port.paused = (port.t_s + 0.2, port.t_s + 10.2)
+    port.send = send_then_pause
+    report = seq.execute(*_ids(scenario, pair), port, Goal())
+    if cell_clock:
+        assert report.code is ErrorCode.SUCCESSFUL, report.message
+        assert port.t_s > 10.2 and [port.world.status[k] for k in pair] == [2, 2]
+    else:
+        assert report.code is ErrorCode.TIMED_OUT, report.message
+        assert 'transit: goal not reached within' in report.message and ' s wall' in report.message

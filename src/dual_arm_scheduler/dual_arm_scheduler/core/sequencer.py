@@ -20,9 +20,14 @@ the one validator against the measured state before it is sent; a braking hold (
 violation, time out) is built only from a fresh measurement (`max_state_age_s`), otherwise the
 goal ends HOLD_UNSAFE and nothing is sent (the arms finish the trajectory they follow rather than
 snap back to a stale position).
+
+Motion time limits run on `CellPort.motion_now_s`: the cell's own clock where the port has one
+(the executor under use_sim_time: /clock, in cell seconds), so a paused cell fires no timeout;
+everything else (waits for state, ages of measurements, holds) runs on wall time, `now_s`.
 """
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 import traceback
@@ -57,6 +62,15 @@ class ErrorCode(enum.IntEnum):
     EXECUTOR_ERROR = -15
 
 
+def on_cell_clock(config: ExecutionConfig) -> ExecutionConfig:
+    """`config` for a TrajectoryMonitor whose clock is the cell's (cell seconds): its wall-second
+    slack (time_limit_margin_s, path_lag_s: latency, a loaded machine) converted at the expected
+    time_scale, so a running cell gets the same limits as on wall time and a paused one none."""
+    return dataclasses.replace(config, time_scale=1.0,
+                               time_limit_margin_s=config.time_limit_margin_s * config.time_scale,
+                               path_lag_s=config.path_lag_s * config.time_scale)
+
+
 @dataclass(frozen=True)
 class Measured:
     """The latest joint_states in the cell's joint order; `age_s` = wall seconds since its stamp."""
@@ -70,6 +84,8 @@ class CellPort(Protocol):
     """What the sequencer needs of the cell (the executor node's topics and services)."""
 
     def now_s(self) -> float: ...                                  # monotonic wall seconds
+    def motion_now_s(self) -> float: ...                           # what motion time limits run on
+    def motion_clock_is_cell(self) -> bool: ...                    # motion_now_s in cell seconds?
     def sleep(self, duration_s: float) -> None: ...
     def measured(self) -> Measured | None: ...
     def workspace(self) -> WorkspaceSnapshot | None: ...
@@ -326,13 +342,14 @@ class Sequencer:
             raise _Failed(ErrorCode.INVALID_JOINTS, f'{phase.name} not started: no joint_states fresher '
                                                     f'than {self.config.max_state_age_s} s')
         self._validate(phase.trajectory, measured.q, phase.name)   # where the arms are now
+        motion_config = on_cell_clock(config) if cell.motion_clock_is_cell() else config
         sent_s = cell.now_s()
         run.cell_moved = True
         cell.send(phase.trajectory)
-        monitor = TrajectoryMonitor(phase.trajectory, config, sent_s)
+        monitor = TrajectoryMonitor(phase.trajectory, motion_config, cell.motion_now_s())
         next_feedback_s = sent_s
         while True:
-            now = cell.now_s()
+            now, motion_now = cell.now_s(), cell.motion_now_s()
             if goal.cancel_requested():
                 run.motion_wall_s += now - sent_s
                 self._hold(run, cell, 'canceled')
@@ -344,7 +361,7 @@ class Sequencer:
                 raise _Failed(ErrorCode.INVALID_GOAL, f'the controller rejected the {phase.name} trajectory: '
                                                       f'{rejected}; {run.stop_note}')
             measured = cell.measured()
-            status = monitor.update(now, measured.q, measured.v)
+            status = monitor.update(motion_now, measured.q, measured.v)
             if status is MotionStatus.SUCCEEDED:
                 run.motion_wall_s += now - sent_s
                 return
@@ -352,7 +369,7 @@ class Sequencer:
                 run.motion_wall_s += now - sent_s
                 self._fail_motion(status, monitor, phase, run, cell)
             if now >= next_feedback_s:
-                goal.feedback(phase.name, phase_progress(phases, k, monitor.progress(now), False))
+                goal.feedback(phase.name, phase_progress(phases, k, monitor.progress(motion_now), False))
                 next_feedback_s = now + self.config.feedback_period_s
             cell.sleep(self.config.loop_period_s)
 
@@ -364,10 +381,12 @@ class Sequencer:
             raise _Failed(ErrorCode.PATH_TOLERANCE_VIOLATED,
                           f'{phase.name}: {monitor.max_path_deviation_rad:.4f} rad from the trajectory '
                           f'(tolerance {config.path_tolerance_rad} rad); {run.stop_note}')
+        clock = ('on the cell\'s clock' if monitor.config is not config
+                 else f'wall (trajectory {phase.duration_s:.3f} s cell at time_scale {config.time_scale})')
         raise _Failed(ErrorCode.TIMED_OUT,
-                      f'{phase.name}: goal not reached within {monitor.time_limit_wall_s:.3f} s wall '
-                      f'(trajectory {phase.duration_s:.3f} s cell at time_scale {config.time_scale}; '
-                      f'goal error {monitor.goal_error_rad:.4f} rad); {run.stop_note}')
+                      f'{phase.name}: goal not reached within {monitor.time_limit_wall_s:.3f} s {clock} '
+                      f'(trajectory {phase.duration_s:.3f} s; goal error {monitor.goal_error_rad:.4f} rad); '
+                      f'{run.stop_note}')
 
     def _hold(self, run: _Run, cell: CellPort, why: str) -> None:
         """Brake the arms to rest from a FRESH measurement and wait until still; HOLD_UNSAFE (and

@@ -11,7 +11,8 @@ was left in). A second goal while one runs is rejected; cancel is accepted (the 
 Result `duration` = measured motion time in cell seconds, the quantity the oracle's cost predicts:
 each motion's span as the controller reports it on the cell's clock (`arm_controller/status`
 'arrived', start_s / end_s), else the Sequencer's wall x time_scale; gripper and planning times are
-left out. Every goal that ends is published on `executor/executed_joint_actions` (ExecutedJointAction:
+left out. Under use_sim_time the motion time limits run on the cell's clock (`motion_now_s`:
+a paused cell fires no timeout; a silent one falls back to wall rate). Every goal that ends is published on `executor/executed_joint_actions` (ExecutedJointAction:
 each phase's start and end stamps, the measured durations), so a run's cost is rebuilt from its bag.
 """
 from __future__ import annotations
@@ -54,6 +55,7 @@ from dual_arm_sim.trajectory import JointLimits
 Result = ExecuteJointAction.Result
 GRIPPER_TIMEOUT_S = 5.0       # wall seconds for a gripper service to answer
 SPAN_MATCH_S = 1e-6          # cell s: an 'arrived' span is the accepted one, printed to 1 ns
+CLOCK_SILENT_S = 0.5          # wall seconds without joint_states after which the cell's clock counts as stopped
 ARRIVAL_WAIT_S = 1.0          # wall seconds for the controller's 'arrived' report after a goal's motions
 EXECUTED_HISTORY = 1000       # executed_joint_actions records kept for late subscribers
 MOTION_PHASES = ('transit', 'transfer')   # the return home is one 'transit'
@@ -62,7 +64,8 @@ _DEFAULTS, _SEQUENCER = ExecutionConfig(), SequencerConfig()
 SPECS = (
     ParamSpec('cell_config', '', "cell YAML; '' = dual_arm_sim's config/cell.yaml", read_only=True),
     ParamSpec('time_scale', _DEFAULTS.time_scale, "cell seconds per wall second; must equal the "
-              "simulator's", minimum=0.0, above_minimum=True, maximum=100.0),
+              "simulator's (under use_sim_time it converts only the wall-second slack of the time "
+              "limits, which then run on /clock)", minimum=0.0, above_minimum=True, maximum=100.0),
     ParamSpec('goal_tolerance_rad', _DEFAULTS.goal_tolerance_rad, 'goal tolerance per joint [rad]',
               minimum=0.0, above_minimum=True),
     ParamSpec('start_tolerance_rad', _SEQUENCER.start_tolerance_rad, "largest distance of a trajectory's "
@@ -137,6 +140,30 @@ class _PhaseLog:
         return float(sum(m['span'][1] - m['span'][0] for m in named))
 
 
+class _MotionClock:
+    """Seconds for motion time limits under use_sim_time: the cell's clock while the simulator
+    publishes (joint_states arriving), so a paused cell (its clock stopped, its joint_states still
+    coming) pauses every limit; once joint_states have been silent for CLOCK_SILENT_S (the
+    simulator died or was stopped) it runs on at wall rate, so that a limit still ends the wait.
+    Never goes back: a clock that restarts (a new simulator) or lags what was extrapolated is
+    followed from where this one stands."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._offset_s = 0.0                       # this clock = cell clock + offset while alive
+        self._last_s, self._last_wall_s = 0.0, time.monotonic()
+
+    def now_s(self, cell_s: float, alive: bool) -> float:
+        with self._lock:
+            wall_s = time.monotonic()
+            value = cell_s + self._offset_s if alive else self._last_s + (wall_s - self._last_wall_s)
+            if value < self._last_s:
+                self._offset_s += self._last_s - value
+                value = self._last_s
+            self._last_s, self._last_wall_s = value, wall_s
+            return value
+
+
 class ExecutorNode(Node):
     """See the module docstring. Also the Sequencer's CellPort (now_s ... command_grippers)."""
 
@@ -152,6 +179,7 @@ class ExecutorNode(Node):
         self._joint_states: tuple[np.ndarray, np.ndarray, float, float] | None = None  # q, v, wall s, stamp s
         self._workspace: WorkspaceSnapshot | None = None
         self._controller_error: tuple[float, str] = (-math.inf, '')   # latest ERROR: (wall s, why)
+        self._motion_clock = _MotionClock()
         self._oracle: MotionOracle | None = None
         self._busy = False
         self._log = _PhaseLog()
@@ -268,6 +296,18 @@ class ExecutorNode(Node):
     # ------------------------------------------------------------------ the Sequencer's CellPort
     def now_s(self) -> float:
         return time.monotonic()
+
+    def motion_clock_is_cell(self) -> bool:
+        """Under use_sim_time motion time limits run on the cell's clock (/clock)."""
+        return self.get_clock().ros_time_is_active
+
+    def motion_now_s(self) -> float:
+        """The cell's clock under use_sim_time (see _MotionClock), else wall seconds."""
+        if not self.motion_clock_is_cell():
+            return time.monotonic()
+        latest = self._joint_states
+        alive = latest is not None and time.monotonic() - latest[2] <= CLOCK_SILENT_S
+        return self._motion_clock.now_s(self.get_clock().now().nanoseconds * 1e-9, alive)
 
     def sleep(self, duration_s: float) -> None:
         time.sleep(duration_s)
