@@ -41,36 +41,38 @@ def rss_mb(pid: int) -> float:
     return float('nan')
 
 
-WINDOW_S = 0.05   # joint_states compared this far apart: a stamp taken late by a starved simulator
-                  # (stamp and sample are not atomic) would otherwise read as a huge speed
+WINDOW_S = 0.05   # cell s: joint_states compared this far apart (their stamps are their sample times)
 
 
 class JointSpeed:
-    """The largest |dq/dt| / limit between joint_states WINDOW_S apart (stamp time x time_scale)."""
+    """The largest |dq/dt| / limit between joint_states WINDOW_S apart, dt from their stamps (the
+    simulator's are on the cell's clock, so dq/dt is in the URDF's units whatever time_scale is)."""
 
-    def __init__(self, node, limits: np.ndarray, time_scale: float):
+    def __init__(self, node, limits: np.ndarray):
         from rclpy.qos import qos_profile_sensor_data
         from sensor_msgs.msg import JointState
-        self.limits, self.time_scale = limits, time_scale
+        self.limits = limits
         self.worst = 0.0
         self._recent = collections.deque(maxlen=200)
-        self._teleport = (0.0, 0.0)   # wall interval of a simulator/reset: its jump home is no motion
+        self._teleport = (0.0, 0.0)   # stamp interval of a simulator/reset: its jump home is no motion
+        self._latest_t = 0.0
         node.create_subscription(JointState, 'joint_states', self._on, qos_profile_sensor_data)
 
     def around_reset(self, reset) -> None:
-        start = time.time()
+        start = self._latest_t
         reset()
-        self._teleport = (start, time.time())
+        self._teleport = (start, self._latest_t)
 
     def _on(self, msg) -> None:
         t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        self._latest_t = max(self._latest_t, t)
         q = np.asarray(msg.position, float)
         earlier = [(t0, q0) for t0, q0 in self._recent if t - t0 >= WINDOW_S]
         if earlier:
             t0, q0 = earlier[-1]
             straddles = t0 < self._teleport[1] and t > self._teleport[0]
             if not straddles:
-                speed = np.abs(q - q0) / ((t - t0) * self.time_scale)
+                speed = np.abs(q - q0) / (t - t0)
                 self.worst = max(self.worst, float(np.max(speed / self.limits)))
         self._recent.append((t, q))
 
@@ -131,7 +133,7 @@ def soak(args, out: Path) -> int:
     rclpy.init(context=context)
     params = _params_file(out, n_tasks=args.n, time_scale=args.time_scale)
     cell = Cell(context, out, params)
-    speed = JointSpeed(cell.node, limits, args.time_scale)
+    speed = JointSpeed(cell.node, limits)
 
     def restart(name: str) -> None:
         cell.processes[name].kill()

@@ -210,8 +210,9 @@ def test_joint_action_carries_both_boxes_to_their_place_poses(ros_process, clien
         assert np.all(np.diff(times) > 0) and len(msg.joint_names) == 12
         assert all(len(p.positions) == len(p.velocities) == 12 for p in msg.points)
         assert not np.any(np.asarray(msg.points[-1].velocities))
-    # feedback and result travel separately: the last feedback may land after the result
-    wait_for(lambda: feedback and feedback[-1].feedback.phase == 'release', 10.0)
+    # feedback and result travel separately: the last feedback (the release done, progress 1) may
+    # land after the result, and after the release's first one
+    wait_for(lambda: feedback and feedback[-1].feedback.progress >= 1.0 - 1e-6, 10.0)
     phases = [f.feedback.phase for f in feedback]
     assert [p for k, p in enumerate(phases) if k == 0 or phases[k - 1] != p] == \
         ['planning', 'transit', 'grasp', 'transfer', 'release']

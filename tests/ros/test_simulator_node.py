@@ -131,11 +131,12 @@ def test_follows_a_trajectory_until_joint_states_reach_its_end(simulator):
     count = len(client.joint_states)
     # the publishing rate from the simulator's own stamps (best-effort delivery may drop a few under
     # load, and a starved test client may take them late): the median spacing of consecutive stamps
-    # of the next 20 messages must be at most 20 ms
+    # of the next 20 messages must be at most 20 ms of wall time (stamps are on the cell's clock,
+    # which runs at time_scale 2 here)
     assert wait_for(lambda: len(client.joint_states) - count > 20, 10.0), 'joint_states stopped'
     stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in client.joint_states[count:]])
     spacing = np.diff(stamps)
-    assert stamps.size > 10 and float(np.median(spacing[spacing > 0])) <= 0.02, 'joint_states below 50 Hz'
+    assert stamps.size > 10 and float(np.median(spacing[spacing > 0])) / 2.0 <= 0.02, 'joint_states below 50 Hz'
 
     q1 = q0.copy()
     q1[[0, 1, 7]] += [0.4, 0.2, -0.3]
@@ -284,7 +285,7 @@ def _bad_trajectories(names, q0, lower, upper):
     fast = q0.copy(); fast[1] += 0.5
     m = _trajectory_msg(names, [0.0, 0.1, 1.0], [q0, fast, fast], [zero, zero, zero])
     cases.append(('5 rad/s segment', m, f"segment point 0 -> point 1 of joint '{names[1]}' needs 5.000 rad/s"))
-    m = good(); m.header.stamp = Time(sec=int(time.time()) - 60)
+    m = good(); m.header.stamp = Time(sec=0, nanosec=1)   # on the cell's clock: ended at 1 s
     cases.append(('old header stamp', m, 'ends in the past'))
     return cases
 
@@ -296,6 +297,9 @@ def test_rejects_each_kind_of_bad_trajectory_without_moving(simulator):
     cell = Cell()
     names = list(client.joint_states[-1].name)
     q0 = client.q()
+    # header stamps are read on the cell's clock (joint_states' stamps): let it pass 3 s, so that a
+    # 1 s trajectory stamped at its start has ended
+    assert wait_for(lambda: client.joint_states[-1].header.stamp.sec >= 3, 20.0), 'the cell clock stands'
     for what, msg, expected in _bad_trajectories(names, q0, cell.lower_limits, cell.upper_limits):
         status = client.send(msg)
         assert status.level == status.ERROR, f'{what}: accepted'

@@ -55,6 +55,7 @@ from dual_arm_sim.trajectory import JointLimits
 Result = ExecuteJointAction.Result
 GRIPPER_TIMEOUT_S = 5.0       # wall seconds for a gripper service to answer
 SPAN_MATCH_S = 1e-6          # cell s: an 'arrived' span is the accepted one, printed to 1 ns
+FOREIGN_STAMP_S = 86400.0     # a joint_states stamp this far from the node's clock is on another clock
 CLOCK_SILENT_S = 0.5          # wall seconds without joint_states after which the cell's clock counts as stopped
 ARRIVAL_WAIT_S = 1.0          # wall seconds for the controller's 'arrived' report after a goal's motions
 EXECUTED_HISTORY = 1000       # executed_joint_actions records kept for late subscribers
@@ -313,8 +314,10 @@ class ExecutorNode(Node):
         time.sleep(duration_s)
 
     def measured(self) -> Measured | None:
-        """The latest joint_states; its age is the larger of the time since it arrived and the time
-        since its stamp (on this node's clock, the simulator's under use_sim_time)."""
+        """The latest joint_states; its age (wall s) is the larger of the time since it arrived and
+        the time since its stamp. Under use_sim_time the stamp is on the cell's clock, as the
+        simulator's are, and its age is converted at time_scale; without it, a stamp on another
+        clock than this node's (a simulator's cell clock, over a day away) is not compared."""
         latest = self._joint_states
         if latest is None:
             return None
@@ -322,7 +325,10 @@ class ExecutorNode(Node):
         age_s = time.monotonic() - received_s
         now_s = self.get_clock().now().nanoseconds * 1e-9
         if stamp_s > 0 and now_s > 0:
-            age_s = max(age_s, now_s - stamp_s)
+            if self.motion_clock_is_cell():
+                age_s = max(age_s, (now_s - stamp_s) / self._sequencer.config.execution.time_scale)
+            elif abs(now_s - stamp_s) < FOREIGN_STAMP_S:
+                age_s = max(age_s, now_s - stamp_s)
         return Measured(q, v, age_s)
 
     def workspace(self) -> WorkspaceSnapshot | None:

@@ -5,7 +5,8 @@ Publishes `joint_states` (all 12 joints, positions + velocities, `publish_rate_h
 `workspace/markers` (boxes and place targets for RViz), `robot/markers` (both arms as stick models
 posed by forward kinematics, `ros/robot_markers.py`) and `/clock` (the cell's clock). Follows
 `arm_controller/joint_trajectory` as a joint_trajectory_controller would, at `time_scale` x real time, and reports each trajectory on
-`arm_controller/status`. Serves `gripper/{left,right}/command` (std_srvs/SetBool),
+`arm_controller/status`. Every stamp it publishes (joint_states, workspace/state, markers) is on the
+cell's clock, the time /clock publishes, and a trajectory's non-zero header stamp is read on it too. Serves `gripper/{left,right}/command` (std_srvs/SetBool),
 `simulator/load_scenario` and `simulator/reset`. The logic lives in ROS-free cores:
 `trajectory` (validation), `trajectory_follower` (interpolation), `world` (boxes), `cell` (FK), `scenario`.
 Topic names are relative (see docs/ros_api.md); all callbacks run on one thread, in order.
@@ -264,6 +265,10 @@ class SimulatorNode(Node):
         ros_s, cell_s = self._anchor
         return cell_s if self.paused else cell_s + (self._ros_now_s() - ros_s) * self.time_scale
 
+    def _cell_stamp(self):
+        """Now on the cell's clock as a message stamp: every stamp this node publishes is one."""
+        return cell_stamp(self._cell_time_s())
+
     # ------------------------------------------------------------------ callbacks
     def _on_tick(self) -> None:
         t = self._cell_time_s()
@@ -271,7 +276,7 @@ class SimulatorNode(Node):
         self.health.count('joint_states')
         q, v = self.follower.sample(t)
         msg = JointState(name=self.joint_names)
-        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.stamp = cell_stamp(t)
         msg.position = q
         msg.velocity = v
         self.joint_pub.publish(msg)
@@ -314,8 +319,8 @@ class SimulatorNode(Node):
         q_now, _ = self.follower.sample(t)
         stamp_ns = Duration(seconds=msg.header.stamp.sec, nanoseconds=msg.header.stamp.nanosec).nanoseconds
         delay_s = 0.0
-        if stamp_ns:
-            delay_s = (stamp_ns * 1e-9 - self._ros_now_s()) * self.time_scale
+        if stamp_ns:   # a start time on the cell's clock, as a controller reads it under sim time
+            delay_s = stamp_ns * 1e-9 - t
         points = [TrajectoryPoint(p.positions, p.velocities, p.accelerations, p.effort,
                                   p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec)
                   for p in msg.points]
@@ -422,8 +427,7 @@ class SimulatorNode(Node):
         if q is None:
             q, _ = self.follower.sample(self._cell_time_s())
         tips = self._tips(q)
-        self.state_pub.publish(workspace_state_msg(self.world, self.cell, q, tips,
-                                                   self.get_clock().now().to_msg()))
+        self.state_pub.publish(workspace_state_msg(self.world, self.cell, q, tips, self._cell_stamp()))
         self._publish_markers(q, tips)
         self._publish_robot_markers(q)
 
@@ -431,13 +435,13 @@ class SimulatorNode(Node):
         """Both arms as stick models posed by forward kinematics (no TF needed in RViz)."""
         n = self.cell.n_joints
         chains = [self.cell.link_chain(arm, q[arm * n:(arm + 1) * n]) for arm in (LEFT, RIGHT)]
-        self.robot_marker_pub.publish(robot_marker_array(chains, ARM_NAMES, self.get_clock().now().to_msg()))
+        self.robot_marker_pub.publish(robot_marker_array(chains, ARM_NAMES, self._cell_stamp()))
         self._last_robot_markers_s = time.monotonic()
 
     def _publish_markers(self, q: np.ndarray, tips=None) -> None:
         tips = tips if tips is not None else self._tips(q)
         self.marker_pub.publish(marker_array_msg(self.world, tips, self.cell.config.table.top_z_m,
-                                                 self.get_clock().now().to_msg()))
+                                                 self._cell_stamp()))
         self._last_markers_s = time.monotonic()
 
     def _box_views(self, q: np.ndarray):
