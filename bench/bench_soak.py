@@ -103,10 +103,10 @@ def run_goal(cell, fault: str, restart, speed: JointSpeed) -> tuple[str, float, 
     before = len(cell.trajectories)
     handle = cell.send_goal()
     if fault == 'cancel':
-        cell.wait_moving(before)
+        cell.wait_moving(before, handle)
         cell.call(handle.cancel_goal_async(), 10.0, 'cancel')
     if fault == 'stall':
-        cell.wait_moving(before)
+        cell.wait_moving(before, handle)
         simulator = cell.processes['simulator']
         simulator.send_signal(signal.SIGSTOP)
         time.sleep(STALL_S)     # the fault is a stall of this length
