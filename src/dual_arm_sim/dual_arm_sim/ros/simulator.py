@@ -89,6 +89,9 @@ def _box_pose_msg(box: BoxPose) -> Pose:
     return _pose_msg(box.xyz(), box_quat(box))
 
 
+JOINT_STATES_DEPTH = 100   # joint_states kept for reliable subscribers: 1 s at 100 Hz
+
+
 def cell_stamp(cell_s: float):
     """A time on the cell's clock (what /clock publishes) as a message stamp."""
     return RosTime(nanoseconds=int(round(max(0.0, cell_s) * 1e9))).to_msg()
@@ -167,7 +170,9 @@ class SimulatorNode(Node):
         self._last_markers_s = 0.0
         self.viewer = self._make_viewer() if p['gui'] else None
 
-        self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
+        # 1 s of samples kept for reliable subscribers (the recorder): one starved for a moment on a
+        # loaded machine catches up instead of losing the samples depth 10 would overwrite
+        self.joint_pub = self.create_publisher(JointState, 'joint_states', JOINT_STATES_DEPTH)
         self.state_pub = self.create_publisher(WorkspaceState, 'workspace/state', latched_qos())
         self.marker_pub = self.create_publisher(MarkerArray, 'workspace/markers', latched_qos())
         self.robot_marker_pub = self.create_publisher(MarkerArray, 'robot/markers', latched_qos())
