@@ -38,7 +38,7 @@
     use_sim_time: true
     method: portfolio+ls       # portfolio, rl, greedy, matching, exact, mtsp, each optionally +ls
     allocator_model: ''        # '' = the shipped models/allocator.pt
-    server_wait_s: 5.0
+    server_wait_s: 15.0        # discovery of a server can lag seconds on a loaded machine; an absent one costs this wait
     predictor_timeout_s: 10.0
     executor_timeout_s: 120.0
     max_step_backs: 20

@@ -60,7 +60,7 @@ BUSY_STATUSES = ('running', 'step-back')   # scheduler/status messages while a g
 SPECS = (
     ParamSpec('method', 'greedy', f"default method: {', '.join(method_names())}, each optionally +ls"),
     ParamSpec('allocator_model', '', "RL allocator checkpoint ('' = the shipped models/allocator.pt)"),
-    ParamSpec('server_wait_s', 5.0, 'how long to wait for the predictor / executor to be available [s]',
+    ParamSpec('server_wait_s', 15.0, 'how long to wait for the predictor / executor to be available [s]',
               minimum=0.0, above_minimum=True),
     ParamSpec('predictor_timeout_s', 10.0, 'how long one cost-tables request may take [s]', minimum=0.0,
               above_minimum=True),
