@@ -8,6 +8,7 @@ small suite of their own.
 """
 from __future__ import annotations
 
+import math
 import os
 import random
 import signal
@@ -186,25 +187,30 @@ def cell(tmp_path_factory):
 
 def _stop_with(signum: int, children: dict[str, subprocess.Popen]) -> dict[str, str]:
     """Signal every running child at once; {name: what went wrong} for those that did not exit 0
-    within STOP_BOUND_S. Each child's exit is timed on its own (all are polled together)."""
+    within STOP_BOUND_S. Each child's exit is awaited on a thread of its own, so each is timed
+    alone."""
+    from concurrent.futures import ThreadPoolExecutor
+
     running = {name: child for name, child in children.items() if child.poll() is None}
     sent_s = {}
     for name, child in running.items():
         sent_s[name] = time.monotonic()
         child.send_signal(signum)
-    took_s = {}
-    deadline_s = time.monotonic() + 10.0
-    while len(took_s) < len(running) and time.monotonic() < deadline_s:
-        for name, child in running.items():
-            if name not in took_s and child.poll() is not None:
-                took_s[name] = time.monotonic() - sent_s[name]
-        time.sleep(0.01)
+
+    def took_s(name: str) -> float:
+        try:
+            running[name].wait(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            return math.inf
+        return time.monotonic() - sent_s[name]
+    with ThreadPoolExecutor(max_workers=max(len(running), 1)) as pool:
+        took = dict(zip(running, pool.map(took_s, running)))
     problems = {}
     for name, child in running.items():
-        if name not in took_s:
+        if took[name] == math.inf:
             problems[name] = 'still running after 10 s'
-        elif child.returncode != 0 or took_s[name] >= STOP_BOUND_S:
-            problems[name] = f'exit {child.returncode} after {took_s[name]:.2f} s'
+        elif child.returncode != 0 or took[name] >= STOP_BOUND_S:
+            problems[name] = f'exit {child.returncode} after {took[name]:.2f} s'
     return problems
 
 

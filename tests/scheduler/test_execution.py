@@ -287,3 +287,20 @@ def cell_oracle():
     assert pair is not None, 'no feasible two-arm joint action in the test scenario'
     yield cell, oracle, pair[0], pair[1]
     cell.close()
+
+
+def test_motion_clock_follows_the_cell_pauses_with_it_runs_on_when_silent_and_never_goes_back():
+    from dual_arm_scheduler.core.execution import MotionClock
+
+    wall = [100.0]
+    clock = MotionClock(silent_s=0.5, wall_s=lambda: wall[0])
+    assert clock.now_s(2.0, alive=True) == 2.0          # the cell's clock while it reports
+    wall[0] += 1.0
+    assert clock.now_s(2.0, alive=True) == 2.0          # paused: the cell's clock stands, so does this
+    wall[0] += 3.0
+    assert clock.now_s(2.0, alive=False) == 5.0         # silent: wall rate from where it stood
+    wall[0] += 1.0
+    assert clock.now_s(2.5, alive=True) == 5.0          # back, behind the extrapolation: no step back
+    assert clock.now_s(3.0, alive=True) == 5.5          # and then with the cell again
+    assert clock.now_s(0.1, alive=True) == 5.5          # a restarted cell clock: followed from here
+    assert clock.now_s(1.1, alive=True) == 6.5

@@ -381,7 +381,7 @@ class Sequencer:
             raise _Failed(ErrorCode.PATH_TOLERANCE_VIOLATED,
                           f'{phase.name}: {monitor.max_path_deviation_rad:.4f} rad from the trajectory '
                           f'(tolerance {config.path_tolerance_rad} rad); {run.stop_note}')
-        clock = ('on the cell\'s clock' if monitor.config is not config
+        clock = ('on the cell\'s clock' if cell.motion_clock_is_cell()
                  else f'wall (trajectory {phase.duration_s:.3f} s cell at time_scale {config.time_scale})')
         raise _Failed(ErrorCode.TIMED_OUT,
                       f'{phase.name}: goal not reached within {monitor.time_limit_wall_s:.3f} s {clock} '

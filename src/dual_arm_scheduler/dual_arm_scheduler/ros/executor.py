@@ -43,8 +43,8 @@ from dual_arm_sim.ros.params import ParamSpec, declare, purpose_of, values
 from dual_arm_sim.ros.qos import latched_qos
 from dual_arm_msgs.action import ExecuteJointAction
 from dual_arm_msgs.msg import ExecutedJointAction, JointAction, WorkspaceState
-from dual_arm_scheduler.core.execution import (ARM_NAMES, ExecutionConfig, FaultInjector, WorkspaceSnapshot,
-                                               parse_fail_actions)
+from dual_arm_scheduler.core.execution import (ARM_NAMES, ExecutionConfig, FaultInjector, MotionClock,
+                                               WorkspaceSnapshot, parse_fail_actions)
 from dual_arm_scheduler.core.sequencer import ErrorCode, Measured, Report, Sequencer, SequencerConfig
 from dual_arm_scheduler.ros.conversions import (
     joint_state_arrays, snapshot_from_workspace_state, trajectory_to_msg)
@@ -56,7 +56,6 @@ Result = ExecuteJointAction.Result
 GRIPPER_TIMEOUT_S = 5.0       # wall seconds for a gripper service to answer
 SPAN_MATCH_S = 1e-6          # cell s: an 'arrived' span is the accepted one, printed to 1 ns
 FOREIGN_STAMP_S = 86400.0     # a joint_states stamp this far from the node's clock is on another clock
-CLOCK_SILENT_S = 0.5          # wall seconds without joint_states after which the cell's clock counts as stopped
 ARRIVAL_WAIT_S = 1.0          # wall seconds for the controller's 'arrived' report after a goal's motions
 EXECUTED_HISTORY = 1000       # executed_joint_actions records kept for late subscribers
 MOTION_PHASES = ('transit', 'transfer')   # the return home is one 'transit'
@@ -141,30 +140,6 @@ class _PhaseLog:
         return float(sum(m['span'][1] - m['span'][0] for m in named))
 
 
-class _MotionClock:
-    """Seconds for motion time limits under use_sim_time: the cell's clock while the simulator
-    publishes (joint_states arriving), so a paused cell (its clock stopped, its joint_states still
-    coming) pauses every limit; once joint_states have been silent for CLOCK_SILENT_S (the
-    simulator died or was stopped) it runs on at wall rate, so that a limit still ends the wait.
-    Never goes back: a clock that restarts (a new simulator) or lags what was extrapolated is
-    followed from where this one stands."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._offset_s = 0.0                       # this clock = cell clock + offset while alive
-        self._last_s, self._last_wall_s = 0.0, time.monotonic()
-
-    def now_s(self, cell_s: float, alive: bool) -> float:
-        with self._lock:
-            wall_s = time.monotonic()
-            value = cell_s + self._offset_s if alive else self._last_s + (wall_s - self._last_wall_s)
-            if value < self._last_s:
-                self._offset_s += self._last_s - value
-                value = self._last_s
-            self._last_s, self._last_wall_s = value, wall_s
-            return value
-
-
 class ExecutorNode(Node):
     """See the module docstring. Also the Sequencer's CellPort (now_s ... command_grippers)."""
 
@@ -180,7 +155,7 @@ class ExecutorNode(Node):
         self._joint_states: tuple[np.ndarray, np.ndarray, float, float] | None = None  # q, v, wall s, stamp s
         self._workspace: WorkspaceSnapshot | None = None
         self._controller_error: tuple[float, str] = (-math.inf, '')   # latest ERROR: (wall s, why)
-        self._motion_clock = _MotionClock()
+        self._motion_clock = MotionClock()
         self._oracle: MotionOracle | None = None
         self._busy = False
         self._log = _PhaseLog()
@@ -303,11 +278,11 @@ class ExecutorNode(Node):
         return self.get_clock().ros_time_is_active
 
     def motion_now_s(self) -> float:
-        """The cell's clock under use_sim_time (see _MotionClock), else wall seconds."""
+        """The cell's clock under use_sim_time (see core.execution.MotionClock), else wall seconds."""
         if not self.motion_clock_is_cell():
             return time.monotonic()
         latest = self._joint_states
-        alive = latest is not None and time.monotonic() - latest[2] <= CLOCK_SILENT_S
+        alive = latest is not None and time.monotonic() - latest[2] <= self._motion_clock.silent_s
         return self._motion_clock.now_s(self.get_clock().now().nanoseconds * 1e-9, alive)
 
     def sleep(self, duration_s: float) -> None:
