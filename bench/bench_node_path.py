@@ -217,8 +217,7 @@ def start_bringup(out: Path, time_scale: float) -> subprocess.Popen:
     from dual_arm_scheduler.paths import package_data_dir
 
     params = yaml.safe_load((package_data_dir('config') / 'suite.yaml').read_text())
-    params['/**']['ros__parameters']['time_scale'] = time_scale
-    params['/**/simulator']['ros__parameters'].update(n_tasks=3, seed=0)
+    params['/**/simulator']['ros__parameters'].update(n_tasks=3, seed=0, time_scale=time_scale)
     params_file = out / 'params.yaml'
     params_file.write_text(yaml.safe_dump(params))
     log = open(out / 'bringup.log', 'wb')

@@ -9,7 +9,9 @@ once the arms move, a kill -9 + restart of the cost predictor before the goal, o
 simulator (SIGSTOP for STALL_S while the arms move, then SIGCONT). Printed: each
 goal's final state, cost and its ratio to the first fault-free goal's cost (the baseline measured
 in this run: the scenario and method are the same, so the ratio shows drift), the fastest joint
-motion seen on joint_states as a ratio to its velocity limit (> 1 = a commanded jump), and each
+motion seen on joint_states as a ratio to its velocity limit (> 1 = a jump), the fastest segment
+of the trajectories the executor commanded (from the measured state where the first point lies
+after t = 0) against the same limits, the largest offset of a first point at t = 0, and each
 node's RSS growth after the first goal (warm-up). Targets (issue 17): every goal ends with a
 final state, no joint above its limit, RSS growth within a few MB.
 """
@@ -77,6 +79,46 @@ class JointSpeed:
         self._recent.append((t, q))
 
 
+class CommandedSpeed:
+    """What the executor commands, checked as the simulator receives it: the largest |dq/dt| / limit
+    over each trajectory's segments, the first one from the latest measured state when the first
+    point lies after t = 0, and the largest distance of a first point at t = 0 from that state
+    (a jump that no speed would show)."""
+
+    def __init__(self, node, joint_names: list[str], limits: np.ndarray):
+        from rclpy.qos import QoSProfile, qos_profile_sensor_data
+        from sensor_msgs.msg import JointState
+        from trajectory_msgs.msg import JointTrajectory
+        self.joint_names, self.limits = joint_names, limits
+        self.worst = 0.0
+        self.worst_start_offset_rad = 0.0
+        self._q: dict[str, float] = {}
+        node.create_subscription(JointState, 'joint_states', self._on_state, qos_profile_sensor_data)
+        node.create_subscription(JointTrajectory, 'arm_controller/joint_trajectory', self._on_trajectory,
+                                 QoSProfile(depth=50))
+
+    def _on_state(self, msg) -> None:
+        self._q = dict(zip(msg.name, msg.position))
+
+    def _on_trajectory(self, msg) -> None:
+        if not msg.points or not all(name in self._q for name in msg.joint_names):
+            return
+        limits = np.array([self.limits[self.joint_names.index(name)] for name in msg.joint_names])
+        q_now = np.array([self._q[name] for name in msg.joint_names])
+        times = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in msg.points])
+        positions = np.array([p.positions for p in msg.points], float)
+        if times[0] > 0.0:
+            times, positions = np.concatenate([[0.0], times]), np.vstack([q_now, positions])
+        else:
+            self.worst_start_offset_rad = max(self.worst_start_offset_rad,
+                                              float(np.max(np.abs(positions[0] - q_now))))
+        dt = np.diff(times)
+        moving = dt > 0
+        if np.any(moving):
+            speed = np.abs(np.diff(positions, axis=0))[moving] / dt[moving, None]
+            self.worst = max(self.worst, float(np.max(speed / limits)))
+
+
 def inject_fail_first_step(cell) -> None:
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
@@ -128,12 +170,14 @@ def soak(args, out: Path) -> int:
 
     model = CellModel()
     limits = np.asarray(model.velocity_limits, float)
+    joint_names = list(model.all_joint_names)
     model.close()
     context = Context()
     rclpy.init(context=context)
     params = _params_file(out, n_tasks=args.n, time_scale=args.time_scale)
     cell = Cell(context, out, params)
     speed = JointSpeed(cell.node, limits)
+    commanded = CommandedSpeed(cell.node, joint_names, limits)
 
     def restart(name: str) -> None:
         cell.processes[name].kill()
@@ -168,10 +212,10 @@ def soak(args, out: Path) -> int:
             stop_child(child)
         cell.close()
         rclpy.try_shutdown(context=context)
-    return report(rows, rss_start, rss_end, speed.worst)
+    return report(rows, rss_start, rss_end, speed.worst, commanded)
 
 
-def report(rows, rss_start, rss_end, worst_speed: float) -> int:
+def report(rows, rss_start, rss_end, worst_speed: float, commanded: CommandedSpeed) -> int:
     baseline = rows[0][3]
     clean = [r for r in rows if r[1] in ('none', 'predictor_restart', 'fail_actions') and r[2] == 'SUCCEEDED']
     expected = {'none': ('SUCCEEDED',), 'predictor_restart': ('SUCCEEDED',),
@@ -185,6 +229,9 @@ def report(rows, rss_start, rss_end, worst_speed: float) -> int:
     print(f'cost / first goal (fault-free and fail_actions goals that succeeded): '
           f'min {min(drift):.3f}  max {max(drift):.3f}')
     print(f'fastest joint motion seen / its velocity limit: {worst_speed:.3f} (> 1.05 = a jump)')
+    print(f'fastest commanded segment / its velocity limit: {commanded.worst:.3f} (> 1.05 = a commanded '
+          f'jump); largest first point at t = 0 from the measured state: '
+          f'{commanded.worst_start_offset_rad:.4f} rad (the simulator refuses > 0.05)')
     print('RSS after the first goal -> at the end [MB]  (growth)')
     for name in rss_end:
         start = rss_start.get(name, float('nan'))

@@ -36,6 +36,10 @@ def test_health_counts_rates_and_keeps_the_last_error(ros_context):
     values = _values(status)
     assert values['busy'] == 'true' and values['last_error'] == 'predict_costs rejected: 3 tasks'
     assert values['requests_rate_hz'] == '0.00' and values['requests_total'] == '5'
+    kept = [2.0]
+    health.gauge('cell_time_scale', lambda: f'{kept[0]:.1f}')
+    kept[0] = 3.0
+    assert _values(health.status())['cell_time_scale'] == '3.0'     # read when the status is made
     node.destroy_node()
 
 
@@ -46,7 +50,8 @@ def test_nodes_publish_their_health(ros_context, spin_node, ros_process):
     from dual_arm_msgs.msg import WorkspaceState
     from dual_arm_msgs.srv import PredictCosts
 
-    ros_process(node_command('dual_arm_sim.ros.simulator', '-p', 'n_tasks:=2'), name='simulator')
+    ros_process(node_command('dual_arm_sim.ros.simulator', '-p', 'n_tasks:=2', '-p', 'time_scale:=3.0'),
+                name='simulator')
     ros_process(node_command('dual_arm_scheduler.ros.cost_predictor'), name='cost_predictor')
     ros_process(node_command('dual_arm_scheduler.ros.executor'), name='executor')
     node = spin_node(Node('diagnostics_test', context=ros_context))
@@ -60,6 +65,9 @@ def test_nodes_publish_their_health(ros_context, spin_node, ros_process):
     assert wait_for(all_ready, 90.0), {n: latest[n].message for n in latest}
     assert wait_for(lambda: float(_values(latest['/simulator']).get('joint_states_rate_hz', 0)) > 50.0, 10.0)
     assert latest['/executor'].level == DiagnosticStatus.OK and _values(latest['/executor'])['busy'] == 'false'
+    # the executor is told no time_scale: it measures the simulator's from the joint_states stamps
+    assert wait_for(lambda: abs(float(_values(latest['/executor'])['cell_time_scale']) - 3.0) < 0.3, 20.0), \
+        _values(latest['/executor'])
 
     client = node.create_client(PredictCosts, 'cost_predictor/predict_costs')
     assert client.wait_for_service(timeout_sec=30.0)

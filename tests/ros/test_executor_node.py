@@ -106,7 +106,7 @@ class Client:
 
         params = AsyncParameterClient(self.node, 'executor')
         assert params.wait_for_services(timeout_sec=START_TIMEOUT_S)
-        answer = params.get_parameters(['time_scale'])
+        answer = params.get_parameters(['use_sim_time'])
         assert wait_for(answer.done, START_TIMEOUT_S), 'the executor never answered a service call'
 
     def q(self) -> np.ndarray:
@@ -144,22 +144,19 @@ class Client:
 
 
 def _start(ros_process, time_scale: float, fail_actions: list[str] | None = None,
-           sim_time_scale: float | None = None, executor_params: tuple[str, ...] = ()):
-    """Simulator and executor as child processes (sim_time_scale: a mismatched simulator);
+           executor_params: tuple[str, ...] = ()):
+    """Simulator (at `time_scale`, which the executor measures) and executor as child processes;
     returns the simulator's process."""
     python = sys.executable
-    sim_scale = time_scale if sim_time_scale is None else sim_time_scale
     simulator = ros_process([python, '-m', 'dual_arm_sim.ros.simulator', '--ros-args', '-p', f'n_tasks:={N_TASKS}',
-                 '-p', f'seed:={SEED}', '-p', f'time_scale:={sim_scale}'], name='simulator')
-    args = [python, '-m', 'dual_arm_scheduler.ros.executor', '--ros-args',
-            '-p', f'time_scale:={time_scale}']
+                 '-p', f'seed:={SEED}', '-p', f'time_scale:={time_scale}'], name='simulator')
+    args = [python, '-m', 'dual_arm_scheduler.ros.executor', '--ros-args']
     if not any(p.startswith('path_tolerance_rad:=') for p in executor_params):
         # unchecked unless a test is about it: the simulator's lag under the tests' own load would
         # trip a tight tolerance at faster than real time (joint_trajectory_controller's default)
         executor_params = (*executor_params, 'path_tolerance_rad:=0.0')
     if not any(p.startswith('time_limit_margin_s:=') for p in executor_params):
         # suite.yaml's margin: a simulator lagging under the tests' load must not time a goal out
-        # (a simulator 8x slower than believed still does: 3.6 s needed against a 2.5 s limit)
         executor_params = (*executor_params, f'time_limit_margin_s:={TIME_LIMIT_MARGIN_S}')
     for param in executor_params:
         args += ['-p', param]
@@ -424,23 +421,43 @@ def test_injected_failure_reports_planning_failed_and_nothing_moves(ros_process,
 
 
 @pytest.mark.parametrize('path_tolerance_rad, code', [(0.1, 'PATH_TOLERANCE_VIOLATED'), (0.0, 'TIMED_OUT')])
-def test_arms_slower_than_commanded_abort_and_hold(ros_process, client, actions, path_tolerance_rad, code):
-    """A simulator 8x slower than the executor believes: the path tolerance (or, unchecked, the
-    time limit) ends the goal, and the arms are held."""
+def test_arms_that_fall_behind_abort_and_hold(ros_process, client, actions, path_tolerance_rad, code):
+    """Arms that stop following their trajectory (the simulator paused mid-transit under an executor
+    on wall time: the arms freeze, the executor's clock runs on): the path tolerance (or, unchecked,
+    the time limit) ends the goal, and a hold is sent."""
     from action_msgs.msg import GoalStatus
     from dual_arm_msgs.action import ExecuteJointAction
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
 
-    _start(ros_process, FAST, sim_time_scale=FAST / 8,
-           executor_params=(f'path_tolerance_rad:={path_tolerance_rad}',))
+    # at real time: the follower's own lag under the tests' load stays well inside the tolerance
+    _start(ros_process, 1.0, executor_params=(f'path_tolerance_rad:={path_tolerance_rad}',))
     client.wait_ready()
-    status, result = client.execute(*actions['feasible'])
+    simulator = AsyncParameterClient(client.node, 'simulator')
+    assert simulator.wait_for_services(timeout_sec=START_TIMEOUT_S)
+
+    def set_paused(paused: bool) -> None:
+        answer = simulator.set_parameters([Parameter('paused', value=paused)])
+        assert wait_for(answer.done, 10.0) and answer.result().results[0].successful
+
+    feedback = []
+    handle = client.send(*actions['feasible'], feedback)
+    assert handle.accepted
+    assert _wait_phase(feedback, 'transit', 0.05, 60.0), 'the transit never got under way'
+    set_paused(True)
+    outcome = handle.get_result_async()
+    try:
+        assert wait_for(outcome.done, 60.0), 'no result while the arms stood still'
+    finally:
+        set_paused(False)
+    status, result = outcome.result().status, outcome.result().result
     assert status == GoalStatus.STATUS_ABORTED and not result.success
     assert result.error_code == getattr(ExecuteJointAction.Result, code), result.message
-    # The executor waits for the stop as long as braking takes at the time scale it believes in; a
-    # simulator 8x slower may still be braking then, and the message says which of the two happened.
+    # the hold goes out while the cell is paused: it plays once the cell runs again, so the message
+    # says either that the arms were held or that the hold was sent and they still moved
     assert result.message.startswith('transit:'), result.message
     assert 'arms held' in result.message or 'hold sent' in result.message, result.message
-    assert wait_for(lambda: _still(client), actions['braking_s'] * 8 / FAST + STOP_MARGIN_S)
+    assert wait_for(lambda: _still(client), actions['braking_s'] + STOP_MARGIN_S)
     assert len(client.trajectories) == 2 and len(client.trajectories[1].points) == 2   # transit, hold
 
 
@@ -476,8 +493,9 @@ def test_parameters_are_validated_at_run_time(ros_process, client):
     client.wait_ready()
     params = AsyncParameterClient(client.node, 'executor')
     assert params.wait_for_services(timeout_sec=10.0)
-    cases = [(Parameter('time_scale', value=-2.0), 'Parameter time_scale out of range'),
-             (Parameter('time_scale', value=0.0), 'time_scale must be'),
+    cases = [(Parameter('time_limit_scaling', value=-2.0), 'Parameter time_limit_scaling out of range'),
+             (Parameter('time_limit_scaling', value=0.0), 'time_limit_scaling must be'),
+             (Parameter('time_scale', value=2.0), 'undeclared parameter'),   # the simulator's alone
              (Parameter('cell_config', value='other.yaml'), 'read-only parameter: cell_config'),
              (Parameter('fail_actions', value=['1-2']), "fail_actions entry '1-2'"),
              (Parameter('state_wait_s', value=0.0), 'state_wait_s must be'),

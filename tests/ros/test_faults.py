@@ -51,8 +51,7 @@ def _params_file(directory: Path, n_tasks: int = N_TASKS, time_scale: float = TI
     from dual_arm_scheduler.paths import package_data_dir, shipped_model
 
     params = yaml.safe_load((package_data_dir('config') / 'suite.yaml').read_text())
-    params['/**']['ros__parameters']['time_scale'] = time_scale
-    params['/**/simulator']['ros__parameters'].update(n_tasks=n_tasks, seed=SEED)
+    params['/**/simulator']['ros__parameters'].update(n_tasks=n_tasks, seed=SEED, time_scale=time_scale)
     model = os.environ.get('DUAL_ARM_PREDICTOR_MODEL') or str(shipped_model('cost_predictor.pt'))
     params['/**/cost_predictor']['ros__parameters']['model_path'] = model
     params['/**/scheduler']['ros__parameters'].update(
@@ -373,6 +372,43 @@ def test_bad_states_get_one_clear_line_from_predict_costs_and_plan(cell, what, e
 
 
 # ---------------------------------------------------------------------- item 8: a dead server
+def _set_parameter(cell: Cell, node: str, name: str, value) -> None:
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(cell.node, node)
+    assert client.wait_for_services(timeout_sec=30.0), f'no parameter services of {node}'
+    answer = cell.call(client.set_parameters([Parameter(name, value=value)]), 10.0, f'set {node} {name}')
+    assert answer.results[0].successful, answer.results[0].reason
+
+
+def test_a_paused_cell_does_not_run_out_the_scheduler_s_joint_action_timeout(cell):
+    """The scheduler's executor_timeout_s runs on the cell's clock: the simulator paused mid-motion
+    for longer in wall time than the timeout (10 s) ends nothing; resumed, the rearrangement
+    succeeds. (On wall time the joint action in flight would be canceled during the pause.)"""
+    from action_msgs.msg import GoalStatus
+
+    timeout_s = 10.0
+    cell.fresh_scenario()
+    _set_parameter(cell, 'scheduler', 'executor_timeout_s', timeout_s)
+    try:
+        before = len(cell.trajectories)
+        handle = cell.send_goal()
+        cell.wait_moving(before, handle)
+        result = handle.get_result_async()
+        _set_parameter(cell, 'simulator', 'paused', True)
+        try:
+            # the stimulus is the pause itself, held past the timeout; the goal must still run then
+            assert not wait_for(result.done, timeout_s + 2.0), \
+                f'the goal ended during the pause: {result.result().result.message}'
+        finally:
+            _set_parameter(cell, 'simulator', 'paused', False)
+        outcome = cell.call(result, 180.0, 'the goal after the pause')
+        assert outcome.status == GoalStatus.STATUS_SUCCEEDED, outcome.result.message
+    finally:
+        _set_parameter(cell, 'scheduler', 'executor_timeout_s', 120.0)
+
+
 def test_a_killed_executor_ends_the_goal_and_the_next_goal_works_once_it_is_back(cell):
     from action_msgs.msg import GoalStatus
 

@@ -65,7 +65,7 @@ def test_missing_servers_abort_with_a_message_then_the_next_goal_works(ros_conte
     assert outcome.status == GoalStatus.STATUS_ABORTED and 'executor unavailable' in outcome.result.message
     assert scheduler.poll() is None, 'the scheduler must stay up'
 
-    ros_process(node_command('dual_arm_scheduler.ros.executor', '-p', scale, '-p', 'path_tolerance_rad:=0.0',
+    ros_process(node_command('dual_arm_scheduler.ros.executor', '-p', 'path_tolerance_rad:=0.0',
                              '-p', 'time_limit_margin_s:=3.0'),
                 name='executor')
     assert wait_for(lambda: any(name == '/executor/execute_joint_action/_action/send_goal'

@@ -116,8 +116,7 @@ def suite(tmp_path_factory):
 
     out = tmp_path_factory.mktemp('suite')
     params = yaml.safe_load((package_data_dir('config') / 'suite.yaml').read_text())
-    params['/**']['ros__parameters']['time_scale'] = TIME_SCALE
-    params['/**/simulator']['ros__parameters'].update(n_tasks=N_TASKS, seed=SEED)
+    params['/**/simulator']['ros__parameters'].update(n_tasks=N_TASKS, seed=SEED, time_scale=TIME_SCALE)
     params['/**/cost_predictor']['ros__parameters']['model_path'] = predictor_model()
     # the scheduler discovers the predictor on its own schedule, which on a loaded machine can lag
     # the test node's view by seconds: the first plan waits for it (an absent server is test_faults')
@@ -317,9 +316,8 @@ def _set_parameter(watcher, node: str, name: str, value) -> None:
 
 
 def _set_time_scale(watcher, time_scale: float) -> None:
-    """The same time_scale on simulator and executor (both accept it at run time)."""
-    for node in ('simulator', 'executor'):
-        _set_parameter(watcher, node, 'time_scale', time_scale)
+    """The simulator's time_scale, at run time (the executor measures the rate its clock runs at)."""
+    _set_parameter(watcher, 'simulator', 'time_scale', time_scale)
 
 
 def _reset(watcher) -> None:
@@ -375,7 +373,8 @@ def test_an_executor_timeout_is_reported_truthfully_and_the_next_goal_succeeds(s
     watcher = suite['watcher']
     _reset(watcher)
     _set_time_scale(watcher, 0.5)
-    _set_parameter(watcher, 'scheduler', 'executor_timeout_s', 2.5)   # inside the motion, past planning
+    # on the cell's clock: 1.2 cell s = 2.4 s wall at time_scale 0.5, inside the first motion, past planning
+    _set_parameter(watcher, 'scheduler', 'executor_timeout_s', 1.2)
     try:
         outcome = watcher.outcome(watcher.send(), 120.0)
     finally:
@@ -383,7 +382,8 @@ def test_an_executor_timeout_is_reported_truthfully_and_the_next_goal_succeeds(s
         _set_time_scale(watcher, TIME_SCALE)
     result = outcome.result
     assert outcome.status == GoalStatus.STATUS_ABORTED and not result.success
-    assert 'did not finish within 2.5 s' in result.message and 'the cell moved' in result.message, result.message
+    assert "did not finish within 1.2 s on the cell's clock" in result.message, result.message
+    assert 'the cell moved' in result.message, result.message
     assert result.step_backs == 0
     assert wait_for(watcher.at_rest, 10.0)
     outcome = watcher.outcome(watcher.send(), 240.0)

@@ -207,3 +207,19 @@ def test_eval_on_ray_builds_the_non_default_cell_in_its_workers(closer_cell, tmp
         ray.shutdown()
     records = [json.loads(line) for line in (tmp_path / "ray" / "results.jsonl").read_text().splitlines()]
     assert len(records) == 2 and {r["cell_hash"] for r in records} == {closer_hash}
+
+
+def test_choosing_a_cell_chooses_its_shipped_models(tmp_path, monkeypatch):
+    """models/cells.json maps a cell's hash to the directory of its calibrated models; another
+    cell, or a file that directory lacks, gets the default cell's model (which the binding refuses)."""
+    from dual_arm_scheduler import paths
+
+    (tmp_path / "cell_b").mkdir()
+    for file in (tmp_path / "cost_predictor.pt", tmp_path / "allocator.pt", tmp_path / "cell_b" / "cost_predictor.pt"):
+        file.write_bytes(b"weights")
+    (tmp_path / "cells.json").write_text(json.dumps({"bbbb": "cell_b"}))
+    monkeypatch.setattr(paths, "package_data_dir", lambda name: tmp_path)
+    assert paths.shipped_model("cost_predictor.pt", "bbbb") == tmp_path / "cell_b" / "cost_predictor.pt"
+    assert paths.shipped_model("allocator.pt", "bbbb") == tmp_path / "allocator.pt"     # none of its own
+    assert paths.shipped_model("cost_predictor.pt", "cccc") == tmp_path / "cost_predictor.pt"
+    assert paths.shipped_model("cost_predictor.pt") == tmp_path / "cost_predictor.pt"

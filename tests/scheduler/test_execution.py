@@ -290,7 +290,7 @@ def cell_oracle():
 
 
 def test_motion_clock_follows_the_cell_pauses_with_it_runs_on_when_silent_and_never_goes_back():
-    from dual_arm_scheduler.core.execution import MotionClock
+    from dual_arm_scheduler.core.clocks import MotionClock
 
     wall = [100.0]
     clock = MotionClock(silent_s=0.5, wall_s=lambda: wall[0])
@@ -304,3 +304,24 @@ def test_motion_clock_follows_the_cell_pauses_with_it_runs_on_when_silent_and_ne
     assert clock.now_s(3.0, alive=True) == 5.5          # and then with the cell again
     assert clock.now_s(0.1, alive=True) == 5.5          # a restarted cell clock: followed from here
     assert clock.now_s(1.1, alive=True) == 6.5
+
+
+def test_cell_rate_measures_the_cell_clock_keeps_it_while_paused_and_restarts_with_the_clock():
+    from dual_arm_scheduler.core.clocks import CellRate
+
+    rate = CellRate(window_s=2.0, min_span_s=0.3, default=1.0)
+    rate.observe(10.0, 0.0)
+    assert rate.rate() == 1.0                          # not measured yet: the default
+    for k in range(1, 101):                            # 100 Hz, the cell at 3x real time
+        rate.observe(10.0 + 0.01 * k, 0.03 * k)
+    assert rate.rate() == pytest.approx(3.0)
+    for k in range(1, 301):                            # paused for 3 s: stamps stand still
+        rate.observe(11.0 + 0.01 * k, 3.0)
+    assert rate.rate() == pytest.approx(3.0)           # the rate the cell runs at, not 0
+    for k in range(1, 301):                            # resumed at 0.5x
+        rate.observe(14.0 + 0.01 * k, 3.0 + 0.005 * k)
+    assert rate.rate() == pytest.approx(0.5)
+    rate.observe(17.1, 0.0)                            # a restarted cell: its clock from 0 again
+    for k in range(1, 51):
+        rate.observe(17.1 + 0.01 * k, 0.02 * k)
+    assert rate.rate() == pytest.approx(2.0)

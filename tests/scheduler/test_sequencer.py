@@ -57,6 +57,9 @@ class VirtualCell:
     def motion_clock_is_cell(self) -> bool:
         return self.cell_clock
 
+    def time_scale(self) -> float:
+        return 1.0                              # cell_s runs at wall rate (but while paused)
+
     def sleep(self, duration_s: float) -> None:
         self.t_s += duration_s
 

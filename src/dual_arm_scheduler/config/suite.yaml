@@ -3,10 +3,11 @@
 /**:
   ros__parameters:
     cell_config: ''            # '' = dual_arm_sim's config/cell.yaml; every node must use the same cell
-    time_scale: 1.0            # cell seconds per wall second (the /clock rate); simulator and executor must agree
 
 /**/simulator:
   ros__parameters:
+    use_sim_time: true         # the cell's clock, which this node makes and publishes on /clock
+    time_scale: 1.0            # cell seconds per wall second (the /clock rate); the other nodes measure it
     scenario_file: ''          # '' = sample n_tasks boxes with seed
     n_tasks: 10
     seed: 0
@@ -15,7 +16,7 @@
 
 /**/cost_predictor:
   ros__parameters:
-    use_sim_time: true         # the cell's clock: /clock from the simulator (which owns it: not here)
+    use_sim_time: true         # the cell's clock: /clock from the simulator
     model_path: ''             # '' = the shipped models/cost_predictor.pt
     max_tasks: 40
     torch_threads: 1

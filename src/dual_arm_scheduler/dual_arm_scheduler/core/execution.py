@@ -18,15 +18,14 @@ watches the measured joint states. Everything here is the part of that which nee
 - `FaultInjector`: joint actions whose first execution fails (step-back tests).
 
 Times: trajectories are in *cell* seconds; the simulator plays them `time_scale` times faster than
-real time, so wall-clock quantities (time limits, measured durations) convert with `time_scale`.
+real time, so wall-clock quantities (time limits, measured durations) convert with `time_scale`,
+which the executor measures from the cell's stamps (`core.clocks.CellRate`) rather than being told.
 """
 
 from __future__ import annotations
 
 import enum
 import math
-import threading
-import time
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -285,7 +284,8 @@ def require_positive(config, names: Sequence[str]) -> None:
 class ExecutionConfig:
     """Tolerances and limits of execution (the executor node's parameters).
 
-    time_scale: the cell runs this many times faster than real time (must equal the simulator's).
+    time_scale: the cell runs this many times faster than real time (the executor measures it:
+        `core.clocks.CellRate`).
     goal_tolerance_rad: every joint within this of the final point = goal reached (also the
         start-state tolerance, as MoveIt's 0.01 rad).
     goal_velocity_tolerance_rad_s: every joint slower than this = stopped (success needs it).
@@ -318,34 +318,6 @@ class ExecutionConfig:
     def time_limit_wall_s(self, duration_s: float) -> float:
         """Wall seconds a motion of `duration_s` cell seconds may take before TIMED_OUT."""
         return duration_s / self.time_scale * self.time_limit_scaling + self.time_limit_margin_s
-
-
-class MotionClock:
-    """Seconds for motion time limits on a cell's own clock (the executor under use_sim_time).
-
-    While the cell reports (`alive`: its joint_states arriving) this is the cell's clock plus an
-    offset, so a paused cell (its clock stopped, its joint_states still coming) pauses every limit;
-    once the cell has been silent for `silent_s` (simulator dead or stopped) it runs on at wall
-    rate, so that a limit still ends the wait. It never goes back: a clock that restarts (a new
-    simulator) or lags what was extrapolated is followed from where this one stands.
-    """
-
-    def __init__(self, silent_s: float = 0.5, wall_s: Callable[[], float] = time.monotonic) -> None:
-        self.silent_s = silent_s          # wall seconds without joint_states: the cell is silent
-        self._wall_s = wall_s
-        self._lock = threading.Lock()
-        self._offset_s = 0.0
-        self._last_s, self._last_wall_s = 0.0, wall_s()
-
-    def now_s(self, cell_s: float, alive: bool) -> float:
-        with self._lock:
-            wall_s = self._wall_s()
-            value = cell_s + self._offset_s if alive else self._last_s + (wall_s - self._last_wall_s)
-            if value < self._last_s:
-                self._offset_s += self._last_s - value
-                value = self._last_s
-            self._last_s, self._last_wall_s = value, wall_s
-            return value
 
 
 class MotionStatus(enum.Enum):

@@ -21,7 +21,8 @@ violation, time out) is built only from a fresh measurement (`max_state_age_s`),
 goal ends HOLD_UNSAFE and nothing is sent (the arms finish the trajectory they follow rather than
 snap back to a stale position).
 
-Motion time limits run on `CellPort.motion_now_s`: the cell's own clock where the port has one
+The time_scale a goal converts wall seconds with is the one the cell runs at when the goal starts
+(`CellPort.time_scale`, measured by the port). Motion time limits run on `CellPort.motion_now_s`: the cell's own clock where the port has one
 (the executor under use_sim_time: /clock, in cell seconds), so a paused cell fires no timeout;
 everything else (waits for state, ages of measurements, holds) runs on wall time, `now_s`.
 """
@@ -64,8 +65,8 @@ class ErrorCode(enum.IntEnum):
 
 def on_cell_clock(config: ExecutionConfig) -> ExecutionConfig:
     """`config` for a TrajectoryMonitor whose clock is the cell's (cell seconds): its wall-second
-    slack (time_limit_margin_s, path_lag_s: latency, a loaded machine) converted at the expected
-    time_scale, so a running cell gets the same limits as on wall time and a paused one none."""
+    slack (time_limit_margin_s, path_lag_s: latency, a loaded machine) converted at the time_scale
+    the cell runs at, so a running cell gets the same limits as on wall time and a paused one none."""
     return dataclasses.replace(config, time_scale=1.0,
                                time_limit_margin_s=config.time_limit_margin_s * config.time_scale,
                                path_lag_s=config.path_lag_s * config.time_scale)
@@ -86,6 +87,7 @@ class CellPort(Protocol):
     def now_s(self) -> float: ...                                  # monotonic wall seconds
     def motion_now_s(self) -> float: ...                           # what motion time limits run on
     def motion_clock_is_cell(self) -> bool: ...                    # motion_now_s in cell seconds?
+    def time_scale(self) -> float: ...                             # cell s per wall s, as measured
     def sleep(self, duration_s: float) -> None: ...
     def measured(self) -> Measured | None: ...
     def workspace(self) -> WorkspaceSnapshot | None: ...
@@ -166,6 +168,7 @@ class _Run:
     motion_wall_s: float = 0.0
     gripper_wall_s: float = 0.0
     stop_note: str = ''
+    execution: ExecutionConfig = ExecutionConfig()   # the config's, at the time_scale the cell runs at
 
 
 class Sequencer:
@@ -183,7 +186,8 @@ class Sequencer:
     # ------------------------------------------------------------------ the goal
     def execute(self, left_id: int, right_id: int, cell: CellPort, goal: GoalPort) -> Report:
         config = self.config
-        run = _Run(task_ids=(int(left_id), int(right_id)))
+        run = _Run(task_ids=(int(left_id), int(right_id)),
+                   execution=dataclasses.replace(config.execution, time_scale=cell.time_scale()))
         try:
             phases = self._prepare(run, cell, goal)
             for k in range(len(phases)):
@@ -204,7 +208,7 @@ class Sequencer:
             code = ErrorCode.EXECUTOR_ERROR if run.cell_moved else ErrorCode.PLANNING_FAILED
             return self._report(code, f'executor error during {run.phase}: {error!r}'
                                       + (f'; {run.stop_note}' if run.stop_note else ''), run, cell)
-        scale = config.execution.time_scale
+        scale = run.execution.time_scale
         message = (f'left {left_id} right {right_id} done: motion {run.motion_wall_s * scale:.3f} s '
                    f'(planned {run.planned_s:.3f} s), planning {run.planning_s:.3f} s wall, grippers '
                    f'{run.gripper_wall_s:.3f} s wall')
@@ -219,7 +223,7 @@ class Sequencer:
         elif run.cell_moved and code is not ErrorCode.SUCCESSFUL:
             message = f'{message}; the cell moved'
         return Report(code, message, run.cell_moved, holding,
-                      run.motion_wall_s * self.config.execution.time_scale, run.planning_s, run.planned_s)
+                      run.motion_wall_s * run.execution.time_scale, run.planning_s, run.planned_s)
 
     # ------------------------------------------------------------------ prepare
     def _prepare(self, run: _Run, cell: CellPort, goal: GoalPort) -> list[Phase]:
@@ -335,7 +339,7 @@ class Sequencer:
     def _run_motion(self, phases: list[Phase], k: int, run: _Run, cell: CellPort, goal: GoalPort) -> None:
         """Send phase k's trajectory and watch it to the goal; _Failed / _Canceled otherwise."""
         phase = phases[k]
-        config = self.config.execution
+        config = run.execution
         run.phase = phase.name
         measured = self._await_fresh(cell)
         if measured is None:
@@ -375,7 +379,7 @@ class Sequencer:
 
     def _fail_motion(self, status: MotionStatus, monitor: TrajectoryMonitor, phase: Phase, run: _Run,
                      cell: CellPort) -> None:
-        config = self.config.execution
+        config = run.execution
         self._hold(run, cell, status.value)
         if status is MotionStatus.PATH_TOLERANCE_VIOLATED:
             raise _Failed(ErrorCode.PATH_TOLERANCE_VIOLATED,
@@ -399,7 +403,7 @@ class Sequencer:
             raise _Failed(ErrorCode.HOLD_UNSAFE,
                           f'{run.phase} {why}: cannot hold safely, joint_states are {age:.3f} s old (limit '
                           f'{config.max_state_age_s} s); no hold sent, the arms follow their last trajectory')
-        scale = config.execution.time_scale
+        scale = run.execution.time_scale
         hold = hold_trajectory(measured.q, measured.v, self.limits, age_s=measured.age_s * scale)
         try:
             validate_planned(hold, self.limits, hold.positions[0], Tolerances(config.start_tolerance_rad))

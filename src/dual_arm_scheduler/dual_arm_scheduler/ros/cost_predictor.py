@@ -38,7 +38,8 @@ from dual_arm_sim.cell import Cell, load_cell_config
 
 
 SPECS = (
-    ParamSpec('model_path', '', "predictor checkpoint ('' = the shipped models/cost_predictor.pt)",
+    ParamSpec('model_path', '', "predictor checkpoint ('' = the shipped one of the cell in use: "
+              "models/cost_predictor.pt, or the cell's in models/cells.json)",
               read_only=True),
     ParamSpec('cell_config', '', "cell YAML ('' = dual_arm_sim's config/cell.yaml)", read_only=True),
     ParamSpec('max_tasks', 40, 'largest number of tasks a request may hold', minimum=1, maximum=200),
@@ -61,8 +62,10 @@ class CostPredictorNode(Node):
         p = declare(self, SPECS)
         self.add_post_set_parameters_callback(self.on_parameters_set)
         self.max_tasks = int(p['max_tasks'])
-        self.predictor = self.load_predictor(p['model_path'] or str(shipped_model('cost_predictor.pt')))
         self.cell = Cell(load_cell_config(p['cell_config'] or None))
+        # '' = the shipped predictor of this cell (models/cells.json), else the default cell's
+        self.model_path = p['model_path'] or str(shipped_model('cost_predictor.pt', self.cell.config.config_hash()))
+        self.predictor = self.load_predictor(self.model_path)
         self.check_cell()
         self.scenarios = PredictedCostCache(self.predictor, self.cell)   # IK and tables once per scenario
         self.health = Health(self)
@@ -94,8 +97,7 @@ class CostPredictorNode(Node):
     def check_cell(self) -> None:
         """Refuse a predictor trained for another cell (CellMismatchError: exit 2 with one line)."""
         warning = check_predictor_cell(
-            self.get_parameter('model_path').value or shipped_model('cost_predictor.pt'),
-            self.predictor.info.cell_hash, self.cell.config.config_hash(),
+            self.model_path, self.predictor.info.cell_hash, self.cell.config.config_hash(),
             self.get_parameter('cell_config').value or None,
             bool(self.get_parameter('allow_cell_mismatch').value),
             joints=(self.predictor.net.config.n_joints, self.cell.n_joints))

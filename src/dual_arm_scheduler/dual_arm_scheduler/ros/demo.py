@@ -57,8 +57,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
 def write_params(args: argparse.Namespace, out: Path) -> Path:
     """The suite's default parameters with the demo's scenario, method and speed."""
     params = yaml.safe_load((package_data_dir('config') / 'suite.yaml').read_text())
-    params['/**']['ros__parameters'].update(time_scale=args.time_scale, cell_config=args.cell_config)
-    params['/**/simulator']['ros__parameters'].update(n_tasks=args.n_tasks, seed=args.seed)
+    params['/**']['ros__parameters'].update(cell_config=args.cell_config)
+    params['/**/simulator']['ros__parameters'].update(n_tasks=args.n_tasks, seed=args.seed,
+                                                      time_scale=args.time_scale)
     params['/**/scheduler']['ros__parameters'].update(method=args.method, allocator_model=args.allocator_model)
     params['/**/cost_predictor']['ros__parameters']['model_path'] = args.predictor_model
     path = out / 'params.yaml'

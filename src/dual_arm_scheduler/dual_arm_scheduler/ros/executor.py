@@ -11,7 +11,8 @@ was left in). A second goal while one runs is rejected; cancel is accepted (the 
 Result `duration` = measured motion time in cell seconds, the quantity the oracle's cost predicts:
 each motion's span as the controller reports it on the cell's clock (`arm_controller/status`
 'arrived', start_s / end_s), else the Sequencer's wall x time_scale; gripper and planning times are
-left out. Under use_sim_time the motion time limits run on the cell's clock (`motion_now_s`:
+left out. The executor has no time_scale of its own: it measures the rate the cell's clock runs at
+from the stamps of joint_states (`core.clocks.CellRate`), so only the simulator sets it. Under use_sim_time the motion time limits run on the cell's clock (`motion_now_s`:
 a paused cell fires no timeout; a silent one falls back to wall rate). Every goal that ends is published on `executor/executed_joint_actions` (ExecutedJointAction:
 each phase's start and end stamps, the measured durations), so a run's cost is rebuilt from its bag.
 """
@@ -43,8 +44,9 @@ from dual_arm_sim.ros.params import ParamSpec, declare, purpose_of, values
 from dual_arm_sim.ros.qos import latched_qos
 from dual_arm_msgs.action import ExecuteJointAction
 from dual_arm_msgs.msg import ExecutedJointAction, JointAction, WorkspaceState
-from dual_arm_scheduler.core.execution import (ARM_NAMES, ExecutionConfig, FaultInjector, MotionClock,
-                                               WorkspaceSnapshot, parse_fail_actions)
+from dual_arm_scheduler.core.clocks import CellRate, MotionClock
+from dual_arm_scheduler.core.execution import (ARM_NAMES, ExecutionConfig, FaultInjector, WorkspaceSnapshot,
+                                               parse_fail_actions)
 from dual_arm_scheduler.core.sequencer import ErrorCode, Measured, Report, Sequencer, SequencerConfig
 from dual_arm_scheduler.ros.conversions import (
     joint_state_arrays, snapshot_from_workspace_state, trajectory_to_msg)
@@ -63,17 +65,14 @@ GRIPPER_PHASES = ('grasp', 'release')
 _DEFAULTS, _SEQUENCER = ExecutionConfig(), SequencerConfig()
 SPECS = (
     ParamSpec('cell_config', '', "cell YAML; '' = dual_arm_sim's config/cell.yaml", read_only=True),
-    ParamSpec('time_scale', _DEFAULTS.time_scale, "cell seconds per wall second; must equal the "
-              "simulator's (under use_sim_time it converts only the wall-second slack of the time "
-              "limits, which then run on /clock)", minimum=0.0, above_minimum=True, maximum=100.0),
     ParamSpec('goal_tolerance_rad', _DEFAULTS.goal_tolerance_rad, 'goal tolerance per joint [rad]',
               minimum=0.0, above_minimum=True),
     ParamSpec('start_tolerance_rad', _SEQUENCER.start_tolerance_rad, "largest distance of a trajectory's "
               'first point from the measured state [rad]', minimum=0.0, above_minimum=True),
     ParamSpec('path_tolerance_rad', _DEFAULTS.path_tolerance_rad, 'largest deviation from the '
               'trajectory while moving [rad]; <= 0 = unchecked'),
-    ParamSpec('time_limit_scaling', _DEFAULTS.time_limit_scaling, 'time limit = duration / time_scale '
-              'x this + margin', minimum=0.0, above_minimum=True),
+    ParamSpec('time_limit_scaling', _DEFAULTS.time_limit_scaling, "time limit = duration / the cell's "
+              'time_scale x this + margin', minimum=0.0, above_minimum=True),
     ParamSpec('time_limit_margin_s', _DEFAULTS.time_limit_margin_s, 'time limit margin [wall s]',
               minimum=0.0),
     ParamSpec('path_lag_s', _DEFAULTS.path_lag_s, 'measurement lag forgiven by the path tolerance '
@@ -156,6 +155,7 @@ class ExecutorNode(Node):
         self._workspace: WorkspaceSnapshot | None = None
         self._controller_error: tuple[float, str] = (-math.inf, '')   # latest ERROR: (wall s, why)
         self._motion_clock = MotionClock()
+        self._cell_rate = CellRate()
         self._oracle: MotionOracle | None = None
         self._busy = False
         self._log = _PhaseLog()
@@ -164,12 +164,13 @@ class ExecutorNode(Node):
         self._acceptances: collections.deque = collections.deque(maxlen=8)
         self._arrivals: collections.deque = collections.deque(maxlen=8)
         self.health = Health(self)
+        self.health.gauge('cell_time_scale', lambda: f'{self._cell_rate.rate():.3f}')
         self._sequencer = Sequencer(self._limits, self._oracle_for, config, FaultInjector(fail),
                                     log=self.get_logger().error)
         self._make_interfaces()
         self.health.ready()
-        self.get_logger().info(f'executor ready: {len(self._limits.joint_names)} joints, time_scale '
-                               f'{config.execution.time_scale}, faults {sorted(fail) or "none"}')
+        self.get_logger().info(f'executor ready: {len(self._limits.joint_names)} joints, faults '
+                               f'{sorted(fail) or "none"}')
 
     # ------------------------------------------------------------------ parameters
     def _parameter_values(self) -> dict:
@@ -179,7 +180,7 @@ class ExecutorNode(Node):
     def _settings_from(values: dict) -> tuple[SequencerConfig, frozenset]:
         """(sequencer config, fault pairs) from parameter values; ValueError if bad."""
         execution = ExecutionConfig(
-            time_scale=float(values['time_scale']), goal_tolerance_rad=float(values['goal_tolerance_rad']),
+            goal_tolerance_rad=float(values['goal_tolerance_rad']),
             path_tolerance_rad=float(values['path_tolerance_rad']),
             path_lag_s=float(values['path_lag_s']),
             time_limit_scaling=float(values['time_limit_scaling']),
@@ -236,7 +237,9 @@ class ExecutorNode(Node):
             self.get_logger().warning(f'ignoring joint_states: {error}', throttle_duration_sec=5.0)
             return
         stamp_s = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-        self._joint_states = (q, v, time.monotonic(), stamp_s)
+        received_s = time.monotonic()
+        self._joint_states = (q, v, received_s, stamp_s)
+        self._cell_rate.observe(received_s, stamp_s)
 
     def _on_workspace_state(self, msg: WorkspaceState) -> None:
         try:
@@ -278,12 +281,16 @@ class ExecutorNode(Node):
         return self.get_clock().ros_time_is_active
 
     def motion_now_s(self) -> float:
-        """The cell's clock under use_sim_time (see core.execution.MotionClock), else wall seconds."""
+        """The cell's clock under use_sim_time (see core.clocks.MotionClock), else wall seconds."""
         if not self.motion_clock_is_cell():
             return time.monotonic()
         latest = self._joint_states
         alive = latest is not None and time.monotonic() - latest[2] <= self._motion_clock.silent_s
         return self._motion_clock.now_s(self.get_clock().now().nanoseconds * 1e-9, alive)
+
+    def time_scale(self) -> float:
+        """Cell seconds per wall second, as the joint_states stamps advance (core.clocks.CellRate)."""
+        return self._cell_rate.rate()
 
     def sleep(self, duration_s: float) -> None:
         time.sleep(duration_s)
@@ -291,7 +298,7 @@ class ExecutorNode(Node):
     def measured(self) -> Measured | None:
         """The latest joint_states; its age (wall s) is the larger of the time since it arrived and
         the time since its stamp. Under use_sim_time the stamp is on the cell's clock, as the
-        simulator's are, and its age is converted at time_scale; without it, a stamp on another
+        simulator's are, and its age is converted at the cell's measured time_scale; without it, a stamp on another
         clock than this node's (a simulator's cell clock, over a day away) is not compared."""
         latest = self._joint_states
         if latest is None:
@@ -301,7 +308,7 @@ class ExecutorNode(Node):
         now_s = self.get_clock().now().nanoseconds * 1e-9
         if stamp_s > 0 and now_s > 0:
             if self.motion_clock_is_cell():
-                age_s = max(age_s, (now_s - stamp_s) / self._sequencer.config.execution.time_scale)
+                age_s = max(age_s, (now_s - stamp_s) / self._cell_rate.rate())
             elif abs(now_s - stamp_s) < FOREIGN_STAMP_S:
                 age_s = max(age_s, now_s - stamp_s)
         return Measured(q, v, age_s)

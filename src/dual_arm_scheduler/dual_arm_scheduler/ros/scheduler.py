@@ -26,6 +26,8 @@ from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import QoSProfile
+from rosgraph_msgs.msg import Clock
 
 
 from dual_arm_sim.ros.guards import guards_of
@@ -37,12 +39,14 @@ from dual_arm_msgs.action import ExecuteJointAction, Rearrange
 from dual_arm_msgs.msg import JointAction, ObjectTask, Schedule, WorkspaceState
 from dual_arm_msgs.srv import PlanSchedule, PredictCostTables
 from dual_arm_scheduler.methods import ALLOCATOR_METHODS, check_method, make_allocator, method_names
+from dual_arm_scheduler.paths import shipped_model
 from dual_arm_scheduler.ros.action_client import RaceFreeActionClient
 from dual_arm_scheduler.ros.cost_tables import ServiceTransitSource, TableRequestError
 from dual_arm_scheduler.core.online import (ExecutionAborted, OnlineConfig, OnlineResult, OnlineStep,
                                             StopRequested, run_online)
 from dual_arm_scheduler.core.planning import PlanningConfig, StepOutcome, run_planning
 from dual_arm_scheduler.core.costs import HOME
+from dual_arm_scheduler.core.clocks import MotionClock
 from dual_arm_scheduler.core.state import IDLE, RearrangementState, cell_to_task, task_to_cell
 from dual_arm_scheduler.core.table_costs import TableCostModel
 
@@ -59,12 +63,15 @@ HEARTBEAT_LOST_S = 3.0        # no ping answered for this long = the executor pr
 BUSY_STATUSES = ('running', 'step-back')   # scheduler/status messages while a goal runs
 SPECS = (
     ParamSpec('method', 'greedy', f"default method: {', '.join(method_names())}, each optionally +ls"),
-    ParamSpec('allocator_model', '', "RL allocator checkpoint ('' = the shipped models/allocator.pt)"),
+    ParamSpec('allocator_model', '', "RL allocator checkpoint ('' = the shipped one of the cell in use: "
+              "models/allocator.pt, or the cell's in models/cells.json)"),
     ParamSpec('server_wait_s', 15.0, 'how long to wait for the predictor / executor to be available [s]',
               minimum=0.0, above_minimum=True),
     ParamSpec('predictor_timeout_s', 10.0, 'how long one cost-tables request may take [s]', minimum=0.0,
               above_minimum=True),
-    ParamSpec('executor_timeout_s', 120.0, 'how long one joint action may take, wall clock [s]',
+    ParamSpec('executor_timeout_s', 120.0, "how long one joint action may take [s]: on the cell's clock "
+              '(/clock) under use_sim_time, so a paused cell does not run it out; at wall rate while '
+              '/clock is silent',
               minimum=0.0, above_minimum=True),
     ParamSpec('max_step_backs', 20, 'failed joint actions tolerated in one rearrangement', minimum=0),
     ParamSpec('planning_time_limit_s', 60.0, 'time limit of one whole-schedule plan [s]', minimum=0.0,
@@ -80,14 +87,16 @@ class ServerLost(GoalRejected):
     """The server a wait depends on left the ROS graph (its process died)."""
 
 
-def wait_future(future, timeout_s: float, what: str, should_stop=None, server_ready=None):
+def wait_future(future, timeout_s: float, what: str, should_stop=None, server_ready=None,
+                clock_s=time.monotonic, clock_name: str = 's'):
     """Block this (worker) thread until `future` is done; GoalRejected naming `what` on timeout,
     ServerLost when `server_ready()` stays false for SERVER_LOST_S (a dead server never answers)."""
-    return call_resending(lambda: future, timeout_s, what, math.inf, should_stop, server_ready)
+    return call_resending(lambda: future, timeout_s, what, math.inf, should_stop, server_ready,
+                          clock_s=clock_s, clock_name=clock_name)
 
 
 def call_resending(send, timeout_s: float, what: str, resend_s: float, should_stop=None,
-                   server_ready=None, forget=None):
+                   server_ready=None, forget=None, clock_s=time.monotonic, clock_name: str = 's'):
     """Block this (worker) thread until one of the requests `send()` makes is answered, sending
     again every `resend_s`; for idempotent requests only.
 
@@ -95,7 +104,9 @@ def call_resending(send, timeout_s: float, what: str, resend_s: float, should_st
     trace: the dead predecessor still matches until its DDS lease expires, and the new server has
     not matched this client yet. The first answer wins; `forget(future)` drops the others. Raises
     GoalRejected naming `what` on timeout, ServerLost when `server_ready()` stays false for
-    SERVER_LOST_S, StopRequested when `should_stop()`.
+    SERVER_LOST_S, StopRequested when `should_stop()`. The timeout runs on `clock_s` (seconds; the
+    cell's clock for a joint action, `clock_name` says which in the message); resends and the
+    server's absence on wall time.
     """
     done = threading.Event()
     futures = []
@@ -106,13 +117,14 @@ def call_resending(send, timeout_s: float, what: str, resend_s: float, should_st
         futures.append(future)
 
     send_one()
-    started_s = last_seen = last_sent_s = time.monotonic()
+    last_seen = last_sent_s = time.monotonic()
+    started_s = clock_s()
     while not done.wait(timeout=0.05):
         now = time.monotonic()
         if should_stop is not None and should_stop():
             raise StopRequested()
-        if now - started_s > timeout_s:
-            raise GoalRejected(f'{what} did not answer within {timeout_s:.1f} s')
+        if clock_s() - started_s > timeout_s:
+            raise GoalRejected(f'{what} did not answer within {timeout_s:.1f} {clock_name}')
         if server_ready is None or server_ready():
             last_seen = now
         elif now - last_seen > SERVER_LOST_S:
@@ -259,7 +271,8 @@ class RosJointActionExecutor:
         heartbeat = Heartbeat(lambda: node.executor_params.get_parameters(['use_sim_time']))
         ready = lambda: node.execute_client.server_is_ready() and heartbeat.alive()  # noqa: E731
         try:
-            outcome = wait_future(handle.get_result_async(), timeout_s, 'the executor', self.should_stop, ready)
+            outcome = wait_future(handle.get_result_async(), timeout_s, 'the executor', self.should_stop, ready,
+                                  clock_s=node.motion_now_s, clock_name=node.motion_clock_name())
         except ServerLost as lost:
             raise ExecutionAborted(f'{lost}; the cell may have moved', cell_moved=True) from None
         except StopRequested:
@@ -267,7 +280,8 @@ class RosJointActionExecutor:
             raise
         except GoalRejected:          # executor_timeout_s ran out: stop it, report where the cell is
             result = self._cancel(handle)
-            raise ExecutionAborted(f'joint action {what} did not finish within {timeout_s:.1f} s; '
+            raise ExecutionAborted(f'joint action {what} did not finish within {timeout_s:.1f} '
+                                   f'{node.motion_clock_name()}; '
                                    f'canceled: {result.message if result else "no answer to the cancel"}',
                                    cell_moved=True if result is None else bool(result.cell_moved)) from None
         result = outcome.result
@@ -309,6 +323,11 @@ class SchedulerNode(Node):
         clients = ReentrantCallbackGroup()
         servers = ReentrantCallbackGroup()
         self.create_subscription(WorkspaceState, 'workspace/state', self.on_workspace_state, latched_qos(),
+                                 callback_group=clients)
+        # when /clock last came (wall s): the cell's clock is followed while it does (MotionClock)
+        self._clock_received_s = -math.inf
+        self._motion_clock = MotionClock()
+        self.create_subscription(Clock, '/clock', self.on_clock, QoSProfile(depth=1),
                                  callback_group=clients)
         self.tables_client = self.create_client(PredictCostTables, 'cost_predictor/predict_cost_tables',
                                                 callback_group=clients)
@@ -352,6 +371,22 @@ class SchedulerNode(Node):
             return
         call_resending(lambda: self.executor_params.get_parameters(['use_sim_time']), self.server_wait_s,
                        'the executor (parameter round trip)', CONFIRM_RESEND_S)
+
+    # ------------------------------------------------------------------ the cell's clock
+    def on_clock(self, _msg) -> None:
+        self._clock_received_s = time.monotonic()
+
+    def motion_now_s(self) -> float:
+        """What a joint action's time limit runs on: under use_sim_time the cell's clock, which a
+        paused cell stops, at wall rate while /clock is silent (core.clocks.MotionClock); else
+        wall seconds."""
+        if not self.get_clock().ros_time_is_active:
+            return time.monotonic()
+        alive = time.monotonic() - self._clock_received_s <= self._motion_clock.silent_s
+        return self._motion_clock.now_s(self.get_clock().now().nanoseconds * 1e-9, alive)
+
+    def motion_clock_name(self) -> str:
+        return "s on the cell's clock" if self.get_clock().ros_time_is_active else 's wall clock'
 
     # ------------------------------------------------------------------ parameters and state
     LIMITS = {'server_wait_s': float, 'predictor_timeout_s': float, 'executor_timeout_s': float,
@@ -447,15 +482,19 @@ class SchedulerNode(Node):
     def make_allocator(self, method: str, cell_hash: str):
         """`methods.make_allocator`, warning once per checkpoint when an RL allocator was trained
         on another cell's costs (allowed: `learning.cell_binding`); the cell's hash comes with the
-        cost predictor's tables (this node loads no cell)."""
-        if method.partition('+')[0] in ALLOCATOR_METHODS and self.allocator_model not in self._cell_checked:
+        cost predictor's tables (this node loads no cell). `allocator_model` '' = the shipped
+        allocator of that cell where one ships (models/cells.json), else the default cell's."""
+        if method.partition('+')[0] not in ALLOCATOR_METHODS:
+            return make_allocator(method)
+        model = self.allocator_model or str(shipped_model('allocator.pt', cell_hash))
+        if model not in self._cell_checked:
             from dual_arm_scheduler.methods.rl import allocator_cell_warning
 
-            warning = allocator_cell_warning(self.allocator_model or None, cell_hash)
+            warning = allocator_cell_warning(model, cell_hash)
             if warning:
                 self.get_logger().warning(warning)
-            self._cell_checked.add(self.allocator_model)
-        return make_allocator(method, self.allocator_model)
+            self._cell_checked.add(model)
+        return make_allocator(method, model)
 
     def schedule_msg(self, context, method, planning_time_s, predicted_cost_s, steps, model) -> Schedule:
         """steps: (left index, right index, (transit_s, transfer_s) or None = look up in the model)."""

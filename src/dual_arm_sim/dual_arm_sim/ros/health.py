@@ -2,7 +2,8 @@
 aggregator's input: whether the node is ready, whether it is busy, its last error, and the rates
 of what it does (messages, requests, goals per second).
 
-The node tells its `Health` what happens (`ready()`, `busy`, `error()`, `count()`); a wall-clock
+The node tells its `Health` what happens (`ready()`, `busy`, `error()`, `count()`) and what it
+keeps (`gauge()`); a wall-clock
 timer publishes one status a second, so health keeps coming while the cell's clock (/clock) is
 paused or not yet running. The status is named after the node's fully qualified name, so two
 namespaced cells stay apart in one aggregator.
@@ -12,6 +13,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import Counter
+from typing import Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
@@ -35,6 +37,7 @@ class Health:
         self._last_error_wall_s = float('nan')
         self._counts: Counter = Counter()
         self._totals: Counter = Counter()
+        self._gauges: dict[str, Callable[[], str]] = {}
         self._since_s = time.monotonic()
         self._publisher = node.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self._timer = node.create_timer(period_s, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -59,6 +62,11 @@ class Health:
             self._counts[what] += n
             self._totals[what] += n
 
+    def gauge(self, key: str, read: Callable[[], str]) -> None:
+        """A value the node keeps (e.g. the cell's measured time_scale), read at each status."""
+        with self._lock:
+            self._gauges[key] = read
+
     def status(self) -> DiagnosticStatus:
         """The status now; the rates cover the time since the previous call."""
         with self._lock:
@@ -69,6 +77,7 @@ class Health:
             self._since_s = now_s
             ready, busy, error, error_s = self._ready, self._busy, self._last_error, self._last_error_wall_s
             totals = dict(self._totals)
+            gauges = dict(self._gauges)
         level, message = _level(ready, busy, error if now_s - error_s < ERROR_WARN_S else '')
         values = [KeyValue(key='ready', value=str(ready).lower()), KeyValue(key='busy', value=str(busy).lower()),
                   KeyValue(key='last_error', value=error)]
@@ -77,6 +86,7 @@ class Health:
         for what in sorted(totals):
             values.append(KeyValue(key=f'{what}_rate_hz', value=f'{rates.get(what, 0.0):.2f}'))
             values.append(KeyValue(key=f'{what}_total', value=str(totals[what])))
+        values += [KeyValue(key=key, value=read()) for key, read in gauges.items()]
         return DiagnosticStatus(level=level, name=self._node.get_fully_qualified_name(), message=message,
                                 hardware_id=self._hardware_id, values=values)
 

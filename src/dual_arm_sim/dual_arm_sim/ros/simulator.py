@@ -6,7 +6,9 @@ Publishes `joint_states` (all 12 joints, positions + velocities, `publish_rate_h
 posed by forward kinematics, `ros/robot_markers.py`) and `/clock` (the cell's clock). Follows
 `arm_controller/joint_trajectory` as a joint_trajectory_controller would, at `time_scale` x real time, and reports each trajectory on
 `arm_controller/status`. Every stamp it publishes (joint_states, workspace/state, markers) is on the
-cell's clock, the time /clock publishes, and a trajectory's non-zero header stamp is read on it too. Serves `gripper/{left,right}/command` (std_srvs/SetBool),
+cell's clock, the time /clock publishes, and a trajectory's non-zero header stamp is read on it too.
+The simulator owns that clock (made from the steady wall clock at `time_scale`) and runs on it
+under `use_sim_time` too, as every node of the suite does. Serves `gripper/{left,right}/command` (std_srvs/SetBool),
 `simulator/load_scenario` and `simulator/reset`. The logic lives in ROS-free cores:
 `trajectory` (validation), `trajectory_follower` (interpolation), `world` (boxes), `cell` (FK), `scenario`.
 Topic names are relative (see docs/ros_api.md); all callbacks run on one thread, in order.
@@ -22,10 +24,10 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.time import Time as RosTime
-
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
@@ -191,7 +193,10 @@ class SimulatorNode(Node):
         self.create_service(LoadScenario, 'simulator/load_scenario',
                             guard(self._on_load_scenario, 'simulator/load_scenario'))
         self.create_service(Trigger, 'simulator/reset', guard(self._on_reset, 'simulator/reset'))
-        self.create_timer(1.0 / float(p['publish_rate_hz']), self._on_tick)
+        # on the steady clock: under use_sim_time a timer on the node's clock would wait for the
+        # /clock that only this timer publishes
+        self.create_timer(1.0 / float(p['publish_rate_hz']), self._on_tick,
+                          clock=RosClock(clock_type=ClockType.STEADY_TIME))
         self._started = True
         self._publish_world()
         self.health.ready()
@@ -262,8 +267,11 @@ class SimulatorNode(Node):
         return f'scenario of {len(s.tasks)} tasks ({origin})'
 
     # ------------------------------------------------------------------ time
-    def _ros_now_s(self) -> float:
-        return self.get_clock().now().nanoseconds * 1e-9
+    @staticmethod
+    def _ros_now_s() -> float:
+        """The steady wall clock the cell's clock is made from. Not the node's clock: under
+        use_sim_time that is the /clock this node publishes, which would then never advance."""
+        return time.monotonic()
 
     def _cell_time_s(self) -> float:
         """Cell seconds: ROS time since the last re-anchor x time_scale (0 while paused)."""
