@@ -50,73 +50,119 @@ class JointSpeed:
     """The largest |dq/dt| / limit between joint_states WINDOW_S apart, dt from their stamps (the
     simulator's are on the cell's clock, so dq/dt is in the URDF's units whatever time_scale is)."""
 
-    def __init__(self, node, limits: np.ndarray):
+    def __init__(self, node, limits: np.ndarray, home_q: np.ndarray):
         from rclpy.qos import qos_profile_sensor_data
         from sensor_msgs.msg import JointState
-        self.limits = limits
+        self.limits, self.home_q = limits, home_q
         self.worst = 0.0
+        self.worst_at = ''                 # where the fastest motion was seen (stamps, joint, step)
         self._recent = collections.deque(maxlen=200)
         self._teleport = (0.0, 0.0)   # stamp interval of a simulator/reset: its jump home is no motion
         self._latest_t = 0.0
+        self._latest_q = home_q
         node.create_subscription(JointState, 'joint_states', self._on, qos_profile_sensor_data)
 
     def around_reset(self, reset) -> None:
+        """The reset's jump home is left out: from the last sample before the call to the first one
+        seen at home after it (this subscriber may see samples late, so the call's return alone
+        does not bound it)."""
+        from harness import wait_for
+
         start = self._latest_t
         reset()
+        assert wait_for(lambda: self._latest_t > start and np.max(np.abs(self._latest_q - self.home_q)) < 1e-6,
+                        10.0), 'no joint_states at home after the reset'
         self._teleport = (start, self._latest_t)
 
     def _on(self, msg) -> None:
         t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-        self._latest_t = max(self._latest_t, t)
         q = np.asarray(msg.position, float)
+        self._latest_t, self._latest_q = max(self._latest_t, t), q
         earlier = [(t0, q0) for t0, q0 in self._recent if t - t0 >= WINDOW_S]
         if earlier:
             t0, q0 = earlier[-1]
-            straddles = t0 < self._teleport[1] and t > self._teleport[0]
+            straddles = t0 <= self._teleport[1] and t > self._teleport[0]
             if not straddles:
-                speed = np.abs(q - q0) / (t - t0)
-                self.worst = max(self.worst, float(np.max(speed / self.limits)))
+                ratio = np.abs(q - q0) / (t - t0) / self.limits
+                if float(np.max(ratio)) > self.worst:
+                    j = int(np.argmax(ratio))
+                    self.worst = float(ratio[j])
+                    self.worst_at = (f'joint {j} moved {q[j] - q0[j]:+.4f} rad between stamps {t0:.3f} and '
+                                     f'{t:.3f} s')
         self._recent.append((t, q))
 
 
 class CommandedSpeed:
-    """What the executor commands, checked as the simulator receives it: the largest |dq/dt| / limit
-    over each trajectory's segments, the first one from the latest measured state when the first
-    point lies after t = 0, and the largest distance of a first point at t = 0 from that state
-    (a jump that no speed would show)."""
+    """What the executor commands, checked against the state the simulator took it in: each
+    trajectory's 'accepted' report (arm_controller/status) gives its start on the cell's clock, and
+    the measured state then is interpolated between the joint_states stamped around it. Recorded:
+    the largest |dq/dt| / limit over the trajectory's segments (the first one from that state when
+    the first point lies after t = 0) and the largest distance of a first point at t = 0 from that
+    state (a jump no speed would show); `rejected` counts the trajectories the simulator refused."""
 
     def __init__(self, node, joint_names: list[str], limits: np.ndarray):
-        from rclpy.qos import QoSProfile, qos_profile_sensor_data
+        from diagnostic_msgs.msg import DiagnosticStatus
+        from rclpy.qos import QoSProfile
         from sensor_msgs.msg import JointState
         from trajectory_msgs.msg import JointTrajectory
         self.joint_names, self.limits = joint_names, limits
         self.worst = 0.0
         self.worst_start_offset_rad = 0.0
-        self._q: dict[str, float] = {}
-        node.create_subscription(JointState, 'joint_states', self._on_state, qos_profile_sensor_data)
-        node.create_subscription(JointTrajectory, 'arm_controller/joint_trajectory', self._on_trajectory,
+        self.checked = self.rejected = 0
+        self._states: collections.deque = collections.deque(maxlen=1000)   # (stamp s, q in joint_names order)
+        self._sent: collections.deque = collections.deque()                 # trajectories not yet reported
+        self._accepted: list = []                                           # (start s, trajectory) to check
+        self._error = DiagnosticStatus.ERROR
+        node.create_subscription(JointState, 'joint_states', self._on_state, QoSProfile(depth=200))
+        node.create_subscription(JointTrajectory, 'arm_controller/joint_trajectory', lambda msg: self._sent.append(msg),
                                  QoSProfile(depth=50))
+        node.create_subscription(DiagnosticStatus, 'arm_controller/status', self._on_status, QoSProfile(depth=50))
+
+    def _on_status(self, msg) -> None:
+        if msg.message != 'accepted' and msg.level != self._error or not self._sent:
+            return
+        trajectory = self._sent.popleft()
+        if msg.level == self._error:
+            self.rejected += 1
+            return
+        start_s = float({kv.key: kv.value for kv in msg.values}['start_s'])
+        self._accepted.append((start_s, trajectory))
 
     def _on_state(self, msg) -> None:
-        self._q = dict(zip(msg.name, msg.position))
-
-    def _on_trajectory(self, msg) -> None:
-        if not msg.points or not all(name in self._q for name in msg.joint_names):
+        by_name = dict(zip(msg.name, msg.position))
+        if not all(name in by_name for name in self.joint_names):
             return
-        limits = np.array([self.limits[self.joint_names.index(name)] for name in msg.joint_names])
-        q_now = np.array([self._q[name] for name in msg.joint_names])
+        stamp_s = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        self._states.append((stamp_s, np.array([by_name[n] for n in self.joint_names])))
+        ready = [a for a in self._accepted if a[0] <= stamp_s]
+        self._accepted = [a for a in self._accepted if a[0] > stamp_s]
+        for start_s, trajectory in ready:
+            self._check(trajectory, self._state_at(start_s))
+
+    def _state_at(self, t_s: float) -> np.ndarray:
+        stamps = np.array([t for t, _ in self._states])
+        k = int(np.clip(np.searchsorted(stamps, t_s), 1, len(stamps) - 1)) if len(stamps) > 1 else 0
+        if len(stamps) < 2 or stamps[k] == stamps[k - 1]:
+            return self._states[k][1]
+        w = float(np.clip((t_s - stamps[k - 1]) / (stamps[k] - stamps[k - 1]), 0.0, 1.0))
+        return self._states[k - 1][1] * (1.0 - w) + self._states[k][1] * w
+
+    def _check(self, msg, q_all: np.ndarray) -> None:
+        index = [self.joint_names.index(name) for name in msg.joint_names]
+        limits, q_start = self.limits[index], q_all[index]
         times = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in msg.points])
         positions = np.array([p.positions for p in msg.points], float)
         if times[0] > 0.0:
-            times, positions = np.concatenate([[0.0], times]), np.vstack([q_now, positions])
+            times, positions = np.concatenate([[0.0], times]), np.vstack([q_start, positions])
         else:
             self.worst_start_offset_rad = max(self.worst_start_offset_rad,
-                                              float(np.max(np.abs(positions[0] - q_now))))
+                                              float(np.max(np.abs(positions[0] - q_start))))
         dt = np.diff(times)
         moving = dt > 0
         if np.any(moving):
             speed = np.abs(np.diff(positions, axis=0))[moving] / dt[moving, None]
             self.worst = max(self.worst, float(np.max(speed / limits)))
+        self.checked += 1
 
 
 def inject_fail_first_step(cell) -> None:
@@ -171,12 +217,13 @@ def soak(args, out: Path) -> int:
     model = CellModel()
     limits = np.asarray(model.velocity_limits, float)
     joint_names = list(model.all_joint_names)
+    home_q = np.asarray(model.home_q(), float)
     model.close()
     context = Context()
     rclpy.init(context=context)
     params = _params_file(out, n_tasks=args.n, time_scale=args.time_scale)
     cell = Cell(context, out, params)
-    speed = JointSpeed(cell.node, limits)
+    speed = JointSpeed(cell.node, limits, home_q)
     commanded = CommandedSpeed(cell.node, joint_names, limits)
 
     def restart(name: str) -> None:
@@ -198,9 +245,13 @@ def soak(args, out: Path) -> int:
         for k in range(args.goals):
             fault = faults[k]
             t0 = time.monotonic()
-            worst_before, speed.worst = speed.worst, 0.0
+            (worst_before, worst_at_before), speed.worst = (speed.worst, speed.worst_at), 0.0
             status, cost, step_backs, message = run_goal(cell, fault, restart, speed)
-            goal_speed, speed.worst = speed.worst, max(worst_before, speed.worst)
+            goal_speed = speed.worst
+            if worst_before > goal_speed:
+                speed.worst, speed.worst_at = worst_before, worst_at_before
+            elif goal_speed > 1.05:
+                speed.worst_at += f' (goal {k})'
             rows.append((k, fault, status, cost, step_backs, time.monotonic() - t0, message))
             if k == 0:
                 rss_start = {n: rss_mb(p.pid) for n, p in cell.processes.items()}
@@ -212,10 +263,10 @@ def soak(args, out: Path) -> int:
             stop_child(child)
         cell.close()
         rclpy.try_shutdown(context=context)
-    return report(rows, rss_start, rss_end, speed.worst, commanded)
+    return report(rows, rss_start, rss_end, speed.worst, speed.worst_at, commanded)
 
 
-def report(rows, rss_start, rss_end, worst_speed: float, commanded: CommandedSpeed) -> int:
+def report(rows, rss_start, rss_end, worst_speed: float, worst_at: str, commanded: CommandedSpeed) -> int:
     baseline = rows[0][3]
     clean = [r for r in rows if r[1] in ('none', 'predictor_restart', 'fail_actions') and r[2] == 'SUCCEEDED']
     expected = {'none': ('SUCCEEDED',), 'predictor_restart': ('SUCCEEDED',),
@@ -228,9 +279,11 @@ def report(rows, rss_start, rss_end, worst_speed: float, commanded: CommandedSpe
           f'and a message: {final}')
     print(f'cost / first goal (fault-free and fail_actions goals that succeeded): '
           f'min {min(drift):.3f}  max {max(drift):.3f}')
-    print(f'fastest joint motion seen / its velocity limit: {worst_speed:.3f} (> 1.05 = a jump)')
-    print(f'fastest commanded segment / its velocity limit: {commanded.worst:.3f} (> 1.05 = a commanded '
-          f'jump); largest first point at t = 0 from the measured state: '
+    print(f'fastest joint motion seen / its velocity limit: {worst_speed:.3f} (> 1.05 = a jump)'
+          + (f': {worst_at}' if worst_speed > 1.05 else ''))
+    print(f'commanded trajectories checked: {commanded.checked} ({commanded.rejected} refused by the '
+          f'simulator); fastest segment / its velocity limit: {commanded.worst:.3f} (> 1.05 = a commanded '
+          f'jump); largest first point at t = 0 from the state it was accepted in: '
           f'{commanded.worst_start_offset_rad:.4f} rad (the simulator refuses > 0.05)')
     print('RSS after the first goal -> at the end [MB]  (growth)')
     for name in rss_end:

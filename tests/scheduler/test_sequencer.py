@@ -268,3 +268,22 @@ def test_a_paused_cell_fires_no_motion_timeout_on_its_own_clock(setup, cell_cloc
     else:
         assert report.code is ErrorCode.TIMED_OUT, report.message
         assert 'transit: goal not reached within' in report.message and ' s wall' in report.message
+
+
+def test_a_hold_the_controller_refuses_is_said_so(setup):
+    """The measured state lags the moving arms by more than the controller's start tolerance when
+    the cancel comes: the controller refuses the hold, and the report says so instead of claiming
+    the arms were held; they finish the validated transit."""
+    cell, scenario, pair = setup
+    port = VirtualCell(cell, scenario)
+
+    class LaggingCancel(Goal):
+        def feedback(self, phase: str, progress: float) -> None:
+            super().feedback(phase, progress)
+            if self._cancel:
+                port._bump = np.zeros(12)
+                port._bump[1] = 0.1          # the state the hold is built from is 0.1 rad off
+    report = _sequencer(cell).execute(*_ids(scenario, pair), port, LaggingCancel(cancel_in='transit', at_progress=0.15))
+    assert report.code is ErrorCode.CANCELED and report.cell_moved
+    assert 'was refused by the controller' in report.message and 'arms held' not in report.message, report.message
+    assert len(port.sent) == 2 and len(port.rejected) == 1

@@ -394,7 +394,9 @@ class Sequencer:
 
     def _hold(self, run: _Run, cell: CellPort, why: str) -> None:
         """Brake the arms to rest from a FRESH measurement and wait until still; HOLD_UNSAFE (and
-        nothing sent) when joint_states stay stale for `max_state_age_s` more."""
+        nothing sent) when joint_states stay stale for `max_state_age_s` more. A hold the controller
+        refuses (its first point too far from where the moving arms are by then) is said so in the
+        stop note: the arms then finish the validated trajectory they follow."""
         config = self.config
         measured = self._await_fresh(cell)
         if measured is None:
@@ -414,6 +416,11 @@ class Sequencer:
         cell.send(hold)
         wait_until = sent_s + hold.duration_s / scale + config.stop_margin_s
         while cell.now_s() < wait_until:
+            refused = cell.controller_error_since(sent_s)
+            if refused:
+                run.stop_note = (f'the hold ({why}) was refused by the controller ({refused}); the arms '
+                                 'follow their last trajectory')
+                return
             m = cell.measured()
             if (m is not None and m.age_s < cell.now_s() - sent_s
                     and np.max(np.abs(m.v)) <= config.execution.goal_velocity_tolerance_rad_s):
