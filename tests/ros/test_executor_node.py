@@ -290,6 +290,20 @@ def test_cancel_during_transit_holds_the_arms_and_reports_canceled(ros_process, 
     assert len(client.trajectories) == 2 and len(client.trajectories[1].points) == 2   # transit, hold
 
 
+def _pauser(client):
+    """set_paused(bool): the simulator's `paused` parameter, set and confirmed."""
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    simulator = AsyncParameterClient(client.node, 'simulator')
+    assert simulator.wait_for_services(timeout_sec=START_TIMEOUT_S)
+
+    def set_paused(paused: bool) -> None:
+        answer = simulator.set_parameters([Parameter('paused', value=paused)])
+        assert wait_for(answer.done, 10.0) and answer.result().results[0].successful
+    return set_paused
+
+
 def _wait_phase(feedback: list, phase: str, progress: float, timeout_s: float) -> bool:
     return wait_for(lambda: any(f.feedback.phase == phase and f.feedback.progress > progress
                                 for f in feedback), timeout_s)
@@ -333,17 +347,10 @@ def test_a_paused_cell_clock_fires_no_timeout_and_the_action_finishes_after_it(r
     transfer's time limit times nothing out; resumed, the joint action succeeds, and its measured
     motion time leaves the pause out. (On wall time the limit runs out during the pause.)"""
     from action_msgs.msg import GoalStatus
-    from rclpy.parameter import Parameter
-    from rclpy.parameter_client import AsyncParameterClient
 
     _start(ros_process, 1.0, executor_params=('use_sim_time:=true',))
     client.wait_ready()
-    simulator = AsyncParameterClient(client.node, 'simulator')
-    assert simulator.wait_for_services(timeout_sec=START_TIMEOUT_S)
-
-    def set_paused(paused: bool) -> None:
-        answer = simulator.set_parameters([Parameter('paused', value=paused)])
-        assert wait_for(answer.done, 10.0) and answer.result().results[0].successful
+    set_paused = _pauser(client)
 
     feedback = []
     handle = client.send(*actions['feasible'], feedback)
@@ -427,18 +434,11 @@ def test_arms_that_fall_behind_abort_and_hold(ros_process, client, actions, path
     the time limit) ends the goal, and a hold is sent."""
     from action_msgs.msg import GoalStatus
     from dual_arm_msgs.action import ExecuteJointAction
-    from rclpy.parameter import Parameter
-    from rclpy.parameter_client import AsyncParameterClient
 
     # at real time: the follower's own lag under the tests' load stays well inside the tolerance
     _start(ros_process, 1.0, executor_params=(f'path_tolerance_rad:={path_tolerance_rad}',))
     client.wait_ready()
-    simulator = AsyncParameterClient(client.node, 'simulator')
-    assert simulator.wait_for_services(timeout_sec=START_TIMEOUT_S)
-
-    def set_paused(paused: bool) -> None:
-        answer = simulator.set_parameters([Parameter('paused', value=paused)])
-        assert wait_for(answer.done, 10.0) and answer.result().results[0].successful
+    set_paused = _pauser(client)
 
     feedback = []
     handle = client.send(*actions['feasible'], feedback)

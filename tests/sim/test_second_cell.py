@@ -139,9 +139,29 @@ def test_a_rearrangement_on_the_panda_cell_executed_by_the_oracle(tmp_path):
 def test_the_6_joint_predictor_is_refused_on_the_panda_cell_even_with_the_override():
     import subprocess
 
+    from dual_arm_scheduler.paths import shipped_model
+
     done = subprocess.run([sys.executable, "-m", "dual_arm_scheduler.ros.cost_predictor", "--ros-args",
-                           "-p", f"cell_config:={PANDA}", "-p", "allow_cell_mismatch:=true"],
+                           "-p", f"cell_config:={PANDA}", "-p", f"model_path:={shipped_model('cost_predictor.pt')}",
+                           "-p", "allow_cell_mismatch:=true"],
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     (line,) = [x for x in done.stderr.splitlines() if x.startswith("cost_predictor:")]
     assert "7 joints, the predictor's 6" in line and "dual-arm-calibrate" in line
+
+
+@pytest.mark.ros
+def test_the_panda_cell_selects_its_own_shipped_predictor(ros_process, tmp_path):
+    """cell_config alone chooses the cell's models: the node loads the Panda cell's shipped predictor
+    (models/cells.json), bound to that cell, and serves."""
+    from dual_arm_sim.cell import load_cell_config
+    from dual_arm_scheduler.paths import shipped_model
+
+    panda_hash = load_cell_config(str(PANDA)).config_hash()
+    model = shipped_model("cost_predictor.pt", panda_hash)
+    assert model != shipped_model("cost_predictor.pt") and model.parent.name == "cell_panda"
+    ros_process([sys.executable, "-m", "dual_arm_scheduler.ros.cost_predictor", "--ros-args",
+                 "-p", f"cell_config:={PANDA}"], name="panda_predictor")
+    log = tmp_path / "panda_predictor.log"
+    assert wait_for(lambda: "ready" in log.read_text(), 120), log.read_text()
+    assert f"{model}, cell {panda_hash}" in log.read_text()

@@ -80,7 +80,8 @@ class CostPredictorNode(Node):
         # collection would traverse them all and add tens of ms to an unlucky request.
         gc.freeze()
         self.health.ready()
-        self.get_logger().info(f'ready (inference in {self.predictor.precision})')
+        self.get_logger().info(f'ready ({self.model_path}, cell {self.predictor.info.cell_hash}, '
+                               f'inference in {self.predictor.precision})')
 
     def load_predictor(self, path: str) -> CostPredictor:
         """The checkpoint at `path`; ValueError in one line when it is not a predictor's."""
