@@ -22,8 +22,9 @@ goal ends HOLD_UNSAFE and nothing is sent (the arms finish the trajectory they f
 snap back to a stale position).
 
 The time_scale a goal converts wall seconds with is the one the cell runs at when the goal starts
-(`CellPort.time_scale`, measured by the port). Motion time limits run on `CellPort.motion_now_s`: the cell's own clock where the port has one
-(the executor under use_sim_time: /clock, in cell seconds), so a paused cell fires no timeout;
+(`CellPort.time_scale`, measured by the port). Motion time limits run on `CellPort.motion_now_s`:
+the cell's own clock where the port has one (the executor under use_sim_time: /clock, in cell
+seconds), so a paused cell fires no timeout;
 everything else (waits for state, ages of measurements, holds) runs on wall time, `now_s`.
 """
 from __future__ import annotations
