@@ -166,7 +166,7 @@ class SimulatorNode(Node):
         self.time_scale = float(p['time_scale'])
         self.paused = bool(p['paused'])
         self.check_collisions = bool(p['check_collisions'])
-        self._anchor = (self._ros_now_s(), 0.0)  # (ROS seconds, cell seconds) of the last re-anchor
+        self._anchor = (self._wall_now_s(), 0.0)  # (steady wall s, cell s) of the last re-anchor
         self._was_moving = False
         self._collision_logged = False
         self._last_markers_s = 0.0
@@ -224,7 +224,7 @@ class SimulatorNode(Node):
         """Post-set: every value was validated; those that can change at run time take effect."""
         values = {p.name: p.value for p in params}
         if 'time_scale' in values or 'paused' in values:
-            self._anchor = (self._ros_now_s(), self._cell_time_s())
+            self._anchor = (self._wall_now_s(), self._cell_time_s())
             self.time_scale = float(values.get('time_scale', self.time_scale))
             self.paused = bool(values.get('paused', self.paused))
         if 'check_collisions' in values:
@@ -268,15 +268,15 @@ class SimulatorNode(Node):
 
     # ------------------------------------------------------------------ time
     @staticmethod
-    def _ros_now_s() -> float:
+    def _wall_now_s() -> float:
         """The steady wall clock the cell's clock is made from. Not the node's clock: under
         use_sim_time that is the /clock this node publishes, which would then never advance."""
         return time.monotonic()
 
     def _cell_time_s(self) -> float:
-        """Cell seconds: ROS time since the last re-anchor x time_scale (0 while paused)."""
-        ros_s, cell_s = self._anchor
-        return cell_s if self.paused else cell_s + (self._ros_now_s() - ros_s) * self.time_scale
+        """Cell seconds: steady wall time since the last re-anchor x time_scale (0 while paused)."""
+        wall_s, cell_s = self._anchor
+        return cell_s if self.paused else cell_s + (self._wall_now_s() - wall_s) * self.time_scale
 
     def _cell_stamp(self):
         """Now on the cell's clock as a message stamp: every stamp this node publishes is one."""
