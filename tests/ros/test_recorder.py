@@ -232,6 +232,12 @@ def test_bag_of_a_simulator_run_misses_nothing(ros_context, spin_node, ros_proce
         time.sleep(0.1)
     # each trajectory: 'accepted', then 'arrived' when the follower reaches its end
     assert wait_for(lambda: len(seen['/arm_controller/status']) == 6, 10.0), seen['/arm_controller/status']
+    # The window compared ends here. Samples a starved recorder has not yet acknowledged die with the
+    # publisher when it exits (its history goes with it), so the simulator runs on for 100 more
+    # samples (the 1 s its reliable writers keep) before it is stopped: every sample of the window
+    # has then been either delivered to the recorder or lost to it for good.
+    window_end = len(seen['/joint_states'])
+    assert wait_for(lambda: len(seen['/joint_states']) >= window_end + 100, 20.0), 'joint_states stopped'
     os.killpg(sim.pid, signal.SIGINT)     # the simulator stops first: the bag then holds its end
     sim.wait(timeout=20)
     time.sleep(0.5)
@@ -244,7 +250,8 @@ def test_bag_of_a_simulator_run_misses_nothing(ros_context, spin_node, ros_proce
         got = reader(bag_path)
         recorded = [stamp(m) for m in got['/joint_states']]
         assert recorded == sorted(recorded) and len(recorded) > 50
-        witnessed = [s for s in map(stamp, seen['/joint_states']) if s >= recorded[0]]
+        witnessed = [s for s in map(stamp, seen['/joint_states'][:window_end]) if s >= recorded[0]]
+        assert recorded[-1] >= witnessed[-1], 'the bag ends before the window'
         # the witness is a subscriber like the recorder and could itself miss a message starved
         # for over a second (the publisher keeps 1 s): the bag holds every message it got, in order
         missed = sorted(set(witnessed) - set(recorded))
