@@ -818,13 +818,11 @@ def _load_sets(args: argparse.Namespace, cell_hash: str) -> tuple[dict[int, list
     return sets, hashes
 
 
-def _cell_shipped_model(filename: str, cell_config: str, cell_hash: str) -> str:
-    """'' (the default shipped model) for the default cell; for another cell the path of its own
-    shipped model where one ships (`paths.shipped_model`), else '' (then refused by the binding)."""
+def _cell_shipped_model(filename: str, cell_hash: str) -> str:
+    """The path of the cell's own shipped model where one ships (`paths.shipped_model`), else ''
+    (the default shipped model, which the binding refuses for another cell)."""
     from dual_arm_scheduler.paths import shipped_model
 
-    if not cell_config:
-        return ""
     path = shipped_model(filename, cell_hash)
     return "" if path == shipped_model(filename) else str(path)
 
@@ -837,9 +835,9 @@ def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     cell_hash = cell.config.config_hash()
     config = EvalConfig(
         methods=tuple(args.methods), cost_model=args.cost_model,
-        predictor_path=args.predictor or _cell_shipped_model("cost_predictor.pt", cell_config, cell_hash),
+        predictor_path=args.predictor or _cell_shipped_model("cost_predictor.pt", cell_hash),
         cell_config=cell_config, allow_cell_mismatch=args.allow_cell_mismatch,
-        allocator_path=args.allocator or _cell_shipped_model("allocator.pt", cell_config, cell_hash),
+        allocator_path=args.allocator or _cell_shipped_model("allocator.pt", cell_hash),
         loss_n=args.loss_n, loss_method=args.loss_method,
         loss_instances=args.loss_instances,
         exact_max_n=args.exact_max_n, time_limit_s=args.time_limit_s,
