@@ -98,7 +98,8 @@ class CommandedSpeed:
     the measured state then is interpolated between the joint_states stamped around it. Recorded:
     the largest |dq/dt| / limit over the trajectory's segments (the first one from that state when
     the first point lies after t = 0) and the largest distance of a first point at t = 0 from that
-    state (a jump no speed would show); `rejected` counts the trajectories the simulator refused."""
+    state (a jump no speed would show); `rejected` counts the trajectories the simulator refused,
+    `stops` the empty ones (the controller's braking stop, built from its own state)."""
 
     def __init__(self, node, joint_names: list[str], limits: np.ndarray):
         from diagnostic_msgs.msg import DiagnosticStatus
@@ -108,7 +109,7 @@ class CommandedSpeed:
         self.joint_names, self.limits = joint_names, limits
         self.worst = 0.0
         self.worst_start_offset_rad = 0.0
-        self.checked = self.rejected = 0
+        self.checked = self.rejected = self.stops = 0
         self._states: collections.deque = collections.deque(maxlen=1000)   # (stamp s, q in joint_names order)
         self._sent: collections.deque = collections.deque()                 # trajectories not yet reported
         self._accepted: list = []                                           # (start s, trajectory) to check
@@ -148,6 +149,9 @@ class CommandedSpeed:
         return self._states[k - 1][1] * (1.0 - w) + self._states[k][1] * w
 
     def _check(self, msg, q_all: np.ndarray) -> None:
+        if not msg.points:
+            self.stops += 1
+            return
         index = [self.joint_names.index(name) for name in msg.joint_names]
         limits, q_start = self.limits[index], q_all[index]
         times = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in msg.points])
@@ -281,8 +285,8 @@ def report(rows, rss_start, rss_end, worst_speed: float, worst_at: str, commande
           f'min {min(drift):.3f}  max {max(drift):.3f}')
     print(f'fastest joint motion seen / its velocity limit: {worst_speed:.3f} (> 1.05 = a jump)'
           + (f': {worst_at}' if worst_speed > 1.05 else ''))
-    print(f'commanded trajectories checked: {commanded.checked} ({commanded.rejected} refused by the '
-          f'simulator); fastest segment / its velocity limit: {commanded.worst:.3f} (> 1.05 = a commanded '
+    print(f'commanded trajectories checked: {commanded.checked} ({commanded.stops} of them braking stops, '
+          f'{commanded.rejected} refused by the simulator); fastest segment / its velocity limit: {commanded.worst:.3f} (> 1.05 = a commanded '
           f'jump); largest first point at t = 0 from the state it was accepted in: '
           f'{commanded.worst_start_offset_rad:.4f} rad (the simulator refuses > 0.05)')
     print('RSS after the first goal -> at the end [MB]  (growth)')

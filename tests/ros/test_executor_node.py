@@ -287,7 +287,7 @@ def test_cancel_during_transit_holds_the_arms_and_reports_canceled(ros_process, 
     # short of the goal by more than the executor's goal tolerance (0.01 rad): under load the cancel
     # can land late in the transit, so the margin to the goal is not asked to be large
     assert np.max(np.abs(q_stop - goal)) > 0.01, 'the arms reached the transit goal: nothing was canceled'
-    assert len(client.trajectories) == 2 and len(client.trajectories[1].points) == 2   # transit, hold
+    assert len(client.trajectories) == 2 and not client.trajectories[1].points   # transit, stop
 
 
 def _pauser(client):
@@ -458,7 +458,7 @@ def test_arms_that_fall_behind_abort_and_hold(ros_process, client, actions, path
     assert result.message.startswith('transit:'), result.message
     assert 'arms held' in result.message or 'hold sent' in result.message, result.message
     assert wait_for(lambda: _still(client), actions['braking_s'] + STOP_MARGIN_S)
-    assert len(client.trajectories) == 2 and len(client.trajectories[1].points) == 2   # transit, hold
+    assert len(client.trajectories) == 2 and not client.trajectories[1].points   # transit, stop
 
 
 def test_a_grasp_the_gripper_refuses_reports_gripper_failed(ros_process, client, actions, tmp_path):

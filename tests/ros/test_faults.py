@@ -29,7 +29,10 @@ pytestmark = pytest.mark.ros
 N_TASKS, SEED, TIME_SCALE = 4, 4, 2.0
 START_TIMEOUT_S = 120.0
 STOP_BOUND_S = 2.0          # every node: signal -> process gone
-GOAL_END_BOUND_S = 10.0     # a dead server mid-goal -> the goal's final state
+# how long the scheduler waits for a server (the product's default is 15 s): beside CPU hogs a
+# just-restarted executor took over 3 s to accept its first goal
+SERVER_WAIT_S = 8.0
+GOAL_END_BOUND_S = SERVER_WAIT_S + 7.0   # a dead server mid-goal -> the goal's final state
 NODES = {'simulator': 'dual_arm_sim.ros.simulator',
          'cost_predictor': 'dual_arm_scheduler.ros.cost_predictor',
          'executor': 'dual_arm_scheduler.ros.executor',
@@ -55,7 +58,7 @@ def _params_file(directory: Path, n_tasks: int = N_TASKS, time_scale: float = TI
     model = os.environ.get('DUAL_ARM_PREDICTOR_MODEL') or str(shipped_model('cost_predictor.pt'))
     params['/**/cost_predictor']['ros__parameters']['model_path'] = model
     params['/**/scheduler']['ros__parameters'].update(
-        method='greedy', server_wait_s=3.0, predictor_timeout_s=3.0)
+        method='greedy', server_wait_s=SERVER_WAIT_S, predictor_timeout_s=3.0)
     for node, values in overrides.items():
         params[f'/**/{node}']['ros__parameters'].update(values)
     path = directory / 'fault_params.yaml'       # the path marks this module's processes

@@ -250,8 +250,6 @@ def _bad_trajectories(names, q0, lower, upper):
     cases = []
     m = good(); m.joint_names = []
     cases.append(('empty names', m, 'empty joint_names'))
-    m = good(); m.points = []
-    cases.append(('empty points', m, 'empty points'))
     m = good(); m.joint_names[3] = 'elbow'
     cases.append(('unknown joint', m, "unknown joint 'elbow'"))
     m = good(); m.joint_names[3] = m.joint_names[2]
@@ -288,6 +286,44 @@ def _bad_trajectories(names, q0, lower, upper):
     m = good(); m.header.stamp = Time(sec=0, nanosec=1)   # on the cell's clock: ended at 1 s
     cases.append(('old header stamp', m, 'ends in the past'))
     return cases
+
+
+def test_a_trajectory_of_no_points_brakes_the_arms_from_where_they_are(simulator):
+    """"Stop and hold": sent while the arms move, an empty trajectory makes the simulator brake
+    every joint from the state it has reached, at the acceleration limits, and report the braking
+    span; checked on the cell's stamps (joint_states), not on the wall clock."""
+    from dual_arm_sim.cell import Cell
+    child, client = simulator('time_scale:=1.0')
+    cell = Cell()
+    names = client.joint_states[-1].name
+    q0 = client.q()
+    q1 = q0.copy()
+    q1[[0, 7]] += [1.0, -0.8]
+    assert client.send(_trajectory_msg(names, [0.0, 4.0], [q0, q1], [np.zeros(12)] * 2)).message == 'accepted'
+    assert wait_for(lambda: np.max(np.abs(client.joint_states[-1].velocity)) > 0.2, 10.0), 'never moved'
+    from trajectory_msgs.msg import JointTrajectory
+    count = len(client.joint_states)
+    status = client.send(JointTrajectory(joint_names=list(names)))
+    assert status.level == status.OK and status.message == 'accepted', status.message
+    fields = {kv.key: kv.value for kv in status.values}
+    start_s, end_s = float(fields['start_s']), float(fields['end_s'])
+    # uniform braking from at most the URDF's velocity limit lasts at most v / a
+    assert 0.0 < end_s - start_s <= float(np.max(cell.velocity_limits / cell.acceleration_limits)) + 1e-6
+
+    def stamp(m) -> float:
+        return m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+    assert wait_for(lambda: stamp(client.joint_states[-1]) > end_s + 0.1, 10.0), 'joint_states stopped'
+    samples = [m for m in client.joint_states[count - 1:]]
+    after = [m for m in samples if stamp(m) >= end_s]
+    assert after and all(not np.any(m.velocity) for m in after), 'still moving after the braking span'
+    q_rest = np.asarray(after[-1].position)
+    assert 0.05 < abs(q_rest[0] - q0[0]) < abs(q1[0] - q0[0]) - 0.05, 'did not stop short of the goal'
+    # no jump: between consecutive samples no joint moved faster than its velocity limit
+    for a, b in zip(samples, samples[1:]):
+        dt = stamp(b) - stamp(a)
+        if dt > 0:
+            speed = np.abs(np.asarray(b.position) - np.asarray(a.position)) / dt
+            assert np.all(speed <= cell.velocity_limits * 1.05), f'a {np.max(speed):.2f} rad/s step'
 
 
 def test_rejects_each_kind_of_bad_trajectory_without_moving(simulator):

@@ -9,7 +9,7 @@ import pytest
 from dual_arm_scheduler.core.execution import (
     ACTIVE, DONE, PENDING, ExecutionConfig, FaultInjector, InvalidGoal, MotionStatus,
     TrajectoryMonitor, WorkspaceSnapshot, check_safety_rule, clip_measured,
-    execution_phases, hold_target, hold_trajectory, interpolate_positions, measurement_fresh,
+    execution_phases, interpolate_positions, measurement_fresh,
     parse_fail_actions, phase_progress, resolve_joint_action, resolve_place_held, start_deviation_rad)
 from dual_arm_sim.trajectory import JointLimits, validate_planned
 from dual_arm_sim.motion import IDLE, Trajectory
@@ -208,6 +208,25 @@ def test_monitor_reports_path_deviation_and_time_out():
     assert status is MotionStatus.TIMED_OUT and elapsed_s == pytest.approx(1.0 * 1.1 + 0.2, abs=0.02)
 
 
+def test_a_late_start_is_not_a_path_deviation_until_the_controller_confirms_it():
+    """The controller starts the trajectory 0.3 s after it was sent (a loaded machine; path_lag_s
+    0.1): with the start unconfirmed, arms still at the first point are on the path; once the
+    controller's start is confirmed the trajectory's clock runs from it, and arms that then fall
+    behind are off their path."""
+    config = ExecutionConfig(time_scale=1.0, path_tolerance_rad=0.1, path_lag_s=0.1)
+    traj = _ramp(1.0)
+    q0 = traj.positions[0]
+    confirmed = TrajectoryMonitor(traj, config, start_wall_s=0.0)
+    assert confirmed.update(0.3, q0, np.zeros(12)) is MotionStatus.PATH_TOLERANCE_VIOLATED
+    monitor = TrajectoryMonitor(traj, config, start_wall_s=0.0, start_confirmed=False)
+    assert monitor.update(0.3, q0, np.zeros(12)) is MotionStatus.RUNNING
+    monitor.confirm_start(0.3)
+    assert monitor.progress(0.8) == pytest.approx(0.5)
+    q_half = interpolate_positions(traj, np.array([0.5]))[0]
+    assert monitor.update(0.8, q_half, np.full(12, 0.5)) is MotionStatus.RUNNING
+    assert monitor.update(1.1, q_half, np.zeros(12)) is MotionStatus.PATH_TOLERANCE_VIOLATED
+
+
 def test_monitor_waits_for_the_arms_to_stop():
     config = ExecutionConfig()
     traj = _ramp(0.5)
@@ -220,41 +239,10 @@ def test_monitor_waits_for_the_arms_to_stop():
 
 
 # ------------------------------------------------------------------ hold
-def test_hold_brakes_every_joint_over_the_same_time():
-    q = np.zeros(12)
-    v = np.zeros(12)
-    v[0], v[7] = 2.0, -1.0
-    q_stop, t_stop = hold_target(q, v, LIMITS)
-    assert t_stop == pytest.approx(2.0 / 4.0)
-    assert q_stop[0] == pytest.approx(0.5) and q_stop[7] == pytest.approx(-0.25) and q_stop[3] == 0.0
-    hold = hold_trajectory(q, v, LIMITS)
-    validate_planned(hold, LIMITS, q)             # starts where the arms are, within the limits
-    assert hold.times_s.tolist() == [0.0, pytest.approx(0.5)] and not np.any(hold.velocities[-1])
-    np.testing.assert_allclose(hold.velocities[0], v)
-    at_rest = hold_trajectory(np.ones(12), np.zeros(12), LIMITS)
-    np.testing.assert_allclose(at_rest.positions, 1.0)
-    assert at_rest.duration_s > 0.0             # strictly after "now", as a controller expects
-
-
-def test_hold_from_an_older_measurement_starts_where_the_arms_are_now():
-    q = np.zeros(12)
-    v = np.zeros(12)
-    v[2] = 1.5
-    hold = hold_trajectory(q, v, LIMITS, age_s=0.04)
-    assert hold.positions[0, 2] == pytest.approx(0.06)     # carried forward by v x age
-    validate_planned(hold, LIMITS, q + v * 0.04)
-
-
 def test_only_a_fresh_measurement_may_anchor_a_hold():
     assert measurement_fresh(0.05, 0.2) and measurement_fresh(0.2, 0.2)
     assert not measurement_fresh(5.0, 0.2)                 # the 5 s SIGSTOP of issue 17
     assert not measurement_fresh(math.inf, 0.2) and not measurement_fresh(math.nan, 0.2)
-
-
-def test_hold_stays_inside_the_limits():
-    q = np.full(12, 2.9)
-    q_stop, _ = hold_target(q, np.full(12, 2.0), LIMITS)
-    assert np.all(q_stop <= 3.0)
 
 
 # ------------------------------------------------------------------ fault injection

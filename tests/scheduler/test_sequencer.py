@@ -24,7 +24,7 @@ N_TASKS, SEED = 5, 3
 
 class VirtualCell:
     """A CellPort over the simulator's cores. `stall_after_s`: joint_states stop arriving from
-    then on (a paused driver); `_bump` is added to the measured state (arms moved by someone else)."""
+    then on (a paused driver); `_bump` is added to the measured state (a lagging measurement)."""
 
     def __init__(self, cell: Cell, scenario) -> None:
         table = cell.config.table
@@ -36,6 +36,8 @@ class VirtualCell:
         self.follower = TrajectoryFollower(cell.home_q())
         self.t_s = 0.0
         self.sent: list = []
+        self.stops = 0
+        self.refuse_stop = False                # a controller without "stop and hold" (ROS 2 JTC)
         self.rejected: list[str] = []
         self.stall_after_s = math.inf
         self._bump = np.zeros(len(self.limits.joint_names))
@@ -87,6 +89,17 @@ class VirtualCell:
             self.rejected.append(str(error))
             return
         self.follower.start(checked, self.cell_s())
+
+    def motion_started_s(self, sent_wall_s: float) -> float:
+        return self.motion_now_s()              # the follower starts a trajectory when it is sent
+
+    def stop(self) -> None:
+        """What the simulator does with a trajectory of no points: brake from its own state."""
+        self.stops += 1
+        if self.refuse_stop:
+            self.rejected.append('empty points')
+            return
+        self.follower.brake(self.cell_s(), self.limits)
 
     def controller_error_since(self, wall_s: float) -> str:
         return self.rejected[-1] if self.rejected else ''
@@ -219,8 +232,8 @@ def test_cancel_mid_transfer_reports_the_held_boxes_and_placing_them_succeeds(se
 
 
 def test_no_hold_is_built_from_stale_joint_states(setup):
-    """joint_states stop during the transit (a paused driver): the time limit runs out, and the
-    hold is refused (HOLD_UNSAFE) instead of commanding the arms back to the stale position."""
+    """joint_states stop during the transit (a paused driver): the time limit runs out, and no stop
+    is sent (HOLD_UNSAFE): the executor cannot see where the arms are."""
     cell, scenario, pair = setup
     port = VirtualCell(cell, scenario)
     port.stall_after_s = 0.3
@@ -229,17 +242,59 @@ def test_no_hold_is_built_from_stale_joint_states(setup):
     report = _sequencer(cell, config).execute(*_ids(scenario, pair), port, Goal())
     assert report.code is ErrorCode.HOLD_UNSAFE and report.cell_moved
     assert 'cannot hold safely' in report.message and 'no hold sent' in report.message
-    assert len(port.sent) == 1                                   # the transit only, no hold
+    assert len(port.sent) == 1 and port.stops == 0               # the transit only, no stop
 
 
-def test_a_hold_from_fresh_states_stops_the_arms_without_a_jump(setup):
+def _cancel_in_transit(cell, scenario, pair, port, goal=None):
+    """Cancel 6 % into the joint action (accelerating in the transit); (report, the transit's goal)."""
+    report = _sequencer(cell).execute(*_ids(scenario, pair), port,
+                                      goal or Goal(cancel_in='transit', at_progress=0.06))
+    return report, port.sent[0].positions[-1]
+
+
+def test_a_cancel_brakes_the_arms_to_rest_short_of_the_goal(setup):
     cell, scenario, pair = setup
     port = VirtualCell(cell, scenario)
-    report = _sequencer(cell).execute(*_ids(scenario, pair), port, Goal(cancel_in='transit', at_progress=0.15))
+    report, goal = _cancel_in_transit(cell, scenario, pair, port)
     assert report.code is ErrorCode.CANCELED and report.holding == (IDLE, IDLE)
-    assert len(port.sent) == 2 and not port.rejected             # transit, then the accepted hold
-    hold = port.sent[-1]
-    assert hold.times_s[0] == 0.0 and not np.any(hold.velocities[-1])
+    assert len(port.sent) == 1 and port.stops == 1 and not port.rejected   # transit, then the stop
+    assert 'arms held (canceled)' in report.message, report.message
+    later_s = port.cell_s() + 1.0                                # when any braking has ended
+    q, v = port.follower.sample(later_s)
+    assert not port.follower.moving(later_s) and not np.any(v) and np.max(np.abs(q - goal)) > 0.05
+
+
+def test_a_lagging_measurement_still_stops_the_arms(setup):
+    """The measured state lags the moving arms by more than the controller's start tolerance when
+    the cancel comes (a loaded machine): a hold built from it would be refused, the controller's
+    own stop is not, and the arms rest short of the transit goal."""
+    cell, scenario, pair = setup
+    port = VirtualCell(cell, scenario)
+
+    class LaggingCancel(Goal):
+        def feedback(self, phase: str, progress: float) -> None:
+            super().feedback(phase, progress)
+            if self._cancel:
+                port._bump = np.zeros(12)
+                port._bump[1] = 0.1          # the measured state is 0.1 rad off
+    report, goal = _cancel_in_transit(cell, scenario, pair, port, LaggingCancel(cancel_in='transit', at_progress=0.06))
+    assert report.code is ErrorCode.CANCELED and 'arms held (canceled)' in report.message, report.message
+    assert port.stops == 1 and not port.rejected
+    later_s = port.cell_s() + 1.0                                # when any braking has ended
+    q, v = port.follower.sample(later_s)
+    assert not port.follower.moving(later_s) and not np.any(v) and np.max(np.abs(q - goal)) > 0.05
+
+
+def test_a_stop_the_controller_refuses_is_said_so(setup):
+    """A controller that refuses the stop (one without "stop and hold"): the report says so instead
+    of claiming the arms were held; they finish the validated transit."""
+    cell, scenario, pair = setup
+    port = VirtualCell(cell, scenario)
+    port.refuse_stop = True
+    report, _ = _cancel_in_transit(cell, scenario, pair, port)
+    assert report.code is ErrorCode.CANCELED and report.cell_moved
+    assert 'was refused by the controller' in report.message and 'arms held' not in report.message, report.message
+    assert port.stops == 1 and len(port.rejected) == 1
 
 
 @pytest.mark.parametrize('cell_clock', [True, False])
@@ -270,20 +325,3 @@ def test_a_paused_cell_fires_no_motion_timeout_on_its_own_clock(setup, cell_cloc
         assert 'transit: goal not reached within' in report.message and ' s wall' in report.message
 
 
-def test_a_hold_the_controller_refuses_is_said_so(setup):
-    """The measured state lags the moving arms by more than the controller's start tolerance when
-    the cancel comes: the controller refuses the hold, and the report says so instead of claiming
-    the arms were held; they finish the validated transit."""
-    cell, scenario, pair = setup
-    port = VirtualCell(cell, scenario)
-
-    class LaggingCancel(Goal):
-        def feedback(self, phase: str, progress: float) -> None:
-            super().feedback(phase, progress)
-            if self._cancel:
-                port._bump = np.zeros(12)
-                port._bump[1] = 0.1          # the state the hold is built from is 0.1 rad off
-    report = _sequencer(cell).execute(*_ids(scenario, pair), port, LaggingCancel(cancel_in='transit', at_progress=0.15))
-    assert report.code is ErrorCode.CANCELED and report.cell_moved
-    assert 'was refused by the controller' in report.message and 'arms held' not in report.message, report.message
-    assert len(port.sent) == 2 and len(port.rejected) == 1

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dual_arm_sim.trajectory import JointLimits, Tolerances, TrajectoryPoint, validate_trajectory
-from dual_arm_sim.trajectory_follower import TrajectoryFollower
+from dual_arm_sim.trajectory_follower import TrajectoryFollower, braking_trajectory, hold_target
 
 NAMES = ('a', 'b', 'c')
 LIMITS = JointLimits(NAMES, np.array([-1.0, -2.0, -3.0]), np.array([1.0, 2.0, 3.0]))
@@ -101,3 +101,51 @@ def test_hold_stops_where_it_is():
     q, v = follower.sample(3.0)
     np.testing.assert_allclose(q, q_half)
     assert not v.any() and not follower.moving(3.0)
+
+
+# ------------------------------------------------------------------ the controller's braking stop
+BRAKING = JointLimits(tuple(f'j{k}' for k in range(12)), np.full(12, -3.0), np.full(12, 3.0),
+                      np.full(12, 2.0), np.full(12, 4.0))
+
+
+def test_braking_stops_every_joint_over_the_same_time():
+    q = np.zeros(12)
+    v = np.zeros(12)
+    v[0], v[7] = 2.0, -1.0
+    q_stop, t_stop = hold_target(q, v, BRAKING)
+    assert t_stop == pytest.approx(2.0 / 4.0)
+    assert q_stop[0] == pytest.approx(0.5) and q_stop[7] == pytest.approx(-0.25) and q_stop[3] == 0.0
+    stop = braking_trajectory(q, v, BRAKING)
+    assert stop.times_s.tolist() == [0.0, pytest.approx(0.5)] and not np.any(stop.velocities[-1])
+    np.testing.assert_allclose(stop.velocities[0], v)
+    at_rest = braking_trajectory(np.ones(12), np.zeros(12), BRAKING)
+    np.testing.assert_allclose(at_rest.positions, 1.0)
+    assert at_rest.duration_s > 0.0             # strictly after "now", as a controller expects
+
+
+def test_braking_stays_inside_the_limits():
+    q_stop, _ = hold_target(np.full(12, 2.9), np.full(12, 2.0), BRAKING)
+    assert np.all(q_stop <= 3.0)
+
+
+def test_brake_decelerates_from_the_state_reached_without_a_jump():
+    """Braked mid-motion, the follower goes on from where it is at its velocity, decelerates at
+    no more than the limit and rests at the braking point: the stop needs no measured state."""
+    names = BRAKING.joint_names
+    q1 = np.linspace(-1.0, 1.0, 12)
+    follower = TrajectoryFollower(np.zeros(12))
+    follower.start(validate_trajectory(names, _points([0.0, 2.0], [np.zeros(12), q1], [np.zeros(12)] * 2),
+                                       BRAKING, np.zeros(12)), t_s=0.0)
+    q_then, v_then = follower.sample(1.0)
+    assert np.max(np.abs(v_then)) > 0.5
+    stop = follower.brake(1.0, BRAKING)
+    q, v = follower.sample(1.0)
+    np.testing.assert_allclose(q, q_then, atol=1e-12)
+    np.testing.assert_allclose(v, v_then, atol=1e-12)
+    times = 1.0 + np.linspace(0.0, stop.duration_s, 200)
+    speeds = np.array([np.abs(follower.sample(t)[1]) for t in times])
+    assert np.all(np.diff(speeds, axis=0) <= 1e-9)                        # only ever slower
+    assert np.max(np.abs(np.diff(speeds, axis=0)) / np.diff(times)[:, None]) <= 4.0 * 1.5 + 1e-6
+    q_rest, v_rest = follower.sample(1.0 + stop.duration_s + 0.1)
+    assert not np.any(v_rest) and not follower.moving(1.0 + stop.duration_s + 0.1)
+    np.testing.assert_allclose(q_rest, stop.positions[-1], atol=1e-12)

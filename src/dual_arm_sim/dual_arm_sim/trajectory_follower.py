@@ -8,6 +8,11 @@ alone give linear interpolation, as the controller does. A first point later tha
 from the current state (the validator has bounded that segment's speed). A new trajectory replaces
 the running one from the state it has reached; joints the trajectory does not name hold where they
 are; at the end every joint holds.
+
+`brake` is the controller's own stop (an empty trajectory, ROS 1 joint_trajectory_controller's
+topic convention for "stop and hold"): every joint decelerates from the state the follower has
+reached, uniformly at its acceleration limit, to rest (`hold_target`). Built from the controller's
+own state, it can neither jump nor be refused, however late the command arrives.
 """
 
 from __future__ import annotations
@@ -15,7 +20,34 @@ from __future__ import annotations
 import numpy as np
 from scipy.interpolate import CubicHermiteSpline, make_interp_spline
 
-from dual_arm_sim.trajectory import CheckedTrajectory
+from dual_arm_sim.trajectory import CheckedTrajectory, JointLimits
+
+MIN_BRAKING_S = 0.05         # a braking hold lasts at least this long (cell s), even from rest
+
+
+def hold_target(q: np.ndarray, v: np.ndarray, limits: JointLimits,
+                min_duration_s: float = MIN_BRAKING_S) -> tuple[np.ndarray, float]:
+    """Where and when (cell s after now) the arms come to rest when braked now at their limits.
+
+    All joints decelerate uniformly over the same time t = max |v_k| / a_k, so each stops
+    v_k t / 2 further on (clipped to the position limits).
+    """
+    q = np.asarray(q, dtype=float)
+    v = np.asarray(v, dtype=float)
+    t_stop = max(min_duration_s, float(np.max(np.abs(v) / limits.acceleration)))
+    q_stop = np.clip(q + 0.5 * v * t_stop, limits.lower, limits.upper)
+    return q_stop, t_stop
+
+
+def braking_trajectory(q: np.ndarray, v: np.ndarray, limits: JointLimits) -> CheckedTrajectory:
+    """The braking hold from state (q, v) over every joint of `limits`: two points, (q, v) at
+    t = 0 and the rest point of `hold_target`; cubic interpolation between them is the uniform
+    deceleration."""
+    q = np.clip(np.asarray(q, dtype=float), limits.lower, limits.upper)
+    v = np.asarray(v, dtype=float)
+    q_stop, t_stop = hold_target(q, v, limits)
+    return CheckedTrajectory(np.arange(len(q)), np.array([0.0, t_stop]), np.vstack([q, q_stop]),
+                             np.vstack([v, np.zeros_like(v)]))
 
 
 class _Motion:
@@ -77,6 +109,13 @@ class TrajectoryFollower:
         """Replace whatever runs by `traj`, accepted at t_s, from the state reached at t_s."""
         q, v = self.sample(t_s)
         self._motion = _Motion(traj, t_s + traj.start_delay_s, q, v)
+
+    def brake(self, t_s: float, limits: JointLimits) -> CheckedTrajectory:
+        """Replace whatever runs by the braking hold from the state at t_s; returns it."""
+        q, v = self.sample(t_s)
+        stop = braking_trajectory(q, v, limits)
+        self.start(stop, t_s)
+        return stop
 
     def hold(self, t_s: float) -> None:
         """Stop where the joints are at t_s (velocities jump to zero, as a controller's hold)."""

@@ -13,8 +13,7 @@ watches the measured joint states. Everything here is the part of that which nee
 - `execution_phases` / `phase_progress`: the transit -> grasp -> transfer -> release bookkeeping;
 - `TrajectoryMonitor`: goal tolerance, path tolerance and MoveIt's time limit
   (`duration / time_scale * scaling + margin`) against measured joint states;
-- `hold_target` / `hold_trajectory`: where to stop when a goal is canceled or aborted mid-motion,
-  from a fresh measurement only (`measurement_fresh`);
+- `measurement_fresh`: whether a joint_states sample is recent enough to stop the arms on;
 - `FaultInjector`: joint actions whose first execution fails (step-back tests).
 
 Times: trajectories are in *cell* seconds; the simulator plays them `time_scale` times faster than
@@ -346,17 +345,28 @@ class TrajectoryMonitor:
     Success = the trajectory's time has elapsed, every joint is within the goal tolerance of the
     final point and the arms have stopped; a path deviation beyond the tolerance, or the time
     limit running out first, ends the motion with that status.
+
+    `start_confirmed` False: the controller has not yet said when it started the trajectory (its
+    acceptance report travels apart, and a loaded machine delays the start by more than
+    `path_lag_s`). Until `confirm_start` gives that time, the measured state is compared with the
+    whole commanded path so far, so arms that have not yet started are not off their path.
     """
 
     trajectory: Trajectory
     config: ExecutionConfig
     start_wall_s: float
+    start_confirmed: bool = True
     max_path_deviation_rad: float = field(default=0.0, init=False)
     goal_error_rad: float = field(default=math.inf, init=False)
 
     @property
     def time_limit_wall_s(self) -> float:
         return self.config.time_limit_wall_s(self.trajectory.duration_s)
+
+    def confirm_start(self, start_wall_s: float) -> None:
+        """The controller started the trajectory at `start_wall_s` (on this monitor's clock)."""
+        self.start_wall_s = float(start_wall_s)
+        self.start_confirmed = True
 
     def elapsed_cell_s(self, now_wall_s: float) -> float:
         return (now_wall_s - self.start_wall_s) * self.config.time_scale
@@ -367,14 +377,15 @@ class TrajectoryMonitor:
         return 1.0 if duration <= 0 else min(1.0, max(0.0, self.elapsed_cell_s(now_wall_s) / duration))
 
     def path_deviation_rad(self, now_wall_s: float, q: np.ndarray) -> float:
-        """Distance (largest joint error) from q to the commanded path of the last `path_lag_s`.
+        """Distance (largest joint error) from q to the commanded path of the last `path_lag_s`
+        (of everything so far while the start is unconfirmed).
 
         The commanded path over that window is a polyline through the trajectory's samples; q is
         compared with every vertex and with its projection onto every segment, so a measurement
         that lies on the path, however late, has deviation 0.
         """
         t1 = self.elapsed_cell_s(now_wall_s)
-        t0 = t1 - self.config.path_lag_s * self.config.time_scale
+        t0 = t1 - self.config.path_lag_s * self.config.time_scale if self.start_confirmed else 0.0
         times = self.trajectory.times_s
         knots = np.concatenate([[t0], times[(times > t0) & (times < t1)], [t1]])
         vertices = interpolate_positions(self.trajectory, knots)             # [K, n_dof]
@@ -407,35 +418,6 @@ class TrajectoryMonitor:
 def start_deviation_rad(traj: Trajectory, q: np.ndarray) -> float:
     """Largest joint distance between the measured q and the trajectory's first point."""
     return float(np.max(np.abs(np.asarray(q, dtype=float) - traj.positions[0])))
-
-
-def hold_target(q: np.ndarray, v: np.ndarray, limits: JointLimits,
-                min_duration_s: float = 0.05) -> tuple[np.ndarray, float]:
-    """Where and when (cell s) the arms come to rest when stopped now, braking at their limits.
-
-    All joints decelerate uniformly over the same time t = max |v_k| / a_k, so each stops
-    v_k t / 2 further on (clipped to the limits).
-    """
-    q = np.asarray(q, dtype=float)
-    v = np.asarray(v, dtype=float)
-    t_stop = max(min_duration_s, float(np.max(np.abs(v) / limits.acceleration)))
-    q_stop = np.clip(q + 0.5 * v * t_stop, limits.lower, limits.upper)
-    return q_stop, t_stop
-
-
-def hold_trajectory(q: np.ndarray, v: np.ndarray, limits: JointLimits, age_s: float = 0.0) -> Trajectory:
-    """The braking hold from a measurement `age_s` cell seconds old, as a two-point Trajectory.
-
-    The first point, at t = 0, is the measured state carried forward to now (q + v age_s, velocity
-    v): it starts where the arms are, as every trajectory must. The second is the rest point of
-    `hold_target`, with zero velocity; cubic interpolation between the two is the uniform braking.
-    """
-    q_now = np.clip(np.asarray(q, dtype=float) + np.asarray(v, dtype=float) * age_s,
-                    limits.lower, limits.upper)
-    v = np.asarray(v, dtype=float)
-    q_stop, t_stop = hold_target(q_now, v, limits)
-    return Trajectory(list(limits.joint_names), np.array([0.0, t_stop]), np.vstack([q_now, q_stop]),
-                      np.vstack([v, np.zeros_like(v)]))
 
 
 def measurement_fresh(age_s: float, max_age_s: float) -> bool:

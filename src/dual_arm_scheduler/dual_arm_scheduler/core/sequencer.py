@@ -16,10 +16,10 @@ implement them over a `TrajectoryFollower`. Its `Report` says truthfully what ha
 Goals: (left id, right id) of PENDING tasks (-1 = idle) plan transit and transfer from the measured
 configuration; (-1, -1) returns home; while an arm holds a box the only goal is to place the held
 boxes (`resolve_place_held`: transfer and release, no transit). Every trajectory is validated by
-the one validator against the measured state before it is sent; a braking hold (cancel, tolerance
-violation, time out) is built only from a fresh measurement (`max_state_age_s`), otherwise the
-goal ends HOLD_UNSAFE and nothing is sent (the arms finish the trajectory they follow rather than
-snap back to a stale position).
+the one validator against the measured state before it is sent. A stop (cancel, tolerance
+violation, time out) is the controller's braking hold (`CellPort.stop`), sent only once a fresh
+measurement (`max_state_age_s`) shows the arms are being driven; otherwise the goal ends
+HOLD_UNSAFE and nothing is sent.
 
 The time_scale a goal converts wall seconds with is the one the cell runs at when the goal starts
 (`CellPort.time_scale`, measured by the port). Motion time limits run on `CellPort.motion_now_s`:
@@ -41,11 +41,12 @@ import numpy as np
 from dual_arm_scheduler.core.execution import (
     ACTIVE, ARM_NAMES, DONE, ExecutionConfig, FaultInjector, InvalidGoal, MotionStatus, Phase,
     TrajectoryMonitor, WorkspaceSnapshot, check_safety_rule, clip_measured, execution_phases,
-    hold_trajectory, measurement_fresh, phase_progress, require_positive, resolve_joint_action,
+    measurement_fresh, phase_progress, require_positive, resolve_joint_action,
     resolve_place_held, return_home_phases)
 from dual_arm_sim.cell import LEFT, RIGHT
 from dual_arm_sim.motion import IDLE, MotionOracle, MotionResult, Trajectory
 from dual_arm_sim.trajectory import JointLimits, Tolerances, TrajectoryRejected, validate_planned
+from dual_arm_sim.trajectory_follower import hold_target
 
 
 class ErrorCode(enum.IntEnum):
@@ -93,7 +94,9 @@ class CellPort(Protocol):
     def measured(self) -> Measured | None: ...
     def workspace(self) -> WorkspaceSnapshot | None: ...
     def send(self, trajectory: Trajectory) -> None: ...
+    def stop(self) -> None: ...                                    # the controller brakes to rest
     def controller_error_since(self, wall_s: float) -> str: ...    # '' = none since wall_s
+    def motion_started_s(self, sent_wall_s: float) -> float | None: ...   # motion clock; None = not yet
     def command_grippers(self, arms: Sequence[int], close: bool) -> list[tuple[bool, str]]: ...
 
 
@@ -351,10 +354,14 @@ class Sequencer:
         sent_s = cell.now_s()
         run.cell_moved = True
         cell.send(phase.trajectory)
-        monitor = TrajectoryMonitor(phase.trajectory, motion_config, cell.motion_now_s())
+        monitor = TrajectoryMonitor(phase.trajectory, motion_config, cell.motion_now_s(), start_confirmed=False)
         next_feedback_s = sent_s
         while True:
             now, motion_now = cell.now_s(), cell.motion_now_s()
+            if not monitor.start_confirmed:
+                started_s = cell.motion_started_s(sent_s)
+                if started_s is not None:
+                    monitor.confirm_start(started_s)
             if goal.cancel_requested():
                 run.motion_wall_s += now - sent_s
                 self._hold(run, cell, 'canceled')
@@ -394,10 +401,12 @@ class Sequencer:
                       f'{run.stop_note}')
 
     def _hold(self, run: _Run, cell: CellPort, why: str) -> None:
-        """Brake the arms to rest from a FRESH measurement and wait until still; HOLD_UNSAFE (and
-        nothing sent) when joint_states stay stale for `max_state_age_s` more. A hold the controller
-        refuses (its first point too far from where the moving arms are by then) is said so in the
-        stop note: the arms then finish the validated trajectory they follow."""
+        """Stop the arms once a FRESH measurement shows where they are, and wait until still;
+        HOLD_UNSAFE (and nothing sent) when joint_states stay stale for `max_state_age_s` more.
+        The stop is the controller's own (`CellPort.stop`): it brakes from the state it has reached,
+        so a command that arrives late can neither jump nor be refused for its start. A stop the
+        controller refuses anyway is said so in the stop note: the arms then finish the validated
+        trajectory they follow."""
         config = self.config
         measured = self._await_fresh(cell)
         if measured is None:
@@ -407,15 +416,10 @@ class Sequencer:
                           f'{run.phase} {why}: cannot hold safely, joint_states are {age:.3f} s old (limit '
                           f'{config.max_state_age_s} s); no hold sent, the arms follow their last trajectory')
         scale = run.execution.time_scale
-        hold = hold_trajectory(measured.q, measured.v, self.limits, age_s=measured.age_s * scale)
-        try:
-            validate_planned(hold, self.limits, hold.positions[0], Tolerances(config.start_tolerance_rad))
-        except TrajectoryRejected as error:
-            raise _Failed(ErrorCode.HOLD_UNSAFE, f'{run.phase} {why}: the braking hold failed validation '
-                                                 f'({error}); no hold sent') from None
+        _, braking_s = hold_target(measured.q, measured.v, self.limits)
         sent_s = cell.now_s()
-        cell.send(hold)
-        wait_until = sent_s + hold.duration_s / scale + config.stop_margin_s
+        cell.stop()
+        wait_until = sent_s + braking_s / scale + config.stop_margin_s
         while cell.now_s() < wait_until:
             refused = cell.controller_error_since(sent_s)
             if refused:

@@ -82,9 +82,9 @@ SPECS = (
     ParamSpec('state_wait_s', _SEQUENCER.state_wait_s, 'how long a goal waits for a first '
               'workspace/state and fresh joint_states of arms at rest [wall s]; DDS discovery of a '
               'just-started node can take seconds', minimum=0.0, above_minimum=True),
-    ParamSpec('max_state_age_s', _SEQUENCER.max_state_age_s, 'oldest joint_states sample a plan or a '
-              'braking hold may start from [wall s]; with none fresher a stop ends HOLD_UNSAFE and sends '
-              'nothing', minimum=0.0, above_minimum=True),
+    ParamSpec('max_state_age_s', _SEQUENCER.max_state_age_s, 'oldest joint_states sample a plan may '
+              'start from, or a stop be sent on [wall s]; with none fresher a stop ends HOLD_UNSAFE and '
+              'sends nothing', minimum=0.0, above_minimum=True),
     ParamSpec('fail_actions', [], '"left_id,right_id" joint actions whose first execution fails with '
               'PLANNING_FAILED (fault injection for step-back tests)'),
 )
@@ -319,6 +319,21 @@ class ExecutorNode(Node):
     def send(self, trajectory: Trajectory) -> None:
         self._log.sent(time.monotonic())
         self._trajectory_pub.publish(trajectory_to_msg(trajectory))
+
+    def motion_started_s(self, sent_wall_s: float) -> float | None:
+        """When the controller started the trajectory sent at `sent_wall_s`, on the motion clock:
+        its 'accepted' span start (cell s) under use_sim_time, else when that report arrived (wall
+        s, an upper bound within the report's latency). None until it is reported."""
+        accepted = next(((wall_s, span) for wall_s, span in list(self._acceptances) if wall_s >= sent_wall_s),
+                        None)
+        if accepted is None:
+            return None
+        return accepted[1][0] if self.motion_clock_is_cell() else accepted[0]
+
+    def stop(self) -> None:
+        """The controller's "stop and hold": a trajectory with no points (it brakes from its own state)."""
+        self._log.sent(time.monotonic())
+        self._trajectory_pub.publish(JointTrajectory(joint_names=list(self._limits.joint_names)))
 
     def controller_error_since(self, wall_s: float) -> str:
         received_s, reason = self._controller_error

@@ -5,7 +5,8 @@ Publishes `joint_states` (all 12 joints, positions + velocities, `publish_rate_h
 `workspace/markers` (boxes and place targets for RViz), `robot/markers` (both arms as stick models
 posed by forward kinematics, `ros/robot_markers.py`) and `/clock` (the cell's clock). Follows
 `arm_controller/joint_trajectory` as a joint_trajectory_controller would, at `time_scale` x real time, and reports each trajectory on
-`arm_controller/status`. Every stamp it publishes (joint_states, workspace/state, markers) is on the
+`arm_controller/status`. A trajectory with no points means "stop and hold" (ROS 1 JTC's topic
+convention): every joint brakes from the state it has reached at its acceleration limit. Every stamp it publishes (joint_states, workspace/state, markers) is on the
 cell's clock, the time /clock publishes, and a trajectory's non-zero header stamp is read on it too.
 The simulator owns that clock (made from the steady wall clock at `time_scale`) and runs on it
 under `use_sim_time` too, as every node of the suite does. Serves `gripper/{left,right}/command` (std_srvs/SetBool),
@@ -334,6 +335,9 @@ class SimulatorNode(Node):
         delay_s = 0.0
         if stamp_ns:   # a start time on the cell's clock, as a controller reads it under sim time
             delay_s = stamp_ns * 1e-9 - t
+        if not msg.points:   # "stop and hold": brake from the follower's own state
+            self._start_following(self.follower.brake(t, self.limits), t, msg, 'braking to rest in')
+            return
         points = [TrajectoryPoint(p.positions, p.velocities, p.accelerations, p.effort,
                                   p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec)
                   for p in msg.points]
@@ -346,13 +350,17 @@ class SimulatorNode(Node):
             self._report(DiagnosticStatus.ERROR, str(error), msg)
             return
         self.follower.start(traj, t)
+        self._start_following(traj, t, msg, f'following a trajectory of {len(points)} points,')
+
+    def _start_following(self, traj, t: float, msg: JointTrajectory, what: str) -> None:
+        """`traj` has just replaced whatever ran at cell time t: counted, reported 'accepted' with
+        its span on the cell's clock, logged."""
         self.health.count('trajectories')
         self._following = (t + traj.start_delay_s, self.follower.end_time_s())
         self._was_moving = True
         self._collision_logged = False
         self._report(DiagnosticStatus.OK, 'accepted', msg, traj.duration_s, self._following)
-        self.get_logger().info(f'following a trajectory of {len(points)} points, '
-                               f'{traj.duration_s:.3f} s, {len(msg.joint_names)} joints')
+        self.get_logger().info(f'{what} {traj.duration_s:.3f} s, {len(traj.joint_indices)} joints')
 
     def _report(self, level: bytes, message: str, msg: JointTrajectory, duration_s: float = math.nan,
                 span_s: tuple[float, float] | None = None):
