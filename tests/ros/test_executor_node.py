@@ -429,25 +429,27 @@ def test_injected_failure_reports_planning_failed_and_nothing_moves(ros_process,
 
 @pytest.mark.parametrize('path_tolerance_rad, code', [(0.1, 'PATH_TOLERANCE_VIOLATED'), (0.0, 'TIMED_OUT')])
 def test_arms_that_fall_behind_abort_and_hold(ros_process, client, actions, path_tolerance_rad, code):
-    """Arms that stop following their trajectory (the simulator paused mid-transit under an executor
-    on wall time: the arms freeze, the executor's clock runs on): the path tolerance (or, unchecked,
-    the time limit) ends the goal, and a hold is sent."""
+    """Arms that do not follow their trajectory (the simulator paused under an executor on wall
+    time: the controller accepts the transit, the arms stay frozen, the executor's clock runs on):
+    the path tolerance (or, unchecked, the time limit) ends the goal, and a stop is sent. The cell
+    is paused before the goal, so where the arms freeze does not depend on how fast a loaded
+    machine delivers the pause (paused late in a short transit, the arms were already within the
+    tolerance of its goal)."""
     from action_msgs.msg import GoalStatus
     from dual_arm_msgs.action import ExecuteJointAction
 
-    # at real time: the follower's own lag under the tests' load stays well inside the tolerance
     _start(ros_process, 1.0, executor_params=(f'path_tolerance_rad:={path_tolerance_rad}',))
     client.wait_ready()
     set_paused = _pauser(client)
 
     feedback = []
-    handle = client.send(*actions['feasible'], feedback)
-    assert handle.accepted
-    assert _wait_phase(feedback, 'transit', 0.05, 60.0), 'the transit never got under way'
     set_paused(True)
-    outcome = handle.get_result_async()
     try:
+        handle = client.send(*actions['feasible'], feedback)
+        assert handle.accepted
+        outcome = handle.get_result_async()
         assert wait_for(outcome.done, 60.0), 'no result while the arms stood still'
+        assert any(f.feedback.phase == 'transit' for f in feedback), 'the transit was never sent'
     finally:
         set_paused(False)
     status, result = outcome.result().status, outcome.result().result

@@ -464,14 +464,22 @@ def test_sigterm_of_the_executor_mid_motion_ends_both_goals_with_its_reason(cell
     executor = cell.processes['executor']
     sent_s = time.monotonic()
     executor.send_signal(signal.SIGTERM)
-    executor.wait(timeout=10.0)
-    assert time.monotonic() - sent_s < STOP_BOUND_S + 0.5 and executor.returncode == 0
-    outcome = cell.call(handle.get_result_async(), GOAL_END_BOUND_S, 'the goal of a stopped executor')
-    assert outcome.status == GoalStatus.STATUS_ABORTED
-    assert 'executor stopping (SIGTERM) while the goal ran' in outcome.result.message, \
-        outcome.result.message
-    assert cell.processes['scheduler'].poll() is None
-    _restart(cell, 'executor')
+    try:
+        executor.wait(timeout=10.0)
+        assert time.monotonic() - sent_s < STOP_BOUND_S + 0.5 and executor.returncode == 0
+        outcome = cell.call(handle.get_result_async(), GOAL_END_BOUND_S, 'the goal of a stopped executor')
+        assert outcome.status == GoalStatus.STATUS_ABORTED
+        # the executor's result carries its reason; once in the full suite its exit outran the
+        # result's delivery (rmw_fastrtps: "Failed to send result response"), and the scheduler
+        # then reports the executor gone: both are a final state with the truth
+        message = outcome.result.message
+        delivered = 'executor stopping (SIGTERM) while the goal ran' in message
+        lost = 'the executor went away before answering' in message and \
+            'Failed to send result response' in executor.log_path.read_text()
+        assert delivered or lost, message
+        assert cell.processes['scheduler'].poll() is None
+    finally:
+        _restart(cell, 'executor')       # the next test needs one, whatever this one found
 
 
 def test_sigint_while_a_goal_runs_aborts_it_with_a_message_and_stops_the_scheduler(cell):
@@ -484,13 +492,15 @@ def test_sigint_while_a_goal_runs_aborts_it_with_a_message_and_stops_the_schedul
     scheduler = cell.processes['scheduler']
     sent_s = time.monotonic()
     scheduler.send_signal(signal.SIGINT)
-    outcome = cell.call(handle.get_result_async(), 5.0, 'the goal of a stopping scheduler')
-    assert outcome.status == GoalStatus.STATUS_ABORTED
-    assert 'scheduler stopping (SIGINT) while the goal ran' in outcome.result.message, outcome.result.message
-    scheduler.wait(timeout=10.0)
-    assert time.monotonic() - sent_s < STOP_BOUND_S + 0.5
-    assert scheduler.returncode == 0
-    _restart(cell, 'scheduler')
+    try:
+        outcome = cell.call(handle.get_result_async(), 5.0, 'the goal of a stopping scheduler')
+        assert outcome.status == GoalStatus.STATUS_ABORTED
+        assert 'scheduler stopping (SIGINT) while the goal ran' in outcome.result.message, outcome.result.message
+        scheduler.wait(timeout=10.0)
+        assert time.monotonic() - sent_s < STOP_BOUND_S + 0.5
+        assert scheduler.returncode == 0
+    finally:
+        _restart(cell, 'scheduler')
 
 
 # ---------------------------------------------------------------------- item 5: recorder crash

@@ -192,7 +192,8 @@ def test_bag_of_a_short_run_has_every_message(ros_context, spin_node, ros_proces
 
 def test_bag_of_a_simulator_run_misses_nothing(ros_context, spin_node, ros_process, tmp_path):
     """The real simulator moving the arms: the bag holds every joint_states a subscriber saw over
-    the same window, every workspace state (the first one latched) and every status."""
+    the same window, every workspace state (the first one latched) and every status; under
+    use_sim_time (as the suite runs it) the bag is stamped on the cell's clock."""
     from diagnostic_msgs.msg import DiagnosticStatus
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
@@ -210,7 +211,8 @@ def test_bag_of_a_simulator_run_misses_nothing(ros_context, spin_node, ros_proce
     trajectories = node.create_publisher(JointTrajectory, 'arm_controller/joint_trajectory', 10)
     assert wait_for(lambda: seen['/joint_states'] and seen['/workspace/state'], 40.0), 'no simulator'
     bag_path = tmp_path / 'bag'
-    recorder = ros_process(RECORDER + ['-p', f'output_dir:={bag_path}'], name='recorder')
+    recorder = ros_process(RECORDER + ['-p', f'output_dir:={bag_path}', '-p', 'use_sim_time:=true'],
+                           name='recorder')
     sim_topics = list(seen) + ['/workspace/markers', '/arm_controller/joint_trajectory']
     assert wait_for(lambda: all(_recorded_by_recorder(node, t) for t in sim_topics), 40.0)
 
@@ -260,6 +262,23 @@ def test_bag_of_a_simulator_run_misses_nothing(ros_context, spin_node, ros_proce
         assert [m.message for m in got['/arm_controller/status']] == ['accepted', 'arrived'] * 3
         assert len(got['/arm_controller/joint_trajectory']) == 3
         assert len(got['/workspace/markers']) >= 1
+    # stamped on arrival on the cell's clock (it starts at 0 with the simulator; the system clock
+    # would be 1.7e9 s): each joint_states a little after its own stamp, by the delivery's latency
+    # x time_scale 4, never far before it (the recorder's clock is the last /clock it received,
+    # which a starved recorder may take after the joint_states stamped later)
+    lags_s = np.array([bag_s - header_s for bag_s, header_s in _bag_and_header_stamps(bag_path, '/joint_states')])
+    assert lags_s.size > 50 and np.all(lags_s > -2.0) and np.median(lags_s) < 2.0, \
+        (lags_s.min(), np.median(lags_s), lags_s.max())
+
+
+def _bag_and_header_stamps(path: Path, topic: str) -> list[tuple[float, float]]:
+    """(bag stamp, header stamp) in seconds of each message of `topic`."""
+    from rosbags.highlevel import AnyReader
+    with AnyReader([path]) as reader:
+        connections = [c for c in reader.connections if c.topic == topic]
+        return [(t_ns * 1e-9, (lambda h: h.stamp.sec + 1e-9 * h.stamp.nanosec)(
+                    reader.deserialize(raw, connection.msgtype).header))
+                for connection, t_ns, raw in reader.messages(connections=connections)]
 
 
 def test_topics_parameter_and_namespace(ros_context, spin_node, ros_process, tmp_path):

@@ -44,3 +44,7 @@
     executor_timeout_s: 120.0
     max_step_backs: 20
     planning_time_limit_s: 60.0
+
+/**/recorder:
+  ros__parameters:
+    use_sim_time: true         # bag stamps on the cell's clock, as `ros2 bag record --use-sim-time`

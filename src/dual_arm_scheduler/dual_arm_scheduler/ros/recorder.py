@@ -8,6 +8,11 @@ dual_arm_msgs definitions registered). Every `flush_period_s` the pending MCAP c
 file, so a killed recorder loses at most that much: `dual-arm-bag recover BAG` then rebuilds a
 finished bag and its metadata.yaml. On SIGINT / SIGTERM it stops taking new work, drains what
 has already arrived, closes the bag and prints how many messages each topic got.
+
+Each message is stamped on arrival by the node's clock: under `use_sim_time` (the suite runs it
+so, as `ros2 bag record --use-sim-time`) that is the cell's clock, the one every cost and record
+is in; messages that arrive before the first `/clock` are held and stamped with its time.
+Discovery and flushing run on the steady clock, so a paused cell still has its bag flushed.
 """
 from __future__ import annotations
 
@@ -20,6 +25,7 @@ from pathlib import Path
 
 import rclpy
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
@@ -41,6 +47,7 @@ SUITE_ACTIONS = ('executor/execute_joint_action', 'dual_arm/rearrange')
 INTERFACE_PACKAGES = ('dual_arm_msgs',)
 DRAIN_QUIET_S = 0.3       # at shutdown: stop once nothing arrived for this long
 DRAIN_MAX_S = 1.0         # with the close and the exit, inside every node's 2 s stop bound
+MAX_BEFORE_CLOCK = 10_000  # messages held under use_sim_time until the first /clock
 SPECS = (
     ParamSpec('output_dir', '', "the bag directory to create (must not exist); '' = "
               'rosbag2_<date-time>', read_only=True),
@@ -112,8 +119,10 @@ class Recorder(Node):
         self.health = Health(self)
         self.last_message_s = time.monotonic()
         self._recorded = {}
-        self.create_timer(float(params['discovery_period_s']), self.discover)
-        self.create_timer(float(params['flush_period_s']), self.bag.flush)
+        self._before_clock: list[tuple[str, bytes]] = []    # under use_sim_time, until /clock runs
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(float(params['discovery_period_s']), self.discover, clock=steady)
+        self.create_timer(float(params['flush_period_s']), self.bag.flush, clock=steady)
         self.discover()
         self.health.ready()
         self.get_logger().info(f'recording {len(self.wanted)} topics into {path}')
@@ -168,9 +177,20 @@ class Recorder(Node):
         self.destroy_subscription(old)
 
     def _on_message(self, topic: str, data: bytes) -> None:
-        self.bag.write(topic, self.get_clock().now().nanoseconds, data)
+        now_ns = self.get_clock().now().nanoseconds
+        if now_ns == 0 and len(self._before_clock) < MAX_BEFORE_CLOCK:   # sim time, no /clock yet
+            self._before_clock.append((topic, data))
+        else:
+            self.write_held(now_ns)
+            self.bag.write(topic, now_ns, data)
         self.last_message_s = time.monotonic()
         self.health.count('messages')
+
+    def write_held(self, stamp_ns: int) -> None:
+        """Write the messages held for the first /clock, stamped `stamp_ns`."""
+        for topic, data in self._before_clock:
+            self.bag.write(topic, stamp_ns, data)
+        self._before_clock.clear()
 
     def summary(self) -> str:
         counts = ', '.join(f'{t}: {n}' for t, n in sorted(self.bag.counts.items()))
@@ -207,6 +227,10 @@ def main(args=None) -> int:
     except ExternalShutdownException:
         pass
     finally:
+        if node._before_clock:
+            node.get_logger().warning(f'no /clock came under use_sim_time: {len(node._before_clock)} '
+                                      'messages stamped 0')
+            node.write_held(0)
         node.bag.close()
         print(node.summary(), flush=True)
         executor.shutdown()

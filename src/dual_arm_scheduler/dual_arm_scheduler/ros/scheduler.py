@@ -52,6 +52,8 @@ from dual_arm_scheduler.core.table_costs import TableCostModel
 
 STEP_BACK = ExecuteJointAction.Result.PLANNING_FAILED   # with cell_moved False: mask it, re-decide
 STOP_WAIT_S = 10.0           # wall seconds a canceled joint action may take to hold and answer
+STOPPING_CANCEL_S = 1.0      # a stopping scheduler's wait for its canceled joint action (its goals
+                             # must end within main.StopConfig.goal_stop_s, 1.5 s, of the signal)
 EXECUTOR_PARAMS_WAIT_S = 2.0  # how long confirm_executor looks for the executor's parameter services
 CONFIRM_RESEND_S = 0.5        # confirm_executor sends its request again this often until one is answered
 TABLES_RESEND_S = 1.0         # a cost-tables request is sent again this often until one is answered
@@ -276,7 +278,7 @@ class RosJointActionExecutor:
         except ServerLost as lost:
             raise ExecutionAborted(f'{lost}; the cell may have moved', cell_moved=True) from None
         except StopRequested:
-            self._cancel(handle, ready)
+            self._cancel(handle, ready, within_s=STOPPING_CANCEL_S)
             raise
         except GoalRejected:          # executor_timeout_s ran out: stop it, report where the cell is
             result = self._cancel(handle)
@@ -295,14 +297,19 @@ class RosJointActionExecutor:
         raise ExecutionAborted(f'executor error {result.error_code}: {result.message}',
                                cell_moved=bool(result.cell_moved))
 
-    def _cancel(self, handle, server_ready=None):
+    def _cancel(self, handle, server_ready=None, within_s: float | None = None):
         """Cancel a running goal and wait for its result (None when the executor does not answer or
-        has gone: a dead executor has stopped already)."""
+        has gone: a dead executor has stopped already). `within_s` bounds the whole wait: a
+        stopping scheduler sends the cancel but must end its own goal inside its stop budget."""
         node = self.node
+        cancel_s, result_s = node.server_wait_s, node.server_wait_s + STOP_WAIT_S
+        if within_s is not None:
+            cancel_s = result_s = within_s
+        deadline = time.monotonic() + result_s
         try:
-            wait_future(handle.cancel_goal_async(), node.server_wait_s, 'the executor (cancel)',
+            wait_future(handle.cancel_goal_async(), cancel_s, 'the executor (cancel)',
                         server_ready=server_ready)
-            return wait_future(handle.get_result_async(), node.server_wait_s + STOP_WAIT_S,
+            return wait_future(handle.get_result_async(), max(0.0, deadline - time.monotonic()),
                                'the executor (cancel)', server_ready=server_ready).result
         except GoalRejected:
             return None
