@@ -192,6 +192,14 @@ class Recorder(Node):
             self.bag.write(topic, stamp_ns, data)
         self._before_clock.clear()
 
+    def close(self) -> None:
+        """Close the bag; messages still held for a /clock that never came are stamped 0."""
+        if self._before_clock:
+            self.get_logger().warning(f'no /clock came under use_sim_time: {len(self._before_clock)} '
+                                      'messages stamped 0')
+            self.write_held(0)
+        self.bag.close()
+
     def summary(self) -> str:
         counts = ', '.join(f'{t}: {n}' for t, n in sorted(self.bag.counts.items()))
         return f'recorder: wrote {sum(self.bag.counts.values())} messages to {self.bag.path} ({counts})'
@@ -227,11 +235,7 @@ def main(args=None) -> int:
     except ExternalShutdownException:
         pass
     finally:
-        if node._before_clock:
-            node.get_logger().warning(f'no /clock came under use_sim_time: {len(node._before_clock)} '
-                                      'messages stamped 0')
-            node.write_held(0)
-        node.bag.close()
+        node.close()
         print(node.summary(), flush=True)
         executor.shutdown()
         node.destroy_node()
