@@ -278,7 +278,10 @@ class RosJointActionExecutor:
         except ServerLost as lost:
             raise ExecutionAborted(f'{lost}; the cell may have moved', cell_moved=True) from None
         except StopRequested:
-            self._cancel(handle, ready, within_s=STOPPING_CANCEL_S)
+            # a client's cancel waits for the executor to stop the arms (the next goal finds it
+            # idle); a node that is stopping (a signal) must end its goal within its stop budget
+            node_stopping = guards_of(node).stopping.is_set()
+            self._cancel(handle, ready, within_s=STOPPING_CANCEL_S if node_stopping else None)
             raise
         except GoalRejected:          # executor_timeout_s ran out: stop it, report where the cell is
             result = self._cancel(handle)
