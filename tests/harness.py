@@ -28,6 +28,18 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float, period_s: float = 
     return predicate()
 
 
+def answers_parameter_requests(parameter_client, timeout_s: float, resend_s: float = 0.5) -> bool:
+    """Whether a node answers a parameter request (an rclpy AsyncParameterClient to it) within
+    `timeout_s`, sent again every `resend_s`: one sent while discovery is under way can be lost
+    (rmw_fastrtps drops a response whose client it has not matched yet), as the scheduler's own
+    round trip knows (`call_resending`)."""
+    deadline_s = time.monotonic() + timeout_s
+    while time.monotonic() < deadline_s:
+        if wait_for(parameter_client.get_parameters(['use_sim_time']).done, resend_s):
+            return True
+    return False
+
+
 def start_child(args: list[str], log_path: Path, env: dict | None = None,
                 preexec_fn: Callable[[], None] | None = None) -> subprocess.Popen:
     """A child process in its own process group, output to log_path; always stopped at session end.

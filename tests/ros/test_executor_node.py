@@ -12,7 +12,7 @@ import uuid
 import numpy as np
 import pytest
 
-from harness import wait_for
+from harness import answers_parameter_requests, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -106,8 +106,7 @@ class Client:
 
         params = AsyncParameterClient(self.node, 'executor')
         assert params.wait_for_services(timeout_sec=START_TIMEOUT_S)
-        answer = params.get_parameters(['use_sim_time'])
-        assert wait_for(answer.done, START_TIMEOUT_S), 'the executor never answered a service call'
+        assert answers_parameter_requests(params, START_TIMEOUT_S), 'the executor never answered a service call'
 
     def q(self) -> np.ndarray:
         return self.joint_states[-1][1]

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import yaml
 
-from harness import start_child, stop_child, wait_for
+from harness import answers_parameter_requests, start_child, stop_child, wait_for
 from suite_helpers import node_command, scenario_state
 
 pytestmark = pytest.mark.ros
@@ -151,13 +151,8 @@ class Cell:
         assert len(self.trajectories) > before, f'the goal ended before moving: {result.result().result.message}'
 
     def executor_answers(self, timeout_s: float) -> bool:
-        """Whether the executor node answers a parameter request (sent again every 0.5 s: one
-        sent while discovery is under way can be lost) within `timeout_s`."""
-        deadline_s = time.monotonic() + timeout_s
-        while time.monotonic() < deadline_s:
-            if wait_for(self.executor_params.get_parameters(['use_sim_time']).done, 0.5):
-                return True
-        return False
+        """Whether the executor node answers a parameter request within `timeout_s`."""
+        return answers_parameter_requests(self.executor_params, timeout_s)
 
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=2.0)
