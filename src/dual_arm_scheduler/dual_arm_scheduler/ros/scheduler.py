@@ -372,10 +372,14 @@ class SchedulerNode(Node):
         this way. A request can itself be lost while discovery is under way (a restarted executor,
         whose dead predecessor lingers on the graph until its lease expires), so it is resent every
         CONFIRM_RESEND_S until one is answered or server_wait_s has passed. An executor without
-        them (another implementation of the action, a remapped name) is not refused: the check is
-        skipped with a warning.
+        them (another implementation of the action, a remapped name: no node "executor" here) is
+        not refused: the check is skipped with a warning after EXECUTOR_PARAMS_WAIT_S.
         """
-        if not self.executor_params.wait_for_services(timeout_sec=min(self.server_wait_s, EXECUTOR_PARAMS_WAIT_S)):
+        # the executor node on the graph has parameter services (every rclpy node does): a
+        # restarted one can take seconds to show them, and a goal sent before can be lost
+        executor_node_seen = ('executor', self.get_namespace()) in self.get_node_names_and_namespaces()
+        wait_s = self.server_wait_s if executor_node_seen else min(self.server_wait_s, EXECUTOR_PARAMS_WAIT_S)
+        if not self.executor_params.wait_for_services(timeout_sec=wait_s):
             self.get_logger().warning('no parameter services of node "executor": sending goals without '
                                       'the discovery round trip', once=True)
             return
