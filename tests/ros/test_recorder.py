@@ -274,11 +274,13 @@ def test_bag_of_a_simulator_run_misses_nothing(ros_context, spin_node, ros_proce
 def _bag_and_header_stamps(path: Path, topic: str) -> list[tuple[float, float]]:
     """(bag stamp, header stamp) in seconds of each message of `topic`."""
     from rosbags.highlevel import AnyReader
+    stamps = []
     with AnyReader([path]) as reader:
         connections = [c for c in reader.connections if c.topic == topic]
-        return [(t_ns * 1e-9, (lambda h: h.stamp.sec + 1e-9 * h.stamp.nanosec)(
-                    reader.deserialize(raw, connection.msgtype).header))
-                for connection, t_ns, raw in reader.messages(connections=connections)]
+        for connection, t_ns, raw in reader.messages(connections=connections):
+            header = reader.deserialize(raw, connection.msgtype).header
+            stamps.append((t_ns * 1e-9, header.stamp.sec + 1e-9 * header.stamp.nanosec))
+    return stamps
 
 
 def test_topics_parameter_and_namespace(ros_context, spin_node, ros_process, tmp_path):

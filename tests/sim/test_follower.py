@@ -145,7 +145,8 @@ def test_brake_decelerates_from_the_state_reached_without_a_jump():
     times = 1.0 + np.linspace(0.0, stop.duration_s, 200)
     speeds = np.array([np.abs(follower.sample(t)[1]) for t in times])
     assert np.all(np.diff(speeds, axis=0) <= 1e-9)                        # only ever slower
-    assert np.max(np.abs(np.diff(speeds, axis=0)) / np.diff(times)[:, None]) <= 4.0 * 1.5 + 1e-6
+    # the Hermite between (q, v) and (q + v t / 2, 0) is the uniform deceleration: exactly the limit
+    assert np.max(np.abs(np.diff(speeds, axis=0)) / np.diff(times)[:, None]) <= 4.0 + 1e-6
     q_rest, v_rest = follower.sample(1.0 + stop.duration_s + 0.1)
     assert not np.any(v_rest) and not follower.moving(1.0 + stop.duration_s + 0.1)
     np.testing.assert_allclose(q_rest, stop.positions[-1], atol=1e-12)
