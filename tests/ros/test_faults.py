@@ -30,7 +30,7 @@ N_TASKS, SEED, TIME_SCALE = 4, 4, 2.0
 START_TIMEOUT_S = 120.0
 STOP_BOUND_S = 2.0          # every node: signal -> process gone
 # how long the scheduler waits for a server (the product's default is 15 s): beside CPU hogs a
-# just-restarted executor took over 3 s to accept its first goal
+# just-restarted executor can take seconds to show its services
 SERVER_WAIT_S = 8.0
 GOAL_END_BOUND_S = SERVER_WAIT_S + 7.0   # a dead server mid-goal -> the goal's final state
 NODES = {'simulator': 'dual_arm_sim.ros.simulator',
