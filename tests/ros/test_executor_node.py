@@ -347,19 +347,20 @@ def test_a_paused_cell_clock_fires_no_timeout_and_the_action_finishes_after_it(r
     motion time leaves the pause out. (On wall time the limit runs out during the pause.)"""
     from action_msgs.msg import GoalStatus
 
-    _start(ros_process, 1.0, executor_params=('use_sim_time:=true',))
+    # slow, so that the pause lands mid-transfer however late this process sees the feedback
+    _start(ros_process, SLOW, executor_params=('use_sim_time:=true',))
     client.wait_ready()
     set_paused = _pauser(client)
 
     feedback = []
     handle = client.send(*actions['feasible'], feedback)
     assert handle.accepted
-    assert _wait_phase(feedback, 'transfer', 0.3, 60.0), 'the transfer never got under way'
+    assert _wait_phase(feedback, 'transfer', 0.0, 60.0), 'the transfer never got under way'
     set_paused(True)
     paused_s = time.monotonic()
     transfer = client.trajectories[-1]
     duration_s = transfer.points[-1].time_from_start.sec + 1e-9 * transfer.points[-1].time_from_start.nanosec
-    limit_s = duration_s * 1.5 + TIME_LIMIT_MARGIN_S            # the executor's, at time_scale 1
+    limit_s = duration_s / SLOW * 1.5 + TIME_LIMIT_MARGIN_S       # the executor's, on wall time
     outcome = handle.get_result_async()
     seen = len(client.joint_states)
     # the stimulus is the pause itself, held past the limit; the goal must still be running then
@@ -367,6 +368,8 @@ def test_a_paused_cell_clock_fires_no_timeout_and_the_action_finishes_after_it(r
     frozen = [q for t, q, _ in client.joint_states[seen:] if t > paused_s + 0.5]
     assert len(frozen) > 10, 'joint_states stopped coming during the pause'
     assert max(np.max(np.abs(q - frozen[0])) for q in frozen) < 1e-9, 'the arms moved while paused'
+    goal_q = np.array(transfer.points[-1].positions)
+    assert np.max(np.abs(frozen[0] - goal_q)) > 1e-3, 'the pause came after the transfer had ended'
     set_paused(False)
     assert wait_for(outcome.done, 60.0), 'no result after the pause'
     result = outcome.result().result

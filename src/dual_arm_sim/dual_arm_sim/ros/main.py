@@ -114,11 +114,13 @@ def end_goals(executor, node: Node, stop: StopSignals, config: StopConfig) -> bo
 def exit_process(code: int) -> None:
     """Leave the process now: flush output (and a subprocess coverage run's data), skip the
     interpreter's finalization, which frees pybullet, torch and scipy state for up to a second of
-    CPU and broke the 2 s stop bound on a loaded machine."""
+    CPU and broke the 2 s stop bound on a loaded machine. Coverage is looked up, not imported: a
+    run under coverage has it loaded already, and importing it costs 0.1 s of CPU (over a second
+    beside CPU hogs)."""
     logging.shutdown()
+    coverage = sys.modules.get('coverage')
     with contextlib.suppress(Exception):
-        import coverage
-        current = coverage.Coverage.current()
+        current = coverage.Coverage.current() if coverage is not None else None
         if current is not None:
             current.stop()
             current.save()
