@@ -1,6 +1,7 @@
 """`dual-arm-calibrate` end to end on a tiny budget (a few hundred labels, a few epochs): the cell
-check, labels, training, the held-out report and card, an allocator fine-tuning step and a reduced
-Table I on a non-default cell, then a resumed run that redoes only what lost its stamp."""
+check, labels, training, the hard-example step, the held-out report and card, an allocator
+fine-tuning step and a reduced Table I on a non-default cell, then a resumed run that redoes only
+what lost its stamp."""
 from __future__ import annotations
 
 import json
@@ -25,6 +26,7 @@ def tiny_argv(cell, out) -> list[str]:
     return ["--cell-config", str(cell), "--out", str(out), "--train-motions", "200", "--test-motions", "100",
             "--tasks-per-scenario", "3", "--scenarios-per-shard", "2", "--motions-per-scenario", "50",
             "--epochs", "5", "--hidden", "64,64", "--reach-grid", "4", "--workers", "1",
+            "--hard-motions", "100", "--hard-candidates", "4", "--finetune-epochs", "2",
             "--allocator-iterations", "1", "--allocator-pool", "8",
             "--table-sizes", "3", "--table-instances", "1", "--table-methods", "greedy", "rl"]
 
@@ -51,8 +53,17 @@ def test_calibrate_a_cell_end_to_end_and_resume(closer_cell, tmp_path, capsys):
         manifest = json.loads((out / "labels" / name / "manifest.json").read_text())
         assert manifest["cell_hash"] == cell_hash and manifest["total_motions"] == count
     assert load_checkpoint(out / "cost_predictor.pt")[1].cell_hash == cell_hash
+    # the hard-example step: labels scored by the first predictor, the fine-tuned one installed
+    hard = json.loads((out / "labels" / "hard" / "manifest.json").read_text())
+    assert hard["total_motions"] == 100 and hard["settings"]["hard_example_candidates"] == 4
+    assert hard["settings"]["hard_example_model"] == str(out / "predictor_run" / "best.pt")
+    assert (out / "cost_predictor.pt").read_bytes() == (out / "finetune_run" / "best.pt").read_bytes()
+    tuned = load_checkpoint(out / "cost_predictor.pt")[1].metadata
+    assert tuned["train_config"]["init_from"] == str(out / "predictor_run" / "best.pt")
+    assert tuned["loaded_motions"] == 300
     card = (out / "cost_predictor.md").read_text()
     assert cell_hash in card and "| feasibility accuracy |" not in card.split("report:begin")[0]
+    assert "--hard-motions 100" in card and "Hard-example step: 100 more motions" in card
     assert "feasibility accuracy" in card.split("report:begin")[1]
     assert "(filled by the report stage)" not in card
     assert (out / "cost_predictor_report.md").is_file()

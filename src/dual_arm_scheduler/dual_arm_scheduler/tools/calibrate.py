@@ -12,7 +12,11 @@ label shards, training epochs and benchmark instances are each kept as they fini
    stops here.
 2. `labels_train`, `labels_test`: oracle labels (`dual-arm-labels`; process pool, or Ray with
    `--ray-address`), training and held-out sets from separate seeds.
-3. `train`: the cost predictor (`dual-arm-train-predictor`), copied to `OUT/cost_predictor.pt`.
+3. `train`: the cost predictor (`dual-arm-train-predictor`).
+   With `--hard-motions N`, the hard-example step follows: `labels_hard` labels N motions that this
+   predictor is least sure of (`learning/predictor/hard_examples.py`; the feasibility boundary,
+   where false feasibles come from), and `finetune` trains it further on the random and the hard
+   labels together. The last predictor is copied to `OUT/cost_predictor.pt`.
 4. `report`: the held-out report (`cost_predictor_report.md`) and the model card (`cost_predictor.md`).
 5. `allocator` (only with `--allocator-iterations N`): PPO fine-tuning of the shipped RL allocator on
    this cell's predicted costs, exported to `OUT/allocator.pt`.
@@ -37,8 +41,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
-STAGES = ("check", "labels_train", "labels_test", "train", "report", "allocator", "table1")
-TRAIN_SEED, TEST_SEED = 0, 1
+STAGES = ("check", "labels_train", "labels_test", "train", "labels_hard", "finetune", "report", "allocator",
+          "table1")
+TRAIN_SEED, TEST_SEED, HARD_SEED = 0, 1, 2
+#: Peak learning rate of the fine-tuning on hard examples (a third of a fresh run's: the weights
+#: start trained).
+FINETUNE_LR = 3e-4
 #: Training time per motion and epoch, one torch thread, 3 x 512 MLP with FK features: 390 s for
 #: 300,000 motions x 30 epochs on this 2-core machine (models/cost_predictor.md).
 TRAIN_S_PER_MOTION_EPOCH = 390.0 / (300_000 * 30)
@@ -70,6 +78,9 @@ class CalibrateConfig:
     workers: int = 2
     ray_address: str = ""
     reach_grid: int = 11
+    hard_motions: int = 0
+    hard_candidates: int = 8
+    finetune_epochs: int = 10
     allocator_iterations: int = 0
     allocator_pool: int = 128
     table_sizes: tuple[int, ...] = (10, 20)
@@ -80,14 +91,29 @@ class CalibrateConfig:
     def out_dir(self) -> Path:
         return Path(self.out)
 
+    @property
+    def predictor_stage(self) -> str:
+        """The stage that makes the predictor the later stages use."""
+        return "finetune" if self.hard_motions > 0 else "train"
 
-#: The stages whose results a stage uses: a change upstream re-runs it.
+    def stages(self) -> list[str]:
+        """The stages this run has (the hard-example and allocator steps are optional)."""
+        off = set() if self.hard_motions > 0 else {"labels_hard", "finetune"}
+        if self.allocator_iterations <= 0:
+            off.add("allocator")
+        return [s for s in STAGES if s not in off]
+
+
+#: The stages whose results a stage uses: a change upstream re-runs it ("predictor": the stage
+#: that makes the predictor, `CalibrateConfig.predictor_stage`).
 DEPENDS_ON = {"check": (), "labels_train": (), "labels_test": (), "train": ("labels_train",),
-              "report": ("train", "labels_test"), "allocator": ("train",), "table1": ("train", "allocator")}
+              "labels_hard": ("train",), "finetune": ("train", "labels_hard"),
+              "report": ("predictor", "labels_test"), "allocator": ("predictor",), "table1": ("predictor", "allocator")}
 #: What a stage writes in --out besides its stamp: removed before the stage re-runs with other settings
 #: (a finished result of other settings is superseded; an unfinished one of the same settings resumes).
 WORK = {"check": ("cell_check.json", "cell_check.png"), "labels_train": ("labels/train",),
         "labels_test": ("labels/test",), "train": ("predictor_run", "cost_predictor.pt"),
+        "labels_hard": ("labels/hard",), "finetune": ("finetune_run", "cost_predictor.pt"),
         "report": ("cost_predictor_report.md", "cost_predictor_report.json", "cost_predictor.md"),
         "allocator": ("allocator_run", "allocator.pt"), "table1": ("sets", "table1")}
 
@@ -102,12 +128,15 @@ def stage_settings(config: CalibrateConfig, stage: str, cell_hash: str) -> dict:
         "labels_train": {**labels, "motions": config.train_motions},
         "labels_test": {**labels, "motions": config.test_motions},
         "train": {"epochs": config.epochs, "hidden": list(config.hidden), "batch_size": config.batch_size},
+        "labels_hard": {**labels, "motions": config.hard_motions, "candidates": config.hard_candidates},
+        "finetune": {"epochs": config.finetune_epochs, "lr": FINETUNE_LR},
         "report": {},
         "allocator": {"iterations": config.allocator_iterations, "pool": config.allocator_pool},
         "table1": {"sizes": list(config.table_sizes), "instances": config.table_instances,
                    "methods": list(config.table_methods)},
     }[stage]
-    upstream = {s: stage_settings(config, s, cell_hash) for s in DEPENDS_ON[stage]}
+    upstream_stages = [config.predictor_stage if s == "predictor" else s for s in DEPENDS_ON[stage]]
+    upstream = {s: stage_settings(config, s, cell_hash) for s in upstream_stages}
     return {"cell_hash": cell_hash, **own, **({"upstream": upstream} if upstream else {})}
 
 
@@ -208,18 +237,21 @@ def write_cell_picture(cell, record: dict, path: Path) -> None:
 # ---------------------------------------------------------------------------------------------
 # Stages 2-6
 # ---------------------------------------------------------------------------------------------
-def label_settings(config: CalibrateConfig, seed: int):
+def label_settings(config: CalibrateConfig, seed: int, hard_example_model: Path | None = None):
     from dual_arm_scheduler.learning.predictor.labels import LabelSettings
 
     return LabelSettings(seed=seed, tasks_per_scenario=config.tasks_per_scenario,
                          scenarios_per_shard=config.scenarios_per_shard,
-                         motions_per_scenario=config.motions_per_scenario, cell_config=config.cell_config)
+                         motions_per_scenario=config.motions_per_scenario, cell_config=config.cell_config,
+                         hard_example_model=str(hard_example_model) if hard_example_model else None,
+                         hard_example_candidates=config.hard_candidates)
 
 
-def run_labels(config: CalibrateConfig, seed: int, motions: int, name: str) -> dict:
+def run_labels(config: CalibrateConfig, seed: int, motions: int, name: str,
+               hard_example_model: Path | None = None) -> dict:
     from dual_arm_scheduler.learning.predictor import labels
 
-    settings = label_settings(config, seed)
+    settings = label_settings(config, seed, hard_example_model.resolve() if hard_example_model else None)
     options = labels.RunOptions(out=str(config.out_dir / "labels" / name),
                                 num_shards=math.ceil(motions / settings.motions_per_shard),
                                 workers=config.workers, ray_address=config.ray_address or None)
@@ -228,21 +260,44 @@ def run_labels(config: CalibrateConfig, seed: int, motions: int, name: str) -> d
             "label_seconds": manifest["label_seconds"]}
 
 
-def train_config(config: CalibrateConfig):
+def train_config(config: CalibrateConfig, stage: str = "train"):
+    """The predictor's training run (`train`), or its fine-tuning on random and hard labels
+    (`finetune`), which starts from the first run's best weights."""
     from dual_arm_scheduler.learning.predictor.train import TrainConfig
 
-    return TrainConfig(data=(str(config.out_dir / "labels" / "train"),), out=str(config.out_dir / "predictor_run"),
-                       hidden=config.hidden, epochs=config.epochs, batch_size=config.batch_size,
-                       threads=config.threads, cell_config=config.cell_config)
+    labels = config.out_dir / "labels"
+    common = dict(hidden=config.hidden, batch_size=config.batch_size, threads=config.threads,
+                  cell_config=config.cell_config)
+    if stage == "train":
+        return TrainConfig(data=(str(labels / "train"),), out=str(config.out_dir / "predictor_run"),
+                           epochs=config.epochs, **common)
+    return TrainConfig(data=(str(labels / "train"), str(labels / "hard")), out=str(config.out_dir / "finetune_run"),
+                       epochs=config.finetune_epochs, lr=FINETUNE_LR, init_from=str(first_predictor(config)),
+                       **common)
 
 
-def run_training(config: CalibrateConfig) -> dict:
+def first_predictor(config: CalibrateConfig) -> Path:
+    """The best checkpoint of the `train` stage (it scores the hard-example candidates)."""
+    return config.out_dir / "predictor_run" / "best.pt"
+
+
+def run_training(config: CalibrateConfig, stage: str = "train") -> dict:
     from dual_arm_scheduler.learning.predictor.train import train
 
-    tc = train_config(config)
+    tc = train_config(config, stage)
     best = train(tc, resume=(Path(tc.out) / "train_state.pt").is_file())
-    shutil.copyfile(Path(tc.out) / "best.pt", config.out_dir / "cost_predictor.pt")
     return {"best_val": best}
+
+
+def install_predictor(config: CalibrateConfig) -> Path:
+    """Copy the best checkpoint of the predictor stage to `OUT/cost_predictor.pt`, the model the
+    report, the allocator, the benchmark and the suite use."""
+    run = "finetune_run" if config.predictor_stage == "finetune" else "predictor_run"
+    installed = config.out_dir / "cost_predictor.pt"
+    best = config.out_dir / run / "best.pt"
+    if not installed.is_file() or installed.read_bytes() != best.read_bytes():
+        shutil.copyfile(best, installed)
+    return installed
 
 
 def run_report(config: CalibrateConfig, cell_hash: str) -> dict:
@@ -266,6 +321,14 @@ def model_card(config: CalibrateConfig, cell_hash: str) -> str:
     """The card of this cell's predictor; the report stage fills the block between the markers."""
     from dual_arm_scheduler.learning.predictor.report import CARD_BEGIN, CARD_END
 
+    hard_args, hard_text = "", ""
+    if config.hard_motions > 0:
+        hard_args = (f" --hard-motions {config.hard_motions} --hard-candidates {config.hard_candidates}"
+                     f" --finetune-epochs {config.finetune_epochs}")
+        hard_text = (f" Hard-example step: {config.hard_motions} more motions (seed {HARD_SEED}), each the one of "
+                     f"{config.hard_candidates} sampled that the first predictor (`predictor_run/best.pt`) was "
+                     f"least sure of; the shipped model is that predictor fine-tuned on both label sets for "
+                     f"{config.finetune_epochs} epochs (peak learning rate {FINETUNE_LR}, `finetune_run/`).")
     return "\n".join([
         f"# Model card: `cost_predictor.pt` for cell `{cell_hash}`", "",
         f"The learned cost predictor of the cell `{config.cell_config}` (config hash `{cell_hash}`, recorded in "
@@ -273,11 +336,12 @@ def model_card(config: CalibrateConfig, cell_hash: str) -> str:
         "```",
         f"dual-arm-calibrate --cell-config {config.cell_config} --out {config.out} "
         f"--train-motions {config.train_motions} --test-motions {config.test_motions} --epochs {config.epochs} "
-        f"--hidden {','.join(map(str, config.hidden))}",
+        f"--hidden {','.join(map(str, config.hidden))}{hard_args}",
         "```", "",
         f"Labels: {config.train_motions} training motions (seed {TRAIN_SEED}) and {config.test_motions} held-out "
         f"motions (seed {TEST_SEED}) from the motion-planning oracle in this cell, "
-        f"{config.tasks_per_scenario} tasks per scenario; the cell check is `cell_check.png` / `cell_check.json`. "
+        f"{config.tasks_per_scenario} tasks per scenario.{hard_text} The cell check is `cell_check.png` / "
+        "`cell_check.json`. "
         "Use it with `cost_predictor --ros-args -p cell_config:=... -p model_path:=.../cost_predictor.pt`, "
         "`dual-arm-eval run --cell-config ... --predictor ...`.", "",
         "## Held-out evaluation", "", CARD_BEGIN, "(filled by the report stage)", CARD_END, "",
@@ -348,6 +412,10 @@ def estimate_s(config: CalibrateConfig, s_per_label: float) -> dict[str, float]:
         "labels_train": s_per_label * config.train_motions / parallel,
         "labels_test": s_per_label * config.test_motions / parallel,
         "train": TRAIN_S_PER_MOTION_EPOCH * width ** 2 * config.train_motions * config.epochs,
+        # candidates are sampled and scored, not planned: their cost is small against the oracle's
+        "labels_hard": s_per_label * config.hard_motions / parallel,
+        "finetune": TRAIN_S_PER_MOTION_EPOCH * width ** 2 * (config.train_motions + config.hard_motions)
+                    * config.finetune_epochs,
         "table1": TABLE_S_PER_INSTANCE_METHOD * config.table_instances * len(config.table_sizes)
                   * len(config.table_methods) / max(1, config.workers),
     }
@@ -384,9 +452,9 @@ def calibrate(config: CalibrateConfig, log: Callable[[str], None] = print,
     cell = load_cell(config.cell_config)
     cell_hash = cell.config.config_hash()
     log(f"calibrating cell {cell_hash} ({config.cell_config}) into {config.out_dir}")
-    stages = [s for s in STAGES if s != "allocator" or config.allocator_iterations > 0]
+    stages = config.stages()
     todo = [s for s in stages if stamped(config, s, stage_settings(config, s, cell_hash)) is None]
-    if any(s in todo for s in ("labels_train", "labels_test", "train", "table1")):
+    if any(s in todo for s in ("labels_train", "labels_test", "train", "labels_hard", "finetune", "table1")):
         rates = estimate_s(config, label_probe_s_per_motion(config))
         total = sum(v for s, v in rates.items() if s in todo)
         log("estimate: " + ", ".join(f"{s} {v / 60:.1f} min" for s, v in rates.items() if s in todo)
@@ -399,12 +467,16 @@ def calibrate(config: CalibrateConfig, log: Callable[[str], None] = print,
         "labels_train": lambda: run_labels(config, TRAIN_SEED, config.train_motions, "train"),
         "labels_test": lambda: run_labels(config, TEST_SEED, config.test_motions, "test"),
         "train": lambda: run_training(config),
+        "labels_hard": lambda: run_labels(config, HARD_SEED, config.hard_motions, "hard", first_predictor(config)),
+        "finetune": lambda: run_training(config, "finetune"),
         "report": lambda: run_report(config, cell_hash),
         "allocator": lambda: run_allocator(config),
         "table1": lambda: run_table(config),
     }
     results = {}
     for stage in stages:
+        if stage == "report":
+            install_predictor(config)
         settings = stage_settings(config, stage, cell_hash)
         stamp = stamped(config, stage, settings)
         if stamp is not None:
@@ -443,6 +515,13 @@ def parse_args(argv: Sequence[str] | None) -> tuple[CalibrateConfig, bool]:
     p.add_argument("--workers", type=int, default=d.workers, help="label and benchmark processes")
     p.add_argument("--ray-address", default="", help="label and benchmark on this Ray cluster")
     p.add_argument("--reach-grid", type=int, default=d.reach_grid, help="grid points per side of the region")
+    p.add_argument("--hard-motions", type=int, default=d.hard_motions,
+                   help="hard-example step: label N motions the first predictor is least sure of, and "
+                        "fine-tune it on all labels (0: no such step)")
+    p.add_argument("--hard-candidates", type=int, default=d.hard_candidates,
+                   help="motions sampled per hard-example label")
+    p.add_argument("--finetune-epochs", type=int, default=d.finetune_epochs,
+                   help="epochs of the fine-tuning on random and hard labels")
     p.add_argument("--allocator-iterations", type=int, default=0,
                    help="PPO iterations fine-tuning the RL allocator on this cell (0: keep the shipped one)")
     p.add_argument("--allocator-pool", type=int, default=d.allocator_pool, help="PPO training instances")
@@ -455,9 +534,14 @@ def parse_args(argv: Sequence[str] | None) -> tuple[CalibrateConfig, bool]:
         hidden = tuple(int(h) for h in a.hidden.split(","))
     except ValueError:
         p.error(f"--hidden must be comma-separated integers, got {a.hidden!r}")
-    for name in ("train_motions", "test_motions", "epochs", "workers", "reach_grid", "table_instances"):
+    for name in ("train_motions", "test_motions", "epochs", "workers", "reach_grid", "table_instances",
+                 "finetune_epochs"):
         if getattr(a, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be at least 1, got {getattr(a, name)}")
+    if a.hard_motions < 0:
+        p.error(f"--hard-motions must be >= 0, got {a.hard_motions}")
+    if a.hard_candidates < 2:
+        p.error(f"--hard-candidates must be at least 2, got {a.hard_candidates}")
     if not Path(a.cell_config).is_file():
         p.error(f"--cell-config {a.cell_config} does not exist")
     return CalibrateConfig(
@@ -465,7 +549,9 @@ def parse_args(argv: Sequence[str] | None) -> tuple[CalibrateConfig, bool]:
         test_motions=a.test_motions, tasks_per_scenario=a.tasks_per_scenario,
         scenarios_per_shard=a.scenarios_per_shard, motions_per_scenario=a.motions_per_scenario, epochs=a.epochs,
         hidden=hidden, batch_size=a.batch_size, threads=a.threads, workers=a.workers, ray_address=a.ray_address,
-        reach_grid=a.reach_grid, allocator_iterations=a.allocator_iterations, allocator_pool=a.allocator_pool,
+        reach_grid=a.reach_grid, hard_motions=a.hard_motions, hard_candidates=a.hard_candidates,
+        finetune_epochs=a.finetune_epochs, allocator_iterations=a.allocator_iterations,
+        allocator_pool=a.allocator_pool,
         table_sizes=tuple(a.table_sizes), table_instances=a.table_instances,
         table_methods=tuple(a.table_methods)), a.estimate_only
 

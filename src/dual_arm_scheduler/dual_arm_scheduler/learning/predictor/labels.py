@@ -16,6 +16,10 @@ Work is split into shards of whole scenarios; shard k depends only on (--seed, k
 the output is deterministic by seed, whatever the number of workers, and an interrupted run resumes
 by skipping the shards already written. Workers: a process pool over all cores by default, or a Ray
 cluster with --ray-address (the same function runs in both).
+
+With --hard-example-model, each label goes to the motion a trained predictor is least sure of
+among --hard-example-candidates sampled ones (`hard_examples.py`): labels near the feasibility
+boundary, where the predictor's false feasibles come from.
 """
 
 from __future__ import annotations
@@ -49,6 +53,7 @@ from dual_arm_scheduler.learning.predictor.dataset import (
     write_shard,
 )
 from dual_arm_scheduler.learning.predictor.features import TRANSFER, TRANSIT, MotionLayout, encode_motions
+from dual_arm_scheduler.learning.predictor.hard_examples import file_digest, load_scorer, most_uncertain
 from dual_arm_sim.rules import HOME, IDLE
 
 SEED_STRIDE = 10_000_000  # scenario seed = seed * SEED_STRIDE + shard * SCENARIO_STRIDE + k
@@ -70,6 +75,8 @@ class LabelSettings:
     p_transfer: float = 0.5  # share of transfers among the other motions
     planning_time_s: float | None = None  # oracle budget override (None: the oracle's default)
     cell_config: str | None = None  # cell YAML (None: dual_arm_sim's default)
+    hard_example_model: str | None = None  # a predictor: label its least certain motions (hard_examples.py)
+    hard_example_candidates: int = 8  # motions sampled per label in a hard-example run
 
     def __post_init__(self) -> None:
         if not 0 <= self.seed < 200:
@@ -88,6 +95,10 @@ class LabelSettings:
             raise ValueError("p_idle must be < 1: both arms idle is never a motion")
         if self.planning_time_s is not None and not self.planning_time_s > 0:
             raise ValueError(f"planning_time_s must be positive, got {self.planning_time_s}")
+        if self.hard_example_candidates < 2:
+            raise ValueError(f"hard_example_candidates must be >= 2, got {self.hard_example_candidates}")
+        if self.hard_example_model is not None and not Path(self.hard_example_model).is_file():
+            raise ValueError(f"hard_example_model {self.hard_example_model} does not exist")
 
     @property
     def motions_per_shard(self) -> int:
@@ -100,8 +111,16 @@ class LabelSettings:
 
 
 def settings_hash(settings: LabelSettings, cell_hash: str, oracle_config: dict, code_hash: str) -> str:
+    """What a shard's labels depend on. A plain run hashes without the hard-example fields (its
+    hash is that of runs made before they existed, which keep resuming); a hard-example run hashes
+    its scoring model by content."""
+    fields = dataclasses.asdict(settings)
+    model = fields.pop("hard_example_model")
+    candidates = fields.pop("hard_example_candidates")
+    if model is not None:
+        fields["hard_examples"] = {"model": file_digest(model), "candidates": candidates}
     text = json.dumps(
-        {"settings": dataclasses.asdict(settings), "cell_hash": cell_hash, "oracle": oracle_config, "code": code_hash},
+        {"settings": fields, "cell_hash": cell_hash, "oracle": oracle_config, "code": code_hash},
         sort_keys=True,
     )
     return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -285,13 +304,15 @@ def generate_shard(settings: LabelSettings, shard: int, out_dir: str, settings_d
     # OMPL has one global seed per process: every shard runs in a fresh process (see the runners)
     # and seeds it with its first scenario's seed, so a shard's labels depend on nothing else.
     oracle_config = oracle_config_for(settings, settings.scenario_seed(shard, 0))
+    scorer = None
+    if settings.hard_example_model is not None:
+        scorer = load_scorer(settings.hard_example_model, cell.config.config_hash(), cell.n_joints)
     for k in range(settings.scenarios_per_shard):
         scenario_seed = settings.scenario_seed(shard, k)
         scenario = sample_scenario(cell, settings.tasks_per_scenario, scenario_seed)
         oracle = MotionOracle(cell, scenario, oracle_config)
         sampler = _ScenarioSampler(cell, oracle, scenario, settings, rng)
-        for _ in range(settings.motions_per_scenario):
-            motion = sampler.sample()
+        for motion in _scenario_motions(sampler, layout, settings, scorer):
             motions.append(motion)
             results.append(oracle.plan_motion(motion.q_start, motion.q_goal, held=motion.held))
             seeds.append(scenario_seed)
@@ -311,11 +332,24 @@ def generate_shard(settings: LabelSettings, shard: int, out_dir: str, settings_d
     return entry
 
 
-def _to_dataset(layout: MotionLayout, motions: list[_Motion], results: list, seeds: list[int]) -> MotionDataset:
+def _scenario_motions(sampler: _ScenarioSampler, layout: MotionLayout, settings: LabelSettings,
+                      scorer) -> list[_Motion]:
+    """The motions to label in one scenario: sampled, or (with a scorer) the least certain of
+    `hard_example_candidates` times as many."""
+    wanted = settings.motions_per_scenario
+    if scorer is None:
+        return [sampler.sample() for _ in range(wanted)]
+    candidates = [sampler.sample() for _ in range(wanted * settings.hard_example_candidates)]
+    p_feasible, _ = scorer.predict_rows(_rows(layout, candidates))
+    return [candidates[i] for i in most_uncertain(p_feasible, wanted)]
+
+
+def _rows(layout: MotionLayout, motions: list[_Motion]) -> np.ndarray:
+    """The predictor's raw input rows of `motions` (what a dataset stores as x)."""
     held = np.array([[h is not None for h in m.held] for m in motions], bool)
     sizes = np.array([[h if h is not None else (0.0, 0.0, 0.0) for h in m.held] for m in motions], float)
     sample_type = np.array([m.sample_type for m in motions], np.int8)
-    x = encode_motions(
+    return encode_motions(
         layout,
         np.stack([m.q_start for m in motions]),
         np.stack([m.q_goal for m in motions]),
@@ -323,6 +357,11 @@ def _to_dataset(layout: MotionLayout, motions: list[_Motion], results: list, see
         sizes,
         np.where(sample_type == 1, TRANSFER, TRANSIT),
     )
+
+
+def _to_dataset(layout: MotionLayout, motions: list[_Motion], results: list, seeds: list[int]) -> MotionDataset:
+    sample_type = np.array([m.sample_type for m in motions], np.int8)
+    x = _rows(layout, motions)
     feasible = np.array([bool(r.feasible) for r in results], bool)
     duration = np.array([float(r.duration_s) if r.feasible else np.nan for r in results], np.float32)
     return MotionDataset(
@@ -409,6 +448,9 @@ def run(settings: LabelSettings, options: RunOptions) -> dict:
     out = Path(options.out)
     out.mkdir(parents=True, exist_ok=True)
     digest = run_digest(settings)
+    if settings.hard_example_model is not None:   # refused here, not in every worker
+        cell = worker_cell(settings.cell_config)
+        load_scorer(settings.hard_example_model, cell.config.config_hash(), cell.n_joints)
     if (out / MANIFEST_NAME).is_file():
         old = read_manifest(out)
         if old.get("settings_hash") != digest:
@@ -495,6 +537,10 @@ def parse_args(argv: list[str] | None) -> tuple[LabelSettings, RunOptions]:
     parser.add_argument("--p-transfer", type=float, default=LabelSettings.p_transfer)
     parser.add_argument("--planning-time-s", type=float, default=None, help="override the oracle's planning budget")
     parser.add_argument("--cell-config", default=None, help="cell YAML (default: dual_arm_sim's config/cell.yaml)")
+    parser.add_argument("--hard-example-model", default=None,
+                        help="a predictor of this cell: label the motions it is least sure of (hard examples)")
+    parser.add_argument("--hard-example-candidates", type=int, default=LabelSettings.hard_example_candidates,
+                        help="motions sampled per label with --hard-example-model")
     parser.add_argument("--workers", type=int, default=None, help="pool processes (default: all cores)")
     parser.add_argument("--ray-address", default=None, help="run on this Ray cluster ('auto', 'local', host:port)")
     parser.add_argument("--no-progress", action="store_true")
@@ -515,6 +561,8 @@ def parse_args(argv: list[str] | None) -> tuple[LabelSettings, RunOptions]:
             p_transfer=args.p_transfer,
             planning_time_s=args.planning_time_s,
             cell_config=str(Path(args.cell_config).resolve()) if args.cell_config else None,
+            hard_example_model=str(Path(args.hard_example_model).resolve()) if args.hard_example_model else None,
+            hard_example_candidates=args.hard_example_candidates,
         )
     except ValueError as exc:
         parser.error(str(exc))
@@ -530,7 +578,11 @@ def parse_args(argv: list[str] | None) -> tuple[LabelSettings, RunOptions]:
 
 def main(argv: list[str] | None = None) -> int:
     settings, options = parse_args(argv)
-    manifest = run(settings, options)
+    try:
+        manifest = run(settings, options)
+    except ValueError as exc:   # labels of other settings in --out, a scoring model of another cell
+        print(f"dual-arm-labels: {exc}", file=sys.stderr)
+        return 2
     print(
         json.dumps(
             {

@@ -14,6 +14,7 @@ import argparse
 import csv
 import json
 import math
+import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -26,7 +27,14 @@ from tqdm import tqdm
 from dual_arm_scheduler.learning.predictor.dataset import MotionDataset, load_dataset
 from dual_arm_scheduler.learning.predictor.metrics import prediction_metrics
 from dual_arm_scheduler.learning.predictor.kinematics import FK_POINT_SETS, TwoArmFK, chains_from_cell_config
-from dual_arm_scheduler.learning.predictor.model import CheckpointInfo, CostPredictorNet, PredictorConfig, checkpoint_dict, net_from_checkpoint_dict
+from dual_arm_scheduler.learning.predictor.model import (
+    CheckpointInfo,
+    CostPredictorNet,
+    PredictorConfig,
+    checkpoint_dict,
+    load_checkpoint,
+    net_from_checkpoint_dict,
+)
 
 LOG_FIELDS = (
     "epoch",
@@ -64,6 +72,7 @@ class TrainConfig:
     seed: int = 0
     threads: int = 2
     cell_config: str | None = None  # the labels' cell YAML (None: the path their manifest records)
+    init_from: str | None = None  # fine-tune: start from this checkpoint's weights and normalization
 
     def __post_init__(self) -> None:
         if self.epochs <= 0 or self.batch_size <= 0:
@@ -106,6 +115,17 @@ def _fk_for(manifest: dict, cell_path: str | None = None) -> TwoArmFK:
             "with --cell-config, train with --no-kinematics, or regenerate the labels"
         )
     return TwoArmFK.from_chains(chains_from_cell_config(cell_config))
+
+
+def start_from(net: CostPredictorNet, path: str) -> None:
+    """Load a checkpoint's weights and input normalization into `net` (fine-tuning keeps the
+    features the weights were learned on); one of another architecture is refused."""
+    loaded, _ = load_checkpoint(path)
+    try:
+        net.load_state_dict(loaded.state_dict())
+    except RuntimeError as exc:
+        raise ValueError(f"--init-from {path} is a predictor of another architecture than this run's "
+                         f"({str(exc).splitlines()[0]})") from None
 
 
 def loss_terms(net: CostPredictorNet, feats: torch.Tensor, feasible: torch.Tensor, planner: torch.Tensor,
@@ -182,6 +202,8 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True,
     duration = torch.from_numpy(np.nan_to_num(train_data.duration_s, nan=1.0))
     planner = torch.from_numpy(train_data.used_planner)
     net.fit_normalization(x, feasible, torch.from_numpy(train_data.duration_s), planner)
+    if config.init_from is not None:
+        start_from(net, config.init_from)
     optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     steps_per_epoch = math.ceil(len(train_data) / config.batch_size)
     scheduler = torch.optim.lr_scheduler.OneCycleLR(
@@ -300,6 +322,7 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, bool, int | None]:
     parser.add_argument("--cell-config", default=None,
                         help="the labels' cell YAML (default: the path their manifest records)")
     parser.add_argument("--stop-after", type=int, default=None, help="run at most N epochs now (resume later)")
+    parser.add_argument("--init-from", default=None, help="fine-tune: start from this predictor checkpoint")
     args = parser.parse_args(argv)
     try:
         hidden = tuple(int(h) for h in args.hidden.split(","))
@@ -310,14 +333,18 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, bool, int | None]:
         epochs=args.epochs, batch_size=args.batch_size,
         lr=args.lr, weight_decay=args.weight_decay, duration_weight=args.duration_weight,
         val_fraction=args.val_fraction, max_motions=args.max_motions, seed=args.seed, threads=args.threads,
-        cell_config=args.cell_config,
+        cell_config=args.cell_config, init_from=args.init_from,
     )
     return config, args.resume, args.stop_after
 
 
 def main(argv: list[str] | None = None) -> int:
     config, resume, stop_after = parse_args(argv)
-    best = train(config, resume=resume, stop_after=stop_after)
+    try:
+        best = train(config, resume=resume, stop_after=stop_after)
+    except (ValueError, FileNotFoundError) as exc:   # data of two cells, a bad --init-from or --resume
+        print(f"dual-arm-train-predictor: {exc}", file=sys.stderr)
+        return 2
     print(json.dumps({"best_val": best}, indent=1))
     return 0
 
