@@ -6,6 +6,8 @@ then depend on which of the two Python imported first.
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
 import os
 import signal
 import subprocess
@@ -16,6 +18,8 @@ from typing import Callable
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 _children: list[subprocess.Popen] = []
+PR_SET_PDEATHSIG = 1   # linux/prctl.h
+_LIBC = ctypes.CDLL(ctypes.util.find_library('c') or 'libc.so.6', use_errno=True)
 
 
 def wait_for(predicate: Callable[[], bool], timeout_s: float, period_s: float = 0.02) -> bool:
@@ -42,13 +46,24 @@ def answers_parameter_requests(parameter_client, timeout_s: float, resend_s: flo
 
 def start_child(args: list[str], log_path: Path, env: dict | None = None,
                 preexec_fn: Callable[[], None] | None = None) -> subprocess.Popen:
-    """A child process in its own process group, output to log_path; always stopped at session end.
+    """A child process in its own process group, output to log_path; always stopped at session end,
+    and killed by the kernel if the test process dies first (PR_SET_PDEATHSIG: a session ended by
+    its hang watchdog, pytest.ini's faulthandler_timeout, runs no teardown). Start children from
+    the main thread: the signal comes when the thread that started the child ends.
 
     preexec_fn runs in the child before exec (e.g. to start it with a signal ignored)."""
+    parent_pid = os.getpid()
+
+    def preexec() -> None:
+        _LIBC.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        if os.getppid() != parent_pid:   # the test process died before prctl took effect
+            os._exit(1)
+        if preexec_fn is not None:
+            preexec_fn()
     log = open(log_path, 'wb')
     child = subprocess.Popen(
         args, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, **(env or {})},
-        start_new_session=True, cwd=REPO_ROOT, preexec_fn=preexec_fn)
+        start_new_session=True, cwd=REPO_ROOT, preexec_fn=preexec)
     log.close()
     child.log_path = log_path  # type: ignore[attr-defined]
     _children.append(child)

@@ -11,10 +11,16 @@ disposition the process inherited (a background job of a non-interactive shell s
 ignored, and `timeout` or a supervisor may hand down an ignored SIGTERM), and the context stays
 valid while the goals end, so their results still reach the clients. A second signal exits at once.
 Only public rclpy API is used.
+
+A stop that hangs in the middleware still ends: Fast DDS 2.14 can deadlock in an entity's
+destructor (its event thread and a receive thread wait on each other, eProsima/Fast-DDS#6502) while
+the main thread holds the GIL, so no Python signal handler runs again. A C-level watchdog
+(faulthandler, armed when the stop begins) then prints every thread's stack and exits with code 1.
 """
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import logging
 import os
 import signal
@@ -44,6 +50,7 @@ class StopConfig:
 
     spin_period_s: float = 0.1   # how often the spin loop looks at the stop flag
     goal_stop_s: float = 1.5     # how long goals in flight may take to end after the signal
+    stop_watchdog_s: float = 5.0  # a stop still running after this hangs: stacks, exit code 1
 
 
 class StopSignals:
@@ -153,6 +160,8 @@ def run_node(make_node: Callable[[], Node], name: str, args=None, threads: int =
     try:
         spin_until_stopped(executor, node, stop, config)
     finally:
+        if args is None:   # the process's own main: nothing may keep it from exiting
+            faulthandler.dump_traceback_later(config.stop_watchdog_s, exit=True)
         idle = end_goals(executor, node, stop, config)
         if not idle:
             node.get_logger().error(f'a goal did not end within {config.goal_stop_s} s of the stop')
