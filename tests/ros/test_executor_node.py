@@ -188,8 +188,10 @@ def test_joint_action_carries_both_boxes_to_their_place_poses(ros_process, clien
         f'tasks not DONE: {[client.task(t).status for t in (left, right)]}'
     for task_id in (left, right):
         place = client.task(task_id).place_pose.position
-        error_m = np.linalg.norm(client.box_xyz(task_id) - [place.x, place.y, place.z])
-        assert error_m < 0.01, f'box {task_id} is {error_m * 1000:.1f} mm from its place pose'
+
+        def error_m() -> float:   # markers and state are two topics: the release's markers may come later
+            return float(np.linalg.norm(client.box_xyz(task_id) - [place.x, place.y, place.z]))
+        assert wait_for(lambda: error_m() < 0.01, 5.0), f'box {task_id} is {error_m() * 1000:.1f} mm from its place pose'
     arms = client.states[-1].arms
     assert (arms[0].location, arms[1].location) == (left, right)
     assert (arms[0].holding, arms[1].holding) == (-1, -1)

@@ -229,10 +229,12 @@ def test_carries_a_box_from_pick_to_place_and_marks_it_done(simulator):
     assert wait_for(lambda: client.states[-1].tasks[task].status == ObjectTask.DONE, 5.0)
     arm_state = client.states[-1].arms[arm]
     assert arm_state.holding == -1 and arm_state.location == box_id
-    placed = box_marker().pose.position
     place = scenario.tasks[task].place
-    error_m = math.dist((placed.x, placed.y, placed.z), (place.x, place.y, place.z))
-    assert error_m < 0.01, f'box placed {error_m * 1000:.1f} mm from its place pose'
+
+    def error_m() -> float:   # markers and state are two topics: the release's markers may come later
+        placed = box_marker().pose.position
+        return math.dist((placed.x, placed.y, placed.z), (place.x, place.y, place.z))
+    assert wait_for(lambda: error_m() < 0.01, 5.0), f'box placed {error_m() * 1000:.1f} mm from its place pose'
     assert child.poll() is None
 
 

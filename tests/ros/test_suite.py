@@ -269,8 +269,10 @@ def test_whole_rearrangement_recovers_from_a_failure_by_step_back(suite):
     assert wait_for(lambda: all(t.status == t.DONE for t in watcher.states[-1].tasks), 5.0)
     for task in watcher.states[-1].tasks:
         place = task.place_pose.position
-        error_m = np.linalg.norm(watcher.box_xyz(task.id) - np.array([place.x, place.y, place.z]))
-        assert error_m < 0.01, f'task {task.id} box {error_m * 1e3:.1f} mm from its place pose'
+
+        def error_m() -> float:   # markers and state are two topics: the release's markers may come later
+            return float(np.linalg.norm(watcher.box_xyz(task.id) - np.array([place.x, place.y, place.z])))
+        assert wait_for(lambda: error_m() < 0.01, 5.0), f'task {task.id} box {error_m() * 1e3:.1f} mm from its place pose'
     assert watcher.feedback and watcher.feedback[-1].feedback.tasks_done == N_TASKS
 
 
