@@ -403,7 +403,6 @@ def test_the_bag_reads_back_with_the_published_counts(suite):
     from dual_arm_scheduler.tools.bag import make_typestore
 
     watcher, out = suite['watcher'], suite['out']
-    n_trajectories, n_feedback = len(watcher.trajectories), len(watcher.feedback)
     stop_child(suite['bringup'])
     assert suite['bringup'].returncode == 0, 'bringup must stop cleanly on SIGINT'
     bag = out / 'bag'
@@ -414,8 +413,12 @@ def test_the_bag_reads_back_with_the_published_counts(suite):
         for connection, _, raw in reader.messages():
             typestore.deserialize_cdr(raw, connection.msgtype)
             counts[connection.topic] = counts.get(connection.topic, 0) + 1
-    assert counts['/arm_controller/joint_trajectory'] == n_trajectories
-    assert counts['/dual_arm/rearrange/_action/feedback'] == n_feedback
+    # what the watcher received, counted once the suite is gone: beside CPU hogs the watcher's
+    # callbacks ran behind the recorder's by a message, so a count taken before the stop was short
+    def received() -> tuple[int, int]:
+        return len(watcher.trajectories), len(watcher.feedback)
+    recorded = (counts['/arm_controller/joint_trajectory'], counts['/dual_arm/rearrange/_action/feedback'])
+    assert wait_for(lambda: received() == recorded, 10.0), f'recorded {recorded}, received {received()}'
     assert counts['/joint_states'] > 100 and counts['/workspace/state'] >= 2
     assert counts.get('/scheduler/schedule', 0) >= 1
     # mcap's own reader: every record counted; the ROS 2 decoder (whose vendored parser rejects the
