@@ -32,16 +32,25 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float, period_s: float = 
     return predicate()
 
 
+def answer_resending(send: Callable[[], object], timeout_s: float, resend_s: float = 0.5):
+    """The result of an idempotent request, sent again every `resend_s` until one answer comes
+    (None after `timeout_s`): one sent while discovery is under way can be lost (rmw_fastrtps drops
+    a response whose client it has not matched yet), as the scheduler's own round trip knows
+    (`call_resending`). `send()` sends it and returns the rclpy Future."""
+    deadline_s = time.monotonic() + timeout_s
+    sent = []
+    while time.monotonic() < deadline_s:
+        sent.append(send())
+        if wait_for(lambda: any(f.done() for f in sent), resend_s):
+            return next(f for f in sent if f.done()).result()
+    return None
+
+
 def answers_parameter_requests(parameter_client, timeout_s: float, resend_s: float = 0.5) -> bool:
     """Whether a node answers a parameter request (an rclpy AsyncParameterClient to it) within
-    `timeout_s`, sent again every `resend_s`: one sent while discovery is under way can be lost
-    (rmw_fastrtps drops a response whose client it has not matched yet), as the scheduler's own
-    round trip knows (`call_resending`)."""
-    deadline_s = time.monotonic() + timeout_s
-    while time.monotonic() < deadline_s:
-        if wait_for(parameter_client.get_parameters(['use_sim_time']).done, resend_s):
-            return True
-    return False
+    `timeout_s` (`answer_resending`)."""
+    return answer_resending(lambda: parameter_client.get_parameters(['use_sim_time']), timeout_s,
+                            resend_s) is not None
 
 
 def start_child(args: list[str], log_path: Path, env: dict | None = None,

@@ -12,7 +12,7 @@ import uuid
 import numpy as np
 import pytest
 
-from harness import answers_parameter_requests, wait_for
+from harness import answer_resending, answers_parameter_requests, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -300,8 +300,8 @@ def _pauser(client):
     assert simulator.wait_for_services(timeout_sec=START_TIMEOUT_S)
 
     def set_paused(paused: bool) -> None:
-        answer = simulator.set_parameters([Parameter('paused', value=paused)])
-        assert wait_for(answer.done, 10.0) and answer.result().results[0].successful
+        answer = answer_resending(lambda: simulator.set_parameters([Parameter('paused', value=paused)]), 10.0)
+        assert answer is not None and answer.results[0].successful, f'paused:={paused} not set'
     return set_paused
 
 
@@ -508,9 +508,9 @@ def test_parameters_are_validated_at_run_time(ros_process, client):
              (Parameter('max_state_age_s', value=-1.0), 'max_state_age_s out of range'),
              (Parameter('goal_tolerance_rad', value=0.02), None)]
     for param, reason in cases:
-        future = params.set_parameters([param])
-        assert wait_for(future.done, 10.0)
-        outcome = future.result().results[0]
+        answer = answer_resending(lambda: params.set_parameters([param]), 10.0)
+        assert answer is not None, f'no answer setting {param.name}'
+        outcome = answer.results[0]
         assert outcome.successful == (reason is None), (param.name, outcome.reason)
         assert reason is None or reason in outcome.reason
 

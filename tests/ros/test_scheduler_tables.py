@@ -12,7 +12,7 @@ import sys
 
 import pytest
 
-from harness import start_child, stop_child, wait_for
+from harness import answer_resending, start_child, stop_child, wait_for
 from suite_helpers import node_command, scenario_state
 
 pytestmark = pytest.mark.ros
@@ -76,9 +76,9 @@ def _parameter_setter(node, target: str):
     assert params.wait_for_services(timeout_sec=30.0)
 
     def set_param(name, value):
-        future = params.set_parameters([Parameter(name, value=value)])
-        assert wait_for(future.done, 30.0)
-        return future.result().results[0]
+        answer = answer_resending(lambda: params.set_parameters([Parameter(name, value=value)]), 30.0)
+        assert answer is not None, f'no answer setting {name}'
+        return answer.results[0]
     return set_param
 
 

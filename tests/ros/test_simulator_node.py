@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness import wait_for
+from harness import answer_resending, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -392,9 +392,9 @@ def test_parameters_are_validated_at_run_time(simulator):
     assert params.wait_for_services(timeout_sec=10.0)
 
     def set_one(name, value):
-        future = params.set_parameters([Parameter(name, value=value)])
-        assert wait_for(future.done, 10.0)
-        return future.result().results[0]
+        answer = answer_resending(lambda: params.set_parameters([Parameter(name, value=value)]), 10.0)
+        assert answer is not None, f'no answer setting {name}'
+        return answer.results[0]
 
     # a value outside the descriptor's range is refused by rclpy in its words, one inside it but
     # not allowed (an open bound, a rule of the cell) by the table's validator
