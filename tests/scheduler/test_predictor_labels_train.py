@@ -56,7 +56,7 @@ def test_manifest_records_inputs_labels_seeds_and_settings(dataset):
     assert data.x[transfer][:, layout.held].any(axis=1).all() and not data.x[~transfer][:, layout.held].any()
 
 
-def test_resume_skips_finished_shards_and_rejects_other_settings(dataset):
+def test_resume_skips_finished_shards_and_rejects_other_settings(dataset, capsys):
     first = dataset / "shard_00000.npz"
     second = dataset / "shard_00001.npz"
     mtime = first.stat().st_mtime_ns
@@ -69,8 +69,10 @@ def test_resume_skips_finished_shards_and_rejects_other_settings(dataset):
     straight = ~kept.used_planner & ~again.used_planner  # OMPL outcomes depend on its time budget
     np.testing.assert_array_equal(again.feasible[straight], kept.feasible[straight])
     np.testing.assert_allclose(again.duration_s[straight], kept.duration_s[straight], rtol=1e-6)
-    with pytest.raises(ValueError, match="other settings"):
-        labels.main(["--out", str(dataset), "--p-idle", "0.3", *SMALL])
+    capsys.readouterr()
+    assert labels.main(["--out", str(dataset), "--p-idle", "0.3", *SMALL]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("dual-arm-labels:") and "other settings" in line
 
 
 def test_a_shard_refuses_an_oracle_changed_since_the_run_started(tmp_path):
@@ -94,7 +96,7 @@ def _log(run) -> list[dict]:
         return list(csv.DictReader(fh))
 
 
-def test_training_lowers_the_loss_and_resumes(dataset, tmp_path):
+def test_training_lowers_the_loss_and_resumes(dataset, tmp_path, capsys):
     args = ["--data", str(dataset), "--epochs", "30", "--batch-size", "32", "--lr", "2e-3", "--val-fraction", "0.2",
             "--threads", "1"]
     full = tmp_path / "full"
@@ -116,8 +118,10 @@ def test_training_lowers_the_loss_and_resumes(dataset, tmp_path):
     b = torch.load(cut / "train_state.pt", weights_only=False)["model"]["state_dict"]
     for key in a:
         torch.testing.assert_close(a[key], b[key], rtol=1e-4, atol=1e-5)
-    with pytest.raises(ValueError, match="other settings"):
-        train_main([*args[:-2], "--threads", "2", "--out", str(cut), "--resume"])
+    capsys.readouterr()
+    assert train_main([*args[:-2], "--threads", "2", "--out", str(cut), "--resume"]) == 2
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert line.startswith("dual-arm-train-predictor:") and "other settings" in line
 
     # the held-out report, written into a model card between its markers
     small = tmp_path / "small64"
