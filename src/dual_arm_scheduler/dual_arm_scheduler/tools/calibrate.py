@@ -278,7 +278,7 @@ def train_config(config: CalibrateConfig, stage: str = "train"):
 
 def first_predictor(config: CalibrateConfig) -> Path:
     """The best checkpoint of the `train` stage (it scores the hard-example candidates)."""
-    return config.out_dir / "predictor_run" / "best.pt"
+    return Path(train_config(config).out) / "best.pt"
 
 
 def run_training(config: CalibrateConfig, stage: str = "train") -> dict:
@@ -292,9 +292,11 @@ def run_training(config: CalibrateConfig, stage: str = "train") -> dict:
 def install_predictor(config: CalibrateConfig) -> Path:
     """Copy the best checkpoint of the predictor stage to `OUT/cost_predictor.pt`, the model the
     report, the allocator, the benchmark and the suite use."""
-    run = "finetune_run" if config.predictor_stage == "finetune" else "predictor_run"
     installed = config.out_dir / "cost_predictor.pt"
-    best = config.out_dir / run / "best.pt"
+    best = Path(train_config(config, config.predictor_stage).out) / "best.pt"
+    if not best.is_file():
+        raise CalibrationError(f"{best} is missing: remove {_stamp_path(config, config.predictor_stage)} "
+                               "to train it again")
     if not installed.is_file() or installed.read_bytes() != best.read_bytes():
         shutil.copyfile(best, installed)
     return installed
