@@ -166,3 +166,38 @@ def test_bound_adds_the_gap_to_the_lower_bound(small_set, tmp_path, capsys):
     assert main(["bound", "--out", str(tmp_path / "nothing"), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "holds no run" in err and len(err.strip().splitlines()) == 1
+
+
+def test_compare_says_how_the_numbers_moved(small_set, tmp_path, capsys):
+    """A later run of the same sets gains a before -> after table against the earlier run."""
+    d, _ = small_set
+    common = ["run", "--n", "3", "--sets-dir", str(d), "--cost-model", "euclidean", "--workers", "1",
+              "--loss-instances", "0", "--quiet"]
+    assert main([*common, "--methods", "greedy", "matching", "--out", str(tmp_path / "before")]) == 0
+    assert main([*common, "--methods", "greedy", "--instances", "2", "--out", str(tmp_path / "after")]) == 0
+    # the earlier run's directory may go: the comparison is kept beside the later run
+    assert main(["compare", "--base", str(tmp_path / "before"), "--out", str(tmp_path / "after")]) == 0
+    (tmp_path / "before" / "results.jsonl").rename(tmp_path / "before" / "gone.jsonl")
+    assert main(["report", "--out", str(tmp_path / "after")]) == 0
+    report = (tmp_path / "after" / "report.md").read_text()
+    section = report[report.index("## How the numbers moved"):]
+    rows = [line for line in section.splitlines() if line.startswith("| `")]
+
+    def load(run, name="results.jsonl"):
+        return {r["index"]: {x["method"]: x for x in r["results"]}
+                for r in map(json.loads, (tmp_path / run / name).read_text().splitlines())}
+    before, after = load("before", "gone.jsonl"), load("after")
+    # greedy ran in both on instances 0 and 1 (the later run's two), matching only before
+    assert len(rows) == 1 and rows[0].startswith("| `greedy` | 3 | 2 |")
+    pairs = [(before[k]["greedy"], after[k]["greedy"]) for k in (0, 1)]
+    both = [(b["cost_s"], a["cost_s"]) for b, a in pairs if b["success"] and a["success"]]
+    cells = [c.strip() for c in rows[0].strip("|").split("|")]
+    assert cells[5] == f"{sum(a / b for b, a in both) / len(both):.3f}"
+    assert cells[4] == (f"{sum(b['cost_s'] for b, _ in pairs if b['success']) / sum(b['success'] for b, _ in pairs):.2f}"
+                        f" -> {sum(a['cost_s'] for _, a in pairs if a['success']) / sum(a['success'] for _, a in pairs):.2f}")
+    # a run of another cell is refused with one line
+    meta = json.loads((tmp_path / "before" / "meta.json").read_text())
+    (tmp_path / "before" / "gone.jsonl").rename(tmp_path / "before" / "results.jsonl")
+    (tmp_path / "before" / "meta.json").write_text(json.dumps({**meta, "cell_hash": "other"}))
+    assert main(["compare", "--base", str(tmp_path / "before"), "--out", str(tmp_path / "after")]) == 2
+    assert "the runs are of other cells" in capsys.readouterr().err

@@ -21,6 +21,8 @@ Protocol (docs: DESIGN.md section 6):
   costs (same method, n = 10 set); a PNG of cost and planning time against n. Generated, never
   hand-written: `dual-arm-eval run --out DIR` writes `DIR/report.md`, `DIR/table1.png` and the raw
   per-instance records `DIR/results.jsonl` (resumable: finished instances are not re-run).
+  `dual-arm-eval compare --base EARLIER --out DIR` adds how the numbers moved from an earlier run
+  of the same sets (per instance, same seeds).
 
 Parallel over instances: a process pool (`--workers`, default 2) or a Ray cluster (`--ray-address`),
 the same worker function either way.
@@ -637,6 +639,89 @@ def bound_section(records: list[dict], bounds: list[dict], cost_model: str) -> s
     return "\n".join(lines) + "\n"
 
 
+# ---------------------------------------------------------------------------------------------
+# How the numbers moved: a run against an earlier run of the same sets
+# ---------------------------------------------------------------------------------------------
+COMPARED_FILE = "compared.json"
+
+
+def instance_outcomes(records: list[dict]) -> dict[str, dict]:
+    """Per instance ("n/index"): its seed and each method's success, cost and planning time; what a
+    later run is compared against (`compared.json` keeps it, so the report regenerates without
+    the earlier run's directory)."""
+    return {f"{rec['n']}/{rec['index']}": {
+        "seed": rec["seed"],
+        "results": {r["method"]: {"success": bool(r.get("status") == "ok" and r.get("success")),
+                                  "cost_s": r.get("cost_s"), "planning_time_s": r.get("planning_time_s")}
+                    for r in rec["results"] if r.get("status") == "ok"}} for rec in records}
+
+
+def moved_section(records: list[dict], compared: dict) -> str:
+    """Per method and n, on the instances both runs hold: success, mean cost and mean planning
+    time before -> after, and the mean per-instance cost ratio after / before over the instances
+    both runs completed (the fair comparison: a mean cost over a changed set of successes is not)."""
+    before_all = compared["instances"]
+    rows: dict[tuple[str, int], dict[str, list]] = {}
+    methods: list[str] = []
+    for rec in records:
+        before = before_all.get(f"{rec['n']}/{rec['index']}")
+        if before is None or before["seed"] != rec["seed"]:
+            continue
+        now = instance_outcomes([rec])[f"{rec['n']}/{rec['index']}"]["results"]
+        for m in [*now, *(x for x in before["results"] if x not in now)]:
+            if m not in methods:
+                methods.append(m)
+            row = rows.setdefault((m, rec["n"]), {k: [] for k in ("ok0", "ok1", "c0", "c1", "t0", "t1", "ratio")})
+            b, a = before["results"].get(m), now.get(m)
+            if b is None or a is None:
+                continue
+            row["ok0"].append(b["success"])
+            row["ok1"].append(a["success"])
+            row["t0"].append(b["planning_time_s"])
+            row["t1"].append(a["planning_time_s"])
+            if b["success"]:
+                row["c0"].append(b["cost_s"])
+            if a["success"]:
+                row["c1"].append(a["cost_s"])
+            if a["success"] and b["success"]:
+                row["ratio"].append(a["cost_s"] / b["cost_s"])
+    sizes = sorted({n for _, n in rows})
+    lines = [
+        "## How the numbers moved", "",
+        f"Against the earlier run `{compared['base']}` (`{compared['base_command']}`), on the instances both runs "
+        "hold (same seeds). Before -> after: success rate, mean oracle cost over each run's successes, mean "
+        "planning time; after / before: the mean per-instance cost ratio over the instances both runs completed.",
+        "", "| method | n | instances | success | cost (s) | after / before | plan time (s) |",
+        "|---|---|---|---|---|---|---|"]
+    for m in methods:
+        for n in sizes:
+            r = rows.get((m, n))
+            if r is None or not r["ok0"]:
+                continue
+            lines.append(
+                f"| `{m}` | {n} | {len(r['ok0'])} | {100 * _mean(r['ok0']):.0f} -> {100 * _mean(r['ok1']):.0f} % | "
+                f"{_fmt(_mean(r['c0']))} -> {_fmt(_mean(r['c1']))} | {_fmt(_mean(r['ratio']), 3)} | "
+                f"{_fmt(_mean(r['t0']), 3)} -> {_fmt(_mean(r['t1']), 3)} |")
+    return "\n".join(lines) + "\n"
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    """Record an earlier run of the same sets beside ``--out`` and regenerate its report with the
+    section saying how the numbers moved (``moved_section``)."""
+    base, out = Path(args.base), Path(args.out)
+    metas = []
+    for d in (base, out):
+        if not (d / "results.jsonl").is_file() or not (d / "meta.json").is_file():
+            raise BenchmarkError(f"{d} holds no run (results.jsonl and meta.json are written by `dual-arm-eval run`)")
+        metas.append(json.loads((d / "meta.json").read_text()))
+    if metas[0].get("cell_hash") != metas[1].get("cell_hash"):
+        raise BenchmarkError(f"the runs are of other cells: {metas[0].get('cell_hash')} vs {metas[1].get('cell_hash')}")
+    compared = {"base": args.base, "base_command": metas[0]["command"],
+                "instances": instance_outcomes(load_records(base / "results.jsonl"))}
+    (out / COMPARED_FILE).write_text(json.dumps(compared))
+    return cmd_report(args)
+
+
 def write_plot(cells: dict, methods: list[str], sizes: list[int], path: Path) -> None:
     """2 x 2 panels against n: mean oracle cost, mean cost ratio to the best, success rate,
     planning time (log scale)."""
@@ -738,6 +823,9 @@ def write_report(records: list[dict], out_dir: Path, meta: dict) -> Path:
     notes = sorted({f"`{m}` at n={n}: {c.note}" for (m, n), c in cells.items() if c.note})
     if notes:
         lines += ["", "Not run:", ""] + [f"- {x}" for x in notes]
+    compared_path = out_dir / COMPARED_FILE
+    if compared_path.is_file():
+        lines += ["", moved_section(records, json.loads(compared_path.read_text())).rstrip()]
     lines += ["", "## Planning on predicted vs oracle costs", "",
               loss_section([r for r in records if r.get("oracle_costs")], meta["cost_model"])]
     lines += ["![cost and planning time against n](table1.png)", "",
@@ -980,6 +1068,9 @@ def build_parser() -> argparse.ArgumentParser:
     j.add_argument("--base", required=True, help="the full run")
     j.add_argument("--update", required=True, help="a run of some methods on the same instances")
     j.add_argument("--out", required=True)
+    c = sub.add_parser("compare", help="add to a run's report how its numbers moved from an earlier run of the same sets")
+    c.add_argument("--base", required=True, help="the earlier run")
+    c.add_argument("--out", default="out/table1", help="the later run, whose report gains the section")
     b = sub.add_parser("bound", help="add each instance's certified lower bound to a run's report (gap to the optimum)")
     b.add_argument("--out", default="out/table1", help="the run (results.jsonl, meta.json) to bound")
     b.add_argument("--n", type=int, nargs="+", default=list(BOUND_SIZES), help="set sizes to bound")
@@ -1009,6 +1100,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_report(args)
         if args.command == "merge":
             return cmd_merge(args)
+        if args.command == "compare":
+            return cmd_compare(args)
         if args.command == "bound":
             return cmd_bound(args, argv)
         return cmd_run(args, argv)
