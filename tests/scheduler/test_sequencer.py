@@ -43,6 +43,8 @@ class VirtualCell:
         self._bump = np.zeros(len(self.limits.joint_names))
         self.cell_clock = False                 # motion limits on the cell's clock (cell_s)?
         self.paused = (math.inf, math.inf)      # wall span (t_s) over which the cell's clock stops
+        self.start_delay_s = 0.0                # a trajectory starts (and says so) this long after it is sent
+        self._started_s = 0.0
 
     def cell_s(self) -> float:
         """The cell's clock: wall time less the time it was paused (its motions freeze)."""
@@ -88,10 +90,11 @@ class VirtualCell:
         except TrajectoryRejected as error:
             self.rejected.append(str(error))
             return
-        self.follower.start(checked, self.cell_s())
+        self.follower.start(checked, self.cell_s() + self.start_delay_s)
+        self._started_s = self.motion_now_s() + self.start_delay_s
 
-    def motion_started_s(self, sent_wall_s: float) -> float:
-        return self.motion_now_s()              # the follower starts a trajectory when it is sent
+    def motion_started_s(self, sent_wall_s: float) -> float | None:
+        return self._started_s if self.motion_now_s() >= self._started_s else None
 
     def stop(self) -> None:
         """What the simulator does with a trajectory of no points: brake from its own state."""
@@ -125,6 +128,7 @@ class Goal:
     def __init__(self, cancel_in: str | None = None, at_progress: float = 0.0) -> None:
         self.cancel_in, self.at_progress = cancel_in, at_progress
         self.phases: list[str] = []
+        self.progress: list[float] = []
         self._cancel = False
 
     def cancel_requested(self) -> bool:
@@ -132,6 +136,7 @@ class Goal:
 
     def feedback(self, phase: str, progress: float) -> None:
         self.phases.append(phase)
+        self.progress.append(progress)
         if phase == self.cancel_in and progress >= self.at_progress:
             self._cancel = True
 
@@ -177,6 +182,20 @@ def test_a_joint_action_runs_every_phase_and_places_both_boxes(setup):
     order = [p for k, p in enumerate(goal.phases) if k == 0 or goal.phases[k - 1] != p]
     assert order == ['planning', 'transit', 'grasp', 'transfer', 'release']
     assert len(port.sent) == 2 and not port.rejected
+
+
+def test_progress_never_goes_back_when_a_trajectory_starts_late(setup):
+    """Until the controller confirms a start, the monitor counts from the send; the confirmed,
+    later start must not set the reported progress back (seen over DDS on a loaded machine)."""
+    cell, scenario, pair = setup
+    port = VirtualCell(cell, scenario)
+    port.start_delay_s = 0.3
+    goal = Goal()
+    report = _sequencer(cell).execute(*_ids(scenario, pair), port, goal)
+    assert report.code is ErrorCode.SUCCESSFUL, report.message
+    assert goal.progress == sorted(goal.progress) and goal.progress[-1] == pytest.approx(1.0)
+    # the delay is real: some motion feedback repeats the progress reached before the start was confirmed
+    assert len(set(goal.progress)) < len(goal.progress)
 
 
 def test_failures_before_motion_leave_the_cell_as_it_was(setup):

@@ -172,6 +172,7 @@ class _Run:
     motion_wall_s: float = 0.0
     gripper_wall_s: float = 0.0
     stop_note: str = ''
+    progress: float = 0.0                             # the last progress reported
     execution: ExecutionConfig = ExecutionConfig()   # the config's, at the time_scale the cell runs at
 
 
@@ -229,10 +230,18 @@ class Sequencer:
         return Report(code, message, run.cell_moved, holding,
                       run.motion_wall_s * run.execution.time_scale, run.planning_s, run.planned_s)
 
+    @staticmethod
+    def _feedback(goal: GoalPort, run: _Run, phase: str, progress: float) -> None:
+        """Report the goal's progress, never less than reported before: until the controller
+        confirms a trajectory's start, the monitor counts its time from the send, and the later
+        confirmed start would set the progress back."""
+        run.progress = max(run.progress, progress)
+        goal.feedback(phase, run.progress)
+
     # ------------------------------------------------------------------ prepare
     def _prepare(self, run: _Run, cell: CellPort, goal: GoalPort) -> list[Phase]:
         """Validate the goal and plan every motion; nothing moves before all trajectories pass."""
-        goal.feedback('planning', 0.0)
+        self._feedback(goal, run, 'planning', 0.0)
         snapshot, measured = self._wait_for_state(cell)
         oracle = self.oracle_for(snapshot, self.config.planning_time_s)
         left_id, right_id = run.task_ids
@@ -381,7 +390,7 @@ class Sequencer:
                 run.motion_wall_s += now - sent_s
                 self._fail_motion(status, monitor, phase, run, cell)
             if now >= next_feedback_s:
-                goal.feedback(phase.name, phase_progress(phases, k, monitor.progress(motion_now), False))
+                self._feedback(goal, run, phase.name, phase_progress(phases, k, monitor.progress(motion_now), False))
                 next_feedback_s = now + self.config.feedback_period_s
             cell.sleep(self.config.loop_period_s)
 
@@ -439,7 +448,7 @@ class Sequencer:
         """Close (after transit) or open (after transfer) the grippers of the arms with a task."""
         phase = phases[k]
         run.phase = phase.gripper_phase
-        goal.feedback(phase.gripper_phase, phase_progress(phases, k, 0.0, True))
+        self._feedback(goal, run, phase.gripper_phase, phase_progress(phases, k, 0.0, True))
         arms = [a for a in (LEFT, RIGHT) if phase.gripper_arms[a]]
         t0 = cell.now_s()
         outcomes = cell.command_grippers(arms, phase.close) if arms else []
@@ -452,7 +461,7 @@ class Sequencer:
                     cell.command_grippers(grasped, False)
             detail = '; '.join(f'{ARM_NAMES[a]}: {why}' for a, why in failed)
             raise _Failed(ErrorCode.GRIPPER_FAILED, f'{phase.gripper_phase} refused ({detail})')
-        goal.feedback(phase.gripper_phase, phase_progress(phases, k, 1.0, True))
+        self._feedback(goal, run, phase.gripper_phase, phase_progress(phases, k, 1.0, True))
         if goal.cancel_requested() and k + 1 < len(phases):
             run.stop_note = f'arms at rest after the {phase.gripper_phase}'
             raise _Canceled()
