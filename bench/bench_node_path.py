@@ -12,9 +12,10 @@ scheduler as separate processes), loads benchmark scenarios (`benchmarks/table1_
   in this process, `inference.table_cost_model` + `run_planning` with the node's budget, built from
   the same workspace state message. The scenario's IK is prepared before the first plan on both
   sides (the cost_predictor node does it when the scenario appears on workspace/state; a plan sent
-  while it is still at it waits, and that wait counts); every plan builds a fresh model (tables and
-  transit answers), as the scheduler does per request. The first method on a scenario is marked
-  cold (the first request of the scheduler for that scenario).
+  while it is still at it waits, and that wait counts). The first plan on a scenario builds its
+  cost model (tables, then transit answers on demand) and is marked cold; the later plans and the
+  rearrangement reuse it, on both sides, as the scheduler keeps the models of its latest scenarios
+  (`SchedulerNode.table_model`).
 - a full `dual_arm/rearrange` (the executor and simulator move the boxes) against `run_online`
   in-process with the motion-planning oracle as the executor (what `dual-arm-eval` runs): planning
   time of the online loop, the first plan's predicted cost and the executed cost on both sides
@@ -186,12 +187,16 @@ class InProcess:
         self.scene = snapshot_from_workspace_state(state).scenario(self.cell.config.config_hash())
         self.oracle = MotionOracle(self.cell, self.scene)
         self.instance = RearrangementInstance.from_scenario(self.scene, self.cell, self.oracle)
+        self.kept = None
 
     def _model(self):
-        """A fresh model, as the scheduler builds one per request: tables, then transit on demand."""
+        """The scenario's model, built by its first plan and kept, as the scheduler does."""
         from dual_arm_scheduler.learning.predictor.inference import PredictedCostModel, table_cost_model
 
-        return table_cost_model(PredictedCostModel.from_oracle(self.predictor, self.oracle, self.scene), self.instance)
+        if self.kept is None:
+            self.kept = table_cost_model(PredictedCostModel.from_oracle(self.predictor, self.oracle, self.scene),
+                                         self.instance)
+        return self.kept
 
     def plan(self, method: str):
         from dual_arm_scheduler.core.planning import PlanningConfig, run_planning

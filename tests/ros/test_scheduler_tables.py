@@ -198,6 +198,70 @@ def test_predictor_parameters_take_effect_or_are_refused(nodes, scenario):
     assert _call(nodes['tables'], PredictCostTables.Request(state=scenario['state'], include_scenario=True)).success
 
 
+def _predictor_table_requests(node, samples: list) -> int:
+    """The cost_predictor's table_requests_total once two /diagnostics messages in a row agree
+    (the count is taken before each answer goes out, and nothing else asks meanwhile)."""
+    def settled() -> bool:
+        return len(samples) >= 2 and samples[-1] == samples[-2]
+    count = len(samples)
+    assert wait_for(lambda: len(samples) >= count + 2 and settled(), 30.0), f'diagnostics: {samples[-5:]}'
+    return samples[-1]
+
+
+def test_a_later_plan_on_the_same_scenario_reuses_the_fetched_tables(nodes, scenario):
+    """The scheduler keeps the model of a scenario, named by the predictor's key: a second plan
+    asks only for the key, and plans the same."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from dual_arm_msgs.srv import PlanSchedule
+
+    samples: list[int] = []
+
+    def on_diagnostics(msg) -> None:
+        for status in msg.status:
+            if status.name.endswith('cost_predictor'):
+                values = {kv.key: kv.value for kv in status.values}
+                samples.append(int(values.get('table_requests_total', 0)))
+    subscription = nodes['node'].create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
+    try:
+        request = PlanSchedule.Request(state=scenario['state'], method='greedy')
+        first = _call(nodes['plan'], request)
+        assert first.success, first.message
+        before = _predictor_table_requests(nodes['node'], samples)
+        second = _call(nodes['plan'], request)
+        assert second.success, second.message
+        assert _predictor_table_requests(nodes['node'], samples) == before + 1, 'more than the key was asked for'
+        assert [(s.left_task, s.right_task) for s in second.schedule.steps] == \
+            [(s.left_task, s.right_task) for s in first.schedule.steps]
+        assert second.schedule.predicted_cost == first.schedule.predicted_cost
+    finally:
+        nodes['node'].destroy_subscription(subscription)
+
+
+def test_a_forgotten_scenario_key_is_answered_with_the_state_again(scenario):
+    """A predictor that does not know the key (it restarted) gets the state, and a new key."""
+    from dual_arm_msgs.srv import PredictCostTables
+    from dual_arm_scheduler.ros.cost_tables import UNKNOWN_SCENARIO_KEY, ServiceTransitSource
+
+    sent = []
+    known = {'key': 'first'}
+
+    def call(request):
+        sent.append(request)
+        if request.scenario_key and request.scenario_key != known['key']:
+            return PredictCostTables.Response(success=False, message=f'{UNKNOWN_SCENARIO_KEY} {request.scenario_key!r}')
+        return PredictCostTables.Response(success=True, scenario_key=known['key'], n=N_TASKS)
+    source = ServiceTransitSource(call, scenario['state'], N_TASKS)
+    assert source.key() == 'first' and sent[-1].state.tasks and not sent[-1].scenario_key
+    assert source.key() == 'first' and sent[-1].scenario_key == 'first' and not sent[-1].state.tasks
+    known['key'] = 'second'                         # the predictor restarted
+    assert source.key() == 'second'
+    assert [bool(r.scenario_key) for r in sent[-2:]] == [True, False]
+    other = PredictCostTables.Response(success=False, message='n = 3 is out of range')
+    source = ServiceTransitSource(lambda request: other, scenario['state'], N_TASKS)
+    with pytest.raises(ValueError, match='out of range'):
+        source.key()
+
+
 def test_the_predictor_prepares_a_scenario_it_sees_on_workspace_state(nodes):
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 

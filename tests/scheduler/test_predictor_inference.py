@@ -281,9 +281,16 @@ def test_geometry_from_the_oracle_and_the_per_scenario_cache():
         tables = prepared.tables(cell)
         assert prepared.prepared and prepared.tables(cell) is tables, "tables are computed once"
         assert list(tables.instance.task_ids) == [t.id for t in scenario.tasks]
+        key = cache.key_of(prepared)
+        assert cache.by_key(key) is prepared
         other = sample_scenario(cell, 3, seed=12)
         assert cache.model_for(other) is not model
+        assert cache.key_of(cache.scenario_for(other)) != key
+        assert cache.by_key(key) is None, "an evicted scenario's key is unknown"
         assert cache.model_for(scenario) is not model, "max_scenarios=1 keeps only the latest"
+        assert cache.key_of(cache.scenario_for(scenario)) == key, "the same tasks, the same key"
+        again = PredictedCostCache(make_predictor(), cell)     # another process, as a restarted node
+        assert again.key_of(again.scenario_for(scenario)) != key, "keys name one cache"
     finally:
         cell.close()
 

@@ -26,7 +26,7 @@ from dual_arm_sim.ros.params import ParamSpec, declare, purpose_of
 from dual_arm_sim.ros.qos import latched_qos
 from dual_arm_msgs.msg import CostMatrix, ObjectTask, WorkspaceState
 from dual_arm_msgs.srv import PredictCosts, PredictCostTables
-from dual_arm_scheduler.ros.cost_tables import fill_scenario, fill_transit
+from dual_arm_scheduler.ros.cost_tables import UNKNOWN_SCENARIO_KEY, fill_scenario, fill_transit
 from dual_arm_scheduler.core.validation import WorkspaceRules
 from dual_arm_scheduler.ros.conversions import validated_snapshot
 from dual_arm_scheduler.paths import shipped_model
@@ -153,9 +153,10 @@ class CostPredictorNode(Node):
         t0 = time.perf_counter()
         self.health.count('table_requests')
         try:
-            known = self.scenario_for(self.validated(request.state))
+            known = self.known_scenario(request)
             model = known.model
             response.n, response.n_joints = model.n, model.geometry.n_joints
+            response.scenario_key = self.scenarios.key_of(known)
             if request.include_scenario:
                 fill_scenario(response, known.tables(self.cell))
                 response.cell_hash = self.cell.config.config_hash()
@@ -168,6 +169,17 @@ class CostPredictorNode(Node):
         self.get_logger().debug(f'predict_cost_tables: n={model.n}, {len(request.pair_left)} pairs, '
                                 f'{len(request.cell_left)} cells in {1e3 * (time.perf_counter() - t0):.1f} ms')
         return response
+
+    def known_scenario(self, request: PredictCostTables.Request):
+        """The scenario a tables request names: by the key an earlier answer gave (the state is
+        then not read), else by its state, validated."""
+        if not request.scenario_key:
+            return self.scenario_for(self.validated(request.state))
+        known = self.scenarios.by_key(request.scenario_key)
+        if known is None:
+            raise ValueError(f'{UNKNOWN_SCENARIO_KEY} {request.scenario_key!r} (not one of this process, or '
+                             'forgotten): send the state')
+        return known
 
     def predict(self, state: WorkspaceState) -> CostMatrix:
         snapshot = self.validated(state)

@@ -15,6 +15,8 @@ from dual_arm_scheduler.core.problem import RearrangementInstance
 from dual_arm_scheduler.core.table_costs import ScenarioTables
 
 Call = Callable[[PredictCostTables.Request], PredictCostTables.Response]
+# how a predictor's refusal of a scenario key begins (it restarted, or evicted the scenario)
+UNKNOWN_SCENARIO_KEY = 'unknown scenario key'
 
 
 def fill_scenario(response: PredictCostTables.Response, tables: ScenarioTables) -> None:
@@ -94,18 +96,36 @@ class ServiceTransitSource:
     """`table_costs.TransitSource` over the cost_predictor's PredictCostTables service.
 
     `call(request) -> response` does the round trip (the node waits on a future); a failed
-    response raises `TableRequestError` with the predictor's message.
+    response raises `TableRequestError` with the predictor's message. The first request carries
+    the workspace state; the later ones carry the scenario key its answer gave, which spares both
+    sides converting and validating the whole state again (a third of a round trip at n = 40). A
+    predictor that does not know the key (it restarted) gets the state again.
     """
 
     def __init__(self, call: Call, state, n: int) -> None:
         self.call, self.state, self.n = call, state, int(n)
         self.cell_hash = ''   # the predictor's cell, from its scenario answer
+        self.scenario_key = ''
 
     def _request(self, **fields) -> PredictCostTables.Response:
-        response = self.call(PredictCostTables.Request(state=self.state, **fields))
+        if self.scenario_key:
+            response = self.call(PredictCostTables.Request(scenario_key=self.scenario_key, **fields))
+            if response.success or not response.message.startswith(UNKNOWN_SCENARIO_KEY):
+                return self._checked(response)
+        response = self._checked(self.call(PredictCostTables.Request(state=self.state, **fields)))
+        self.scenario_key = response.scenario_key
+        return response
+
+    @staticmethod
+    def _checked(response: PredictCostTables.Response) -> PredictCostTables.Response:
         if not response.success:
             raise TableRequestError(f'cost predictor: {response.message}')
         return response
+
+    def key(self) -> str:
+        """The predictor's key of this scenario (one small round trip): it names the scenario and
+        the predictor process, so a plan can reuse the tables an earlier plan fetched."""
+        return self._request().scenario_key
 
     def scenario_tables(self) -> ScenarioTables:
         response = self._request(include_scenario=True)

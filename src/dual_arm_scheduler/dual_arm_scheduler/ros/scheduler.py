@@ -60,6 +60,7 @@ TABLES_RESEND_S = 1.0         # a cost-tables request is sent again this often u
 SERVER_LOST_S = 1.0           # a server missing from the graph this long during a wait is gone
 HEARTBEAT_PERIOD_S = 0.5      # how often a long wait pings the executor's parameter service
 HEARTBEAT_LOST_S = 3.0        # no ping answered for this long = the executor process is gone
+KEPT_SCENARIO_MODELS = 4      # cost models of the latest scenarios kept for later plans (table_model)
 
 
 BUSY_STATUSES = ('running', 'step-back')   # scheduler/status messages while a goal runs
@@ -176,14 +177,12 @@ class RearrangementContext:
         have empty grippers for its start state to mean anything."""
         self.state_msg = state
         self.task_ids = [int(t.id) for t in state.tasks]
-        call = lambda request: node.call_tables(request, should_stop)  # noqa: E731
-        source = ServiceTransitSource(call, state, len(self.task_ids))
-        tables = source.scenario_tables()
+        self.model = node.table_model(state, should_stop)
+        tables = self.model.tables
         if list(tables.instance.task_ids) != self.task_ids:
             raise GoalRejected(f'cost predictor answered tasks {list(tables.instance.task_ids)}, '
                                f'asked for {self.task_ids}')
-        self.model = TableCostModel(tables, source)
-        self.cell_hash = source.cell_hash
+        self.cell_hash = self.model.source.cell_hash
         self.instance = tables.instance
         if allow_held and self.held() != (IDLE, IDLE):
             self.start = None
@@ -329,6 +328,8 @@ class SchedulerNode(Node):
         self._state_lock = threading.Lock()
         self._latest_state: WorkspaceState | None = None
         self._busy = threading.Lock()
+        self._models: dict[str, TableCostModel] = {}   # by the predictor's scenario key (table_model)
+        self._models_lock = threading.Lock()
 
         clients = ReentrantCallbackGroup()
         servers = ReentrantCallbackGroup()
@@ -467,6 +468,26 @@ class SchedulerNode(Node):
         return call_resending(lambda: self.tables_client.call_async(request), self.predictor_timeout_s,
                               'the cost predictor', TABLES_RESEND_S, should_stop,
                               self.tables_client.service_is_ready, self.tables_client.remove_pending_request)
+
+    def table_model(self, state: WorkspaceState, should_stop=None) -> TableCostModel:
+        """The cost model of the state's scenario: the one an earlier plan or goal built, with every
+        table and transit answer it fetched, while the predictor names the scenario by the same key
+        (same predictor process, same tasks); else a new one, kept for the next."""
+        call = lambda request: self.call_tables(request, should_stop)  # noqa: E731
+        source = ServiceTransitSource(call, state, len(state.tasks))
+        key = source.key()
+        with self._models_lock:
+            model = self._models.pop(key, None)
+        if model is None:
+            model = TableCostModel(source.scenario_tables(), source)
+        else:
+            source.cell_hash = model.source.cell_hash
+            model.source = source      # asks with this request's state and stop
+        with self._models_lock:
+            self._models[key] = model  # most recently used last
+            while len(self._models) > KEPT_SCENARIO_MODELS:
+                self._models.pop(next(iter(self._models)))
+        return model
 
     # ------------------------------------------------------------------ dual_arm/plan
     def on_plan(self, request: PlanSchedule.Request, response: PlanSchedule.Response):

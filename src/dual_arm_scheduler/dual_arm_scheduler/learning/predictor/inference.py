@@ -19,6 +19,8 @@ AND reachability only, since the state's mask applies the other hard rules on to
 from __future__ import annotations
 
 import copy
+import hashlib
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -675,6 +677,11 @@ class PredictedCostCache:
         self.cell = cell
         self.max_scenarios = int(max_scenarios)
         self._scenarios: dict = {}
+        self._tasks_by_key: dict[str, tuple] = {}
+        self._key_by_tasks: dict[tuple, str] = {}
+        # keys name a scenario in this cache only: another process (a restarted predictor, maybe
+        # with another model) knows none of them
+        self._key_prefix = uuid.uuid4().hex[:12]
 
     def scenario_for(self, scenario) -> PreparedScenario:
         """What is kept of `scenario` (a `dual_arm_sim.scenario.Scenario`), cached by its tasks."""
@@ -685,9 +692,27 @@ class PredictedCostCache:
 
             oracle = MotionOracle(self.cell, scenario, OracleConfig(build_trajectories=False))
             prepared = PreparedScenario(scenario, oracle, PredictedCostModel.from_oracle(self.predictor, oracle, scenario))
+            digest = hashlib.sha1(repr(key).encode()).hexdigest()[:16]
+            self._key_by_tasks[key] = f"{self._key_prefix}-{digest}"
+            self._tasks_by_key[self._key_by_tasks[key]] = key
         self._scenarios[key] = prepared  # most recently used last
         while len(self._scenarios) > self.max_scenarios:
-            self._scenarios.pop(next(iter(self._scenarios)))
+            gone = next(iter(self._scenarios))
+            del self._scenarios[gone]
+            self._tasks_by_key.pop(self._key_by_tasks.pop(gone), None)
+        return prepared
+
+    def key_of(self, prepared: PreparedScenario) -> str:
+        """The key a client sends instead of the scenario's tasks (`by_key`)."""
+        return self._key_by_tasks[prepared.scenario.tasks]
+
+    def by_key(self, key: str) -> PreparedScenario | None:
+        """The scenario a `key_of` key names, if still kept (None: unknown here, or evicted)."""
+        tasks = self._tasks_by_key.get(key)
+        if tasks is None:
+            return None
+        prepared = self._scenarios.pop(tasks)
+        self._scenarios[tasks] = prepared  # most recently used last
         return prepared
 
     def model_for(self, scenario) -> PredictedCostModel:
