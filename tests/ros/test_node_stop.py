@@ -63,3 +63,60 @@ def test_a_stop_that_hangs_below_python_ends_with_exit_code_1_and_the_stacks(tmp
         assert 'most recent call first' in log and 'in destroy_node' in log, log[-2000:]
     finally:
         stop_child(child)
+
+
+# A second stop signal delivered at every point of the first one's handler (Python runs a handler
+# between two bytecodes of the main thread, so inside a running handler too): each forked child
+# must then exit, at once (the second signal) or after the first one's flag; none may hang.
+REENTRANT_SIGNALS = '''
+import os, signal, sys, time
+from dual_arm_sim.ros.main import StopSignals
+
+def child(k):
+    stop = StopSignals()
+    events = [0]
+    def hook(frame, event, arg):
+        f = frame
+        while f is not None and f.f_code is not StopSignals._on_signal.__code__:
+            f = f.f_back
+        if f is None:
+            return
+        events[0] += 1
+        if events[0] == k:
+            sys.setprofile(None)
+            stop._on_signal(signal.SIGTERM, None)
+    sys.setprofile(hook)
+    os.kill(os.getpid(), signal.SIGTERM)
+    deadline = time.monotonic() + 2.0
+    while not stop.is_set() and time.monotonic() < deadline:
+        pass
+    sys.setprofile(None)
+    os._exit(0 if stop.is_set() else 3)
+
+hung, outcomes = [], set()
+for k in range(1, 30):
+    pid = os.fork()
+    if pid == 0:
+        child(k)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 3.0:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            outcomes.add(os.waitstatus_to_exitcode(status))
+            break
+        time.sleep(0.005)
+    else:
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        hung.append(k)
+print('hung', hung, 'outcomes', sorted(outcomes), flush=True)
+'''
+
+
+def test_a_signal_inside_the_stop_signal_handler_never_hangs():
+    """A cost_predictor orphaned by a SIGKILLed bringup was found stuck for good in three nested
+    stop handlers, each waiting on the lock of the threading.Event the outer one was setting."""
+    done = subprocess.run([sys.executable, '-c', REENTRANT_SIGNALS], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert 'hung [] ' in done.stdout, done.stdout
+    assert 'outcomes [0, 143]' in done.stdout, done.stdout   # nested: exits at once; else: the flag

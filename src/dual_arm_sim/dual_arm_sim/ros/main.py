@@ -25,7 +25,6 @@ import logging
 import os
 import signal
 import sys
-import threading
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -54,22 +53,27 @@ class StopConfig:
 
 
 class StopSignals:
-    """SIGINT / SIGTERM -> a flag the spin loop polls; the second signal exits immediately."""
+    """SIGINT / SIGTERM -> a flag the spin loop polls; the second signal exits immediately.
+
+    The handler takes no lock and sets the flag first: Python runs a handler between two bytecodes
+    of the main thread, so a second signal can run its handler inside the first one's. Had the
+    first taken a lock (a threading.Event's), the second would wait on it forever in the thread
+    that holds it (an orphaned cost_predictor was found so, in three nested handlers)."""
 
     def __init__(self, signals: tuple[int, ...] = STOP_SIGNALS) -> None:
-        self.event = threading.Event()
+        self.stopping = False
         self.signal_name = ''
         for signum in signals:
             signal.signal(signum, self._on_signal)
 
     def _on_signal(self, signum: int, frame) -> None:
-        if self.event.is_set():
+        if self.stopping:
             os._exit(128 + signum)
+        self.stopping = True
         self.signal_name = signal.Signals(signum).name
-        self.event.set()
 
     def is_set(self) -> bool:
-        return self.event.is_set()
+        return self.stopping
 
 
 def init_without_signal_handlers(args=None) -> StopSignals:
