@@ -464,13 +464,14 @@ def test_sigterm_of_the_executor_mid_motion_ends_both_goals_with_its_reason(cell
         assert time.monotonic() - sent_s < STOP_BOUND_S + 0.5 and executor.returncode == 0
         outcome = cell.call(handle.get_result_async(), GOAL_END_BOUND_S, 'the goal of a stopped executor')
         assert outcome.status == GoalStatus.STATUS_ABORTED
-        # the executor's result carries its reason; once in the full suite its exit outran the
-        # result's delivery (rmw_fastrtps: "Failed to send result response"), and the scheduler
-        # then reports the executor gone: both are a final state with the truth
+        # the executor's result carries its reason, or its exit outran the result's delivery and the
+        # scheduler reports the executor gone: both are a final state with the truth. The result is
+        # lost with rmw_fastrtps saying "Failed to send result response", or (seen once in a fresh
+        # clone's make test) with nothing logged: sent, then gone with the process before the
+        # scheduler took it
         message = outcome.result.message
         delivered = 'executor stopping (SIGTERM) while the goal ran' in message
-        lost = 'the executor went away before answering' in message and \
-            'Failed to send result response' in executor.log_path.read_text()
+        lost = 'the executor went away before answering' in message and 'the cell may have moved' in message
         assert delivered or lost, message
         assert cell.processes['scheduler'].poll() is None
     finally:
