@@ -69,7 +69,7 @@ def test_a_stop_that_hangs_below_python_ends_with_exit_code_1_and_the_stacks(tmp
 # between two bytecodes of the main thread, so inside a running handler too): each forked child
 # must then exit, at once (the second signal) or after the first one's flag; none may hang.
 REENTRANT_SIGNALS = '''
-import os, signal, sys, time
+import os, select, signal, sys, time
 from dual_arm_sim.ros.main import StopSignals
 
 def child(k):
@@ -98,17 +98,14 @@ for k in range(1, 30):
     pid = os.fork()
     if pid == 0:
         child(k)
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < 3.0:
-        done, status = os.waitpid(pid, os.WNOHANG)
-        if done:
-            outcomes.add(os.waitstatus_to_exitcode(status))
-            break
-        time.sleep(0.005)
-    else:
+    exited = os.pidfd_open(pid)            # readable once the child has exited
+    if not select.select([exited], [], [], 3.0)[0]:
         os.kill(pid, signal.SIGKILL)
-        os.waitpid(pid, 0)
         hung.append(k)
+    os.close(exited)
+    status = os.waitpid(pid, 0)[1]
+    if k not in hung:
+        outcomes.add(os.waitstatus_to_exitcode(status))
 print('hung', hung, 'outcomes', sorted(outcomes), flush=True)
 '''
 

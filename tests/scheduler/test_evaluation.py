@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 
@@ -74,14 +75,29 @@ def test_small_report(small_set, tmp_path, capsys):
     assert len((out / "results.jsonl").read_text().splitlines()) == 3
 
 
-def test_merge_replaces_the_rerun_methods_only(small_set, tmp_path, capsys):
+def _run_euclidean(sets_dir, out, *args) -> int:
+    """`dual-arm-eval run` on the small set, Euclidean costs, one worker, no oracle-cost loss runs."""
+    return main(["run", "--n", "3", "--sets-dir", str(sets_dir), "--cost-model", "euclidean", "--workers", "1",
+                 "--loss-instances", "0", "--quiet", *args, "--out", str(out)])
+
+
+@pytest.fixture(scope="module")
+def small_runs(small_set, tmp_path_factory):
+    """Two runs of the small set: `base` (greedy and matching, every instance) and `part` (greedy,
+    the first 2 instances). Tests that change a run work on a copy."""
+    d, _ = small_set
+    runs = tmp_path_factory.mktemp("runs")
+    assert _run_euclidean(d, runs / "base", "--methods", "greedy", "matching") == 0
+    assert _run_euclidean(d, runs / "part", "--methods", "greedy", "--instances", "2") == 0
+    return runs
+
+
+def test_merge_replaces_the_rerun_methods_only(small_set, small_runs, tmp_path, capsys):
     """A model changed: re-run its methods on the same sets and merge them into the full table."""
     d, _ = small_set
-    common = ["run", "--n", "3", "--sets-dir", str(d), "--cost-model", "euclidean", "--workers", "1",
-              "--loss-instances", "0", "--quiet"]
-    assert main([*common, "--methods", "greedy", "matching", "--out", str(tmp_path / "base")]) == 0
-    assert main([*common, "--methods", "greedy", "--instances", "2", "--out", str(tmp_path / "part")]) == 0
-    assert main([*common, "--methods", "greedy", "exact", "--out", str(tmp_path / "update")]) == 0
+    for run in ("base", "part"):
+        shutil.copytree(small_runs / run, tmp_path / run)
+    assert _run_euclidean(d, tmp_path / "update", "--methods", "greedy", "exact") == 0
     out = tmp_path / "merged"
     assert main(["merge", "--base", str(tmp_path / "base"), "--update", str(tmp_path / "update"),
                  "--out", str(out)]) == 0
@@ -168,13 +184,10 @@ def test_bound_adds_the_gap_to_the_lower_bound(small_set, tmp_path, capsys):
     assert "holds no run" in err and len(err.strip().splitlines()) == 1
 
 
-def test_compare_says_how_the_numbers_moved(small_set, tmp_path, capsys):
+def test_compare_says_how_the_numbers_moved(small_runs, tmp_path, capsys):
     """A later run of the same sets gains a before -> after table against the earlier run."""
-    d, _ = small_set
-    common = ["run", "--n", "3", "--sets-dir", str(d), "--cost-model", "euclidean", "--workers", "1",
-              "--loss-instances", "0", "--quiet"]
-    assert main([*common, "--methods", "greedy", "matching", "--out", str(tmp_path / "before")]) == 0
-    assert main([*common, "--methods", "greedy", "--instances", "2", "--out", str(tmp_path / "after")]) == 0
+    shutil.copytree(small_runs / "base", tmp_path / "before")
+    shutil.copytree(small_runs / "part", tmp_path / "after")
     # the earlier run's directory may go: the comparison is kept beside the later run
     assert main(["compare", "--base", str(tmp_path / "before"), "--out", str(tmp_path / "after")]) == 0
     (tmp_path / "before" / "results.jsonl").rename(tmp_path / "before" / "gone.jsonl")

@@ -663,18 +663,18 @@ def moved_section(records: list[dict], compared: dict) -> str:
     before_all = compared["instances"]
     rows: dict[tuple[str, int], dict[str, list]] = {}
     methods: list[str] = []
-    for rec in records:
-        before = before_all.get(f"{rec['n']}/{rec['index']}")
-        if before is None or before["seed"] != rec["seed"]:
+    for key, now in instance_outcomes(records).items():
+        before = before_all.get(key)
+        if before is None or before["seed"] != now["seed"]:
             continue
-        now = instance_outcomes([rec])[f"{rec['n']}/{rec['index']}"]["results"]
-        for m in [*now, *(x for x in before["results"] if x not in now)]:
+        n = int(key.partition("/")[0])
+        for m, a in now["results"].items():
+            b = before["results"].get(m)
+            if b is None:       # a method the earlier run did not run: nothing to compare
+                continue
             if m not in methods:
                 methods.append(m)
-            row = rows.setdefault((m, rec["n"]), {k: [] for k in ("ok0", "ok1", "c0", "c1", "t0", "t1", "ratio")})
-            b, a = before["results"].get(m), now.get(m)
-            if b is None or a is None:
-                continue
+            row = rows.setdefault((m, n), {k: [] for k in ("ok0", "ok1", "c0", "c1", "t0", "t1", "ratio")})
             row["ok0"].append(b["success"])
             row["ok1"].append(a["success"])
             row["t0"].append(b["planning_time_s"])
@@ -696,7 +696,7 @@ def moved_section(records: list[dict], compared: dict) -> str:
     for m in methods:
         for n in sizes:
             r = rows.get((m, n))
-            if r is None or not r["ok0"]:
+            if r is None:
                 continue
             lines.append(
                 f"| `{m}` | {n} | {len(r['ok0'])} | {100 * _mean(r['ok0']):.0f} -> {100 * _mean(r['ok1']):.0f} % | "
