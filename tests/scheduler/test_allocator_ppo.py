@@ -68,6 +68,12 @@ def test_cli_tiny_run_checkpoints_and_resumes(tmp_path):
     assert float(rows[-1]["charts/episodes"]) == 24
     blob = torch.load(tmp_path / ppo.CHECKPOINT, weights_only=False)
     assert blob["meta"]["iteration"] == 3 and "optimizer" in blob
+    # the best held-out evaluation's checkpoint: the iteration of the lowest logged ratio
+    ratios = {int(r["iteration"]): float(r["eval/ratio_to_greedy"]) for r in rows
+              if r["eval/success_rate"] == "1.0"}
+    best = torch.load(tmp_path / ppo.BEST, weights_only=False)
+    assert best["meta"]["iteration"] == min(ratios, key=ratios.get)
+    assert best["meta"]["best_eval_ratio"] == pytest.approx(min(ratios.values()))
     # export: the latest checkpoint, or a kept copy of an earlier one, without the optimizer
     from dual_arm_scheduler.learning.allocator.policy import load_policy
 

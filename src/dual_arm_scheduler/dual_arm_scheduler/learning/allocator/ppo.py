@@ -436,20 +436,21 @@ def greedy_cell_costs(env: BatchedRearrangementEnv) -> torch.Tensor:
 # Checkpoints, log, curve
 # --------------------------------------------------------------------------------------------------
 CHECKPOINT = "checkpoint.pt"
+BEST = "best.pt"      # the checkpoint of the best held-out evaluation so far (lowest ratio to greedy)
 LOG = "progress.csv"
 CURVE = "training_curve.png"
 
 
 def save_checkpoint(run_dir: Path, policy: AllocatorPolicy, optimizer, args: Args,
-                    counters: dict) -> None:
+                    counters: dict, name: str = CHECKPOINT) -> None:
     """Atomic write (tmp + rename) so an interrupted save never corrupts the resume point."""
     blob = {"config": dataclasses.asdict(policy.config), "state_dict": policy.state_dict(),
             "optimizer": optimizer.state_dict(), "args": dataclasses.asdict(args),
             "meta": dict(counters), "rng": {"torch": torch.get_rng_state(),
                                             "numpy": np.random.get_state(), "random": random.getstate()}}
-    tmp = run_dir / (CHECKPOINT + ".tmp")
+    tmp = run_dir / (name + ".tmp")
     torch.save(blob, str(tmp))
-    os.replace(tmp, run_dir / CHECKPOINT)
+    os.replace(tmp, run_dir / name)
 
 
 def append_log(run_dir: Path, row: dict) -> None:
@@ -520,7 +521,7 @@ def train(args: Args) -> Path:
 
     source = instance_source(args.costs, args.predictor_path, args.cell_config)
     counters = {"iteration": 0, "episodes": 0, "global_step": 0, "wall_s": 0.0,
-                "next_seed": args.seed * 1_000_000}
+                "next_seed": args.seed * 1_000_000, "best_eval_ratio": math.inf}
     if resume is not None:
         counters.update(resume["meta"])
     pools, eval_env = _load_or_build_pools(run_dir, args, source, int(counters["next_seed"]))
@@ -581,6 +582,12 @@ def train(args: Args) -> Path:
             row["eval/cost_s"] = ev.episode_cost_s.mean().item()
             row["eval/success_rate"] = ev.success.float().mean().item()
             row["eval/ratio_to_greedy"] = (ev.episode_cost_s[ok].sum() / greedy_eval[ok].sum()).item()
+            # kept for export: the held-out set picks the checkpoint, the benchmark sets judge it;
+            # only a policy that finishes every instance the greedy rule finishes qualifies
+            finishes = bool((ev.success | ~torch.isfinite(greedy_eval)).all())
+            if finishes and row["eval/ratio_to_greedy"] < counters["best_eval_ratio"]:
+                counters["best_eval_ratio"] = row["eval/ratio_to_greedy"]
+                save_checkpoint(run_dir, policy, optimizer, args, counters, BEST)
         append_log(run_dir, row)
         print(f"it {counters['iteration']} ep {counters['episodes']} ret {row['charts/episodic_return']:.3f} "
               f"cost {row['charts/episode_cost_s']:.2f} succ {row['charts/success_rate']:.2f} "
