@@ -177,11 +177,47 @@ def test_bound_adds_the_gap_to_the_lower_bound(small_set, tmp_path, capsys):
     # resumable: bounded instances are not bounded again
     assert main(["bound", "--out", str(out), "--n", "3", "--sets-dir", str(d), "--quiet"]) == 0
     assert len((out / "bounds.jsonl").read_text().splitlines()) == 3
+    # a later run of the same sets on the same model takes the bounds and prices its own plans
+    later = tmp_path / "later"
+    shutil.copytree(out, later)
+    (later / "bounds.jsonl").unlink()
+    assert main(["bound", "--out", str(later), "--n", "3", "--sets-dir", str(d), "--quiet",
+                 "--reuse-bounds", str(out)]) == 0
+    reused = {b["index"]: b for b in map(json.loads, (later / "bounds.jsonl").read_text().splitlines())}
+    for b in bounds:
+        assert reused[b["index"]]["bound_reused"] and reused[b["index"]]["bound_s"] == b["bound_s"]
+        assert reused[b["index"]]["model_cost_s"] == pytest.approx(b["model_cost_s"])
+    assert "## Gap to the certified lower bound" in (later / "report.md").read_text()
+    # ... but not the bounds of another cost model
+    other = tmp_path / "other"
+    shutil.copytree(out, other)
+    meta = json.loads((other / "meta.json").read_text())
+    (other / "meta.json").write_text(json.dumps({**meta, "cost_model": "oracle"}))
+    (later / "bounds.jsonl").unlink()
+    capsys.readouterr()
+    assert main(["bound", "--out", str(later), "--n", "3", "--sets-dir", str(d), "--quiet",
+                 "--reuse-bounds", str(other)]) == 2
+    assert "a bound holds only for the model it was computed on" in capsys.readouterr().err
     # no run there: exit 2 and one line
     capsys.readouterr()
     assert main(["bound", "--out", str(tmp_path / "nothing"), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "holds no run" in err and len(err.strip().splitlines()) == 1
+
+
+def test_bound_on_the_predicted_model_the_scheduler_plans_on(small_set, tmp_path):
+    """The product's cost model (the predictor's tables of each instance): bound and priced plans."""
+    d, _ = small_set
+    out = tmp_path / "run"
+    assert main(["run", "--n", "3", "--sets-dir", str(d), "--cost-model", "predicted", "--methods", "matching",
+                 "greedy", "--workers", "1", "--loss-instances", "0", "--instances", "2", "--out", str(out),
+                 "--quiet"]) == 0
+    assert main(["bound", "--out", str(out), "--n", "3", "--sets-dir", str(d), "--quiet"]) == 0
+    bounds = [json.loads(line) for line in (out / "bounds.jsonl").read_text().splitlines()]
+    assert sorted(b["index"] for b in bounds) == [0, 1]
+    for b in bounds:
+        priced = [c for c in b["model_cost_s"].values() if c is not None]
+        assert b["cost_model"] == "predicted" and priced and 0 < b["bound_s"] <= min(priced) * (1 + 1e-9)
 
 
 def test_compare_says_how_the_numbers_moved(small_runs, tmp_path, capsys):

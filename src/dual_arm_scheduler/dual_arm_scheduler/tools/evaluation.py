@@ -228,6 +228,9 @@ def make_cost_model(kind: str, oracle, cell, predictor_path: str = "", instance=
     if kind == "predicted":
         from dual_arm_scheduler.learning.predictor.inference import PredictedCostModel, table_cost_model
 
+        if instance is None:
+            raise ValueError("the predicted cost model is the scheduler's tables of one instance: pass it")
+
         return table_cost_model(PredictedCostModel.from_oracle(_predictor(predictor_path), oracle), instance)
     if kind == "euclidean":
         return EuclideanCostModel.from_oracle(oracle, cell)
@@ -382,12 +385,18 @@ class BoundJob:
     predictor_path: str
     iterations: int
     time_budget_s: float
+    known_bound: dict | None = None   # an earlier run's bound of the same instance and cost model
 
 
 def bound_instance(job: BoundJob) -> dict:
     """The certified lower bound (`methods.lower_bound`) of one instance on the cost model its
     methods planned on, and each method's executed joint actions priced on that same model (the
-    numerator of a ratio that is >= 1 by construction). Returns a JSON-ready record."""
+    numerator of a ratio that is >= 1 by construction). Returns a JSON-ready record.
+
+    With `job.known_bound` (an earlier run's record of the same instance on the same cost model)
+    the bound is taken from it: a bound holds for every schedule of that instance and model, so
+    only this run's executed plans are priced (the model's cells those plans visit, not the whole
+    (n+1)^4 table the bound needs)."""
     from dual_arm_sim.motion import MotionOracle, OracleConfig
     from dual_arm_sim.scenario import scenario_from_dict
 
@@ -402,7 +411,7 @@ def bound_instance(job: BoundJob) -> dict:
     scenario = scenario_from_dict(job.scenario)
     oracle = MotionOracle(cell, scenario, OracleConfig(build_trajectories=False))
     instance = RearrangementInstance.from_scenario(scenario, cell, oracle)
-    model = make_cost_model(job.cost_model, oracle, cell, job.predictor_path)
+    model = make_cost_model(job.cost_model, oracle, cell, job.predictor_path, instance)
     costs = LocationCosts(instance, model)
     n = instance.n
     model_cost: dict[str, float | None] = {}
@@ -411,6 +420,12 @@ def bound_instance(job: BoundJob) -> dict:
             cells = [(task_to_cell(a, n), task_to_cell(b, n)) for a, b in r["steps"]]
             c = sequence_cost(costs, cells, initial_state(instance))
             model_cost[r["method"]] = float(c) if math.isfinite(c) else None
+    if job.known_bound is not None:
+        reused = {k: job.known_bound[k] for k in ("bound_s", "root_bound_s", "iterations", "bound_time_s",
+                                                  "tables_time_s")}
+        return {"n": job.record["n"], "index": job.record["index"], "seed": job.record["seed"],
+                "cost_model": job.cost_model, **reused, "bound_reused": True, "model_cost_s": model_cost,
+                "wall_s": time.perf_counter() - t0}
     t_tables = time.perf_counter()
     cost, home_s = joint_cost_tables(instance, model)
     tables_time_s = time.perf_counter() - t_tables
@@ -442,6 +457,7 @@ def cmd_bound(args: argparse.Namespace, argv: Sequence[str]) -> int:
     records = [r for r in load_records(out / "results.jsonl") if r["n"] in set(args.n)]
     if args.instances is not None:
         records = [r for r in records if r["index"] < args.instances]
+    reusable = _reusable_bounds(Path(args.reuse_bounds), meta) if args.reuse_bounds else {}
     sets: dict[int, list[dict]] = {}
     jobs = []
     for rec in records:
@@ -451,7 +467,8 @@ def cmd_bound(args: argparse.Namespace, argv: Sequence[str]) -> int:
         if scenario.get("seed") != rec["seed"]:
             raise BenchmarkError(f"n = {rec['n']} instance {rec['index']}: the set's seed {scenario.get('seed')} is not "
                                  f"the record's {rec['seed']} (other sets)")
-        jobs.append(BoundJob(scenario, rec, cost_model, predictor_path, args.iterations, args.time_budget_s))
+        known = reusable.get((rec["n"], rec["index"], rec["seed"]))
+        jobs.append(BoundJob(scenario, rec, cost_model, predictor_path, args.iterations, args.time_budget_s, known))
     jobs.sort(key=lambda j: (j.record["index"], j.record["n"]))
     bounds_path = out / BOUNDS_FILE
     done = _done_keys(bounds_path)
@@ -460,6 +477,22 @@ def cmd_bound(args: argparse.Namespace, argv: Sequence[str]) -> int:
     meta["bound_command"] = "dual-arm-eval " + " ".join(argv)
     (out / "meta.json").write_text(json.dumps(meta, indent=2))
     return cmd_report(args)
+
+
+def _reusable_bounds(earlier: Path, meta: dict) -> dict[tuple[int, int, int], dict]:
+    """An earlier run's bounds by (n, index, seed), when that run planned on the same cost model
+    and predictor as this one (BenchmarkError otherwise: its bounds would be of another model)."""
+    path, earlier_meta = earlier / BOUNDS_FILE, earlier / "meta.json"
+    if not path.is_file() or not earlier_meta.is_file():
+        raise BenchmarkError(f"--reuse-bounds {earlier}: no {BOUNDS_FILE} and meta.json there (written by `dual-arm-eval bound`)")
+    other = json.loads(earlier_meta.read_text())
+
+    def model_of(m: dict) -> tuple[str, str]:
+        return m.get("cost_model", "predicted"), m.get("models", "").split("RL allocator")[0].strip(" ,")
+    if model_of(other) != model_of(meta):
+        raise BenchmarkError(f"--reuse-bounds {earlier}: its run planned on {model_of(other)}, this one on "
+                             f"{model_of(meta)}; a bound holds only for the model it was computed on")
+    return {(b["n"], b["index"], b["seed"]): b for b in load_records(path)}
 
 
 def _check_same_predictor(meta: dict, predictor_path: str) -> None:
@@ -1078,6 +1111,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--iterations", type=int, default=60, help="multiplier steps per instance")
     b.add_argument("--time-budget-s", type=float, default=30.0, help="per instance, tables excluded")
     b.add_argument("--workers", type=int, default=1)
+    b.add_argument("--reuse-bounds", default="", metavar="EARLIER",
+                   help="take each instance's bound from an earlier run of the same sets on the same cost model "
+                        "(its bounds.jsonl); only this run's plans are priced")
     b.add_argument("--sets-dir", default=str(default_sets_dir()))
     b.add_argument("--quiet", action="store_true")
     m = sub.add_parser("make-sets", help="(re)build the benchmark sets from their recorded seeds")
