@@ -33,6 +33,7 @@ STOP_BOUND_S = 2.0          # every node: signal -> process gone
 # just-restarted executor can take seconds to show its services
 SERVER_WAIT_S = 8.0
 GOAL_END_BOUND_S = SERVER_WAIT_S + 7.0   # a dead server mid-goal -> the goal's final state
+MODULE_PREDICTOR_TIMEOUT_S = 3.0          # short, so that a goal without a predictor ends soon
 NODES = {'simulator': 'dual_arm_sim.ros.simulator',
          'cost_predictor': 'dual_arm_scheduler.ros.cost_predictor',
          'executor': 'dual_arm_scheduler.ros.executor',
@@ -49,6 +50,14 @@ def _pids_with(marker: str) -> list[int]:
     return [int(pid) for pid in out.split() if int(pid) != os.getpid()]
 
 
+def _suite_parameter(node: str, name: str):
+    """A node's value in the shipped suite.yaml (what a user's `ros2 launch` runs)."""
+    from dual_arm_scheduler.paths import package_data_dir
+
+    params = yaml.safe_load((package_data_dir('config') / 'suite.yaml').read_text())
+    return params[f'/**/{node}']['ros__parameters'][name]
+
+
 def _params_file(directory: Path, n_tasks: int = N_TASKS, time_scale: float = TIME_SCALE,
                  **overrides) -> Path:
     from dual_arm_scheduler.paths import package_data_dir, shipped_model
@@ -58,7 +67,7 @@ def _params_file(directory: Path, n_tasks: int = N_TASKS, time_scale: float = TI
     model = os.environ.get('DUAL_ARM_PREDICTOR_MODEL') or str(shipped_model('cost_predictor.pt'))
     params['/**/cost_predictor']['ros__parameters']['model_path'] = model
     params['/**/scheduler']['ros__parameters'].update(
-        method='greedy', server_wait_s=SERVER_WAIT_S, predictor_timeout_s=3.0)
+        method='greedy', server_wait_s=SERVER_WAIT_S, predictor_timeout_s=MODULE_PREDICTOR_TIMEOUT_S)
     for node, values in overrides.items():
         params[f'/**/{node}']['ros__parameters'].update(values)
     path = directory / 'fault_params.yaml'       # the path marks this module's processes
@@ -214,9 +223,9 @@ def _stop_with(signum: int, children: dict[str, subprocess.Popen]) -> dict[str, 
 READY_WORDS = ('ready', 'joint_states at')   # each node's start-up line
 
 
-def _restart(cell: Cell, name: str) -> None:
+def _restart(cell: Cell, name: str) -> subprocess.Popen:
     """Start `name` again; wait for its start-up line (the dead one may linger on the graph until
-    its DDS lease expires, so the graph alone does not tell)."""
+    its DDS lease expires, so the graph alone does not tell). Returns the new process."""
     child = cell.start(name)
     assert wait_for(lambda: any(w in child.log_path.read_text() for w in READY_WORDS), START_TIMEOUT_S)
     if name == 'cost_predictor':   # back = serving: IK and tables of the live scenario are ready
@@ -224,6 +233,7 @@ def _restart(cell: Cell, name: str) -> None:
     if name == 'executor':         # back = answering requests
         assert cell.executor_answers(START_TIMEOUT_S), 'the restarted executor answers no request'
     cell.wait_up()
+    return child
 
 
 def _one_line(message: str) -> bool:
@@ -443,9 +453,18 @@ def test_a_killed_cost_predictor_ends_the_goal_and_the_next_goal_works_once_it_i
                                             or 'went away' in message), message
     assert cell.processes['scheduler'].poll() is None
     assert isinstance(cell.states[-1], WorkspaceState)
-    _restart(cell, 'cost_predictor')
-    outcome = cell.call(cell.send_goal().get_result_async(), 180.0, 'the next goal')
-    assert outcome.status == GoalStatus.STATUS_SUCCEEDED, outcome.result.message
+    restarted = _restart(cell, 'cost_predictor')
+    # the module's 3 s predictor_timeout_s is there to end the goal above soon; the next goal runs
+    # on the suite's default, which covers the scheduler's discovery of the new process (its
+    # requests are resent each second until one is answered; seen once in a make test: three
+    # resends in 3 s unanswered)
+    _set_parameter(cell, 'scheduler', 'predictor_timeout_s', _suite_parameter('scheduler', 'predictor_timeout_s'))
+    try:
+        outcome = cell.call(cell.send_goal().get_result_async(), 180.0, 'the next goal')
+        assert outcome.status == GoalStatus.STATUS_SUCCEEDED, \
+            f'{outcome.result.message}; the restarted predictor logged: {restarted.log_path.read_text()[-2000:]}'
+    finally:
+        _set_parameter(cell, 'scheduler', 'predictor_timeout_s', MODULE_PREDICTOR_TIMEOUT_S)
 
 
 # ---------------------------------------------------------------------- item 4: shutdown
