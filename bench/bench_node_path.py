@@ -30,6 +30,7 @@ portfolio+ls and matching, one rearrangement at n = 10.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import signal
 import subprocess
@@ -60,11 +61,17 @@ class Row:
     cold: bool
 
     @property
+    def same_cost(self) -> bool:
+        """Equal to float noise: a rearrangement's oracle-measured costs are sums over the executed
+        trajectories, which two processes round differently in the last bits."""
+        return math.isclose(self.node_cost_s, self.local_cost_s, rel_tol=1e-9, abs_tol=1e-6)
+
+    @property
     def ratio(self) -> float:
         return self.node_s / self.local_s if self.local_s > 0 else float('inf')
 
     def line(self) -> str:
-        same = 'equal' if self.node_cost_s == self.local_cost_s else f'DIFFER by {self.node_cost_s - self.local_cost_s:+.4f} s'
+        same = 'equal' if self.same_cost else f'DIFFER by {self.node_cost_s - self.local_cost_s:+.4f} s'
         return (f'{self.kind:9s} n={self.n:2d} #{self.index} {self.method:13s}{" (cold)" if self.cold else "       "} '
                 f'node {self.node_s:6.3f} s  in-process {self.local_s:6.3f} s  ratio {self.ratio:5.2f}  '
                 f'cost node {self.node_cost_s:7.3f} s  in-process {self.local_cost_s:7.3f} s  {same}')
@@ -298,7 +305,7 @@ def summary(rows: list[Row]) -> None:
     if not plans:
         print('no plans compared')
         return
-    equal = sum(r.node_cost_s == r.local_cost_s for r in plans)
+    equal = sum(r.same_cost for r in plans)
     print(f'\nplans with equal costs: {equal} of {len(plans)} (target: all)')
     for cold in (True, False):
         some = [r for r in plans if r.cold == cold]
