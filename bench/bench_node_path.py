@@ -126,7 +126,12 @@ class Client:
             time.sleep(0.01)
 
     def result(self, future, timeout_s: float, what: str):
-        self.wait_until(future.done, timeout_s, what)
+        """The future's result, taken the moment it is done (a polling sleep would add up to its
+        period to every timed round trip)."""
+        done = threading.Event()
+        future.add_done_callback(lambda _: done.set())
+        if not done.wait(timeout=timeout_s):
+            raise RuntimeError(f'{what} did not happen within {timeout_s:.0f} s')
         return future.result()
 
     def wait_for_suite(self, timeout_s: float = 180.0) -> None:
