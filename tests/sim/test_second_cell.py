@@ -165,3 +165,20 @@ def test_the_panda_cell_selects_its_own_shipped_predictor(ros_process, tmp_path)
     log = tmp_path / "panda_predictor.log"
     assert wait_for(lambda: "ready" in log.read_text(), 120), log.read_text()
     assert f"{model}, cell {panda_hash}" in log.read_text()
+
+
+def test_the_panda_cell_has_its_own_allocator_bound_to_it():
+    """The cell's fine-tuned allocator ships beside its predictor and names the cell it was
+    trained on, so a scheduler on that cell picks it and warns of nothing."""
+    from dual_arm_sim.cell import load_cell_config
+    from dual_arm_scheduler.learning.allocator.policy import load_policy
+    from dual_arm_scheduler.methods.rl import allocator_cell_warning
+    from dual_arm_scheduler.paths import shipped_model
+
+    panda_hash = load_cell_config(str(PANDA)).config_hash()
+    model = shipped_model("allocator.pt", panda_hash)
+    assert model.parent.name == "cell_panda" and (model.parent / "allocator.md").is_file()
+    _, meta = load_policy(model)
+    assert meta["cell_hash"] == panda_hash and meta["init_from"].endswith("models/allocator.pt")
+    assert allocator_cell_warning(str(model), panda_hash) is None
+    assert allocator_cell_warning(str(shipped_model("allocator.pt")), panda_hash)   # the default one warns
