@@ -1,7 +1,7 @@
 """The deployed path against the in-process one: the same method on the same scenario, same run.
 
     python bench/bench_node_path.py [--quick] [--n 10 20 40] [--instances 3] [--methods ...]
-                                    [--rearrange-n 10 20 40] [--time-scale 4]
+                                    [--rearrange-n 10 20 40] [--time-scale 4] [--planning-budget work]
 
 Brings the suite up on a DDS domain of its own (bringup: simulator, cost_predictor, executor,
 scheduler as separate processes), loads benchmark scenarios (`benchmarks/table1_nNN.json`) into the simulator with
@@ -25,7 +25,10 @@ scheduler as separate processes), loads benchmark scenarios (`benchmarks/table1_
 Prints one line per plan and per rearrangement, then the summary against the targets of issue 13:
 equal plan costs, node planning time <= 1.2 x in-process, first portfolio+ls plan at n = 40 <= 2 s
 through the node. `--quick` (what `make bench` runs): one instance at n = 10 and 40, methods
-portfolio+ls and matching, one rearrangement at n = 10.
+portfolio+ls and matching, one rearrangement at n = 10. `--planning-budget work` runs both sides
+on fixed amounts of search (the scheduler's `planning_budget:=work`, `methods/budget.py`): the
+plans must then be equal for every method, the searching ones too, and the times say what that
+amount of search costs on each path.
 """
 from __future__ import annotations
 
@@ -181,11 +184,13 @@ class Client:
 class InProcess:
     """The same method on the same scenario in this process (the path `dual-arm-eval` measures)."""
 
-    def __init__(self) -> None:
+    def __init__(self, planning_budget: str = 'time') -> None:
         from dual_arm_scheduler.learning.predictor.inference import CostPredictor
+        from dual_arm_scheduler.methods import budget_of
         from dual_arm_scheduler.paths import shipped_model
         from dual_arm_sim.cell import Cell
 
+        self.budget = budget_of(planning_budget)     # the scheduler's planning_budget, same value
         self.cell = Cell()
         self.predictor = CostPredictor.load(shipped_model('cost_predictor.pt'), threads=1)  # as the node
 
@@ -216,7 +221,7 @@ class InProcess:
 
         t0 = time.perf_counter()
         model = self._model()
-        plan = run_planning(self.instance, model, make_allocator(method, ''),
+        plan = run_planning(self.instance, model, make_allocator(method, '', self.budget),
                             config=PlanningConfig(time_limit_s=PLANNING_TIME_LIMIT_S))
         return plan, time.perf_counter() - t0
 
@@ -226,15 +231,16 @@ class InProcess:
         from dual_arm_scheduler.methods import make_allocator
 
         model = self._model()
-        return run_online(self.instance, model, make_allocator(method, ''), OracleExecutor(self.instance, self.oracle),
+        return run_online(self.instance, model, make_allocator(method, '', self.budget), OracleExecutor(self.instance, self.oracle),
                           OnlineConfig.from_limits(MAX_STEP_BACKS, PLANNING_TIME_LIMIT_S))
 
 
-def start_bringup(out: Path, time_scale: float) -> subprocess.Popen:
+def start_bringup(out: Path, time_scale: float, planning_budget: str = 'time') -> subprocess.Popen:
     from dual_arm_scheduler.paths import package_data_dir
 
     params = yaml.safe_load((package_data_dir('config') / 'suite.yaml').read_text())
     params['/**/simulator']['ros__parameters'].update(n_tasks=3, seed=0, time_scale=time_scale)
+    params['/**/scheduler']['ros__parameters'].update(planning_budget=planning_budget)
     params_file = out / 'params.yaml'
     params_file.write_text(yaml.safe_dump(params))
     log = open(out / 'bringup.log', 'wb')
@@ -267,7 +273,7 @@ def scenario_files(n: int, count: int, out: Path) -> list[tuple[Path, list[int]]
 
 
 def run(args: argparse.Namespace, out: Path) -> list[Row]:
-    client, local = Client(), InProcess()
+    client, local = Client(), InProcess(args.planning_budget)
     rows: list[Row] = []
     try:
         client.wait_for_suite()
@@ -335,6 +341,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--rearrange-n', type=int, nargs='*', default=[10, 20, 40], help='one full rearrangement per set')
     p.add_argument('--time-scale', type=float, default=4.0,
                    help='cell seconds per wall second (a loaded machine lags at high scales: measured costs grow)')
+    p.add_argument('--planning-budget', choices=('time', 'work'), default='time',
+                   help="both sides' searches on wall-clock budgets (the suite's default) or on fixed amounts")
     args = p.parse_args(argv)
     if args.quick:
         args.n, args.instances, args.methods, args.rearrange_n = [10, 40], 1, ['portfolio+ls', 'matching'], [10]
@@ -347,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
     with domain_id() as domain, tempfile.TemporaryDirectory(prefix='bench_node_path_') as tmp:
         os.environ['ROS_DOMAIN_ID'] = str(domain)
         out = Path(tmp)
-        bringup = start_bringup(out, args.time_scale)
+        bringup = start_bringup(out, args.time_scale, args.planning_budget)
         try:
             rows = run(args, out)
         except RuntimeError as error:

@@ -82,9 +82,7 @@ def _parameter_setter(node, target: str):
     return set_param
 
 
-@pytest.fixture(scope='module')
-def scenario():
-    """The WorkspaceState the nodes get, and the in-process model built from that same message."""
+def _scenario(n_tasks: int, seed: int):
     from dual_arm_scheduler.learning.predictor.inference import CostPredictor, PredictedCostModel
     from dual_arm_scheduler.core.problem import RearrangementInstance
     from dual_arm_scheduler.paths import shipped_model
@@ -92,14 +90,30 @@ def scenario():
     from dual_arm_sim.cell import Cell
     from dual_arm_sim.motion import MotionOracle
 
-    state, _ = scenario_state(N_TASKS, SEED)
+    state, _ = scenario_state(n_tasks, seed)
     cell = Cell()
     scenario = snapshot_from_workspace_state(state).scenario(cell.config.config_hash())
     oracle = MotionOracle(cell, scenario)
     predictor = CostPredictor.load(shipped_model('cost_predictor.pt'), threads=1)  # as the node loads it
     model = PredictedCostModel.from_oracle(predictor, oracle, scenario)
     instance = RearrangementInstance.from_scenario(scenario, cell, oracle)
-    yield dict(state=state, model=model, instance=instance)
+    return dict(state=state, model=model, instance=instance), cell
+
+
+@pytest.fixture(scope='module')
+def scenario():
+    """The WorkspaceState the nodes get, and the in-process model built from that same message."""
+    made, cell = _scenario(N_TASKS, SEED)
+    yield made
+    cell.close()
+
+
+@pytest.fixture(scope='module')
+def larger_scenario():
+    """n = 20: large enough that the searches' wall-clock budgets end them before a work budget
+    would (so a plan made on one is not the plan made on the other)."""
+    made, cell = _scenario(20, SEED)
+    yield made
     cell.close()
 
 
@@ -163,6 +177,33 @@ def test_bad_table_requests_get_a_message_and_the_predictor_keeps_serving(nodes,
     assert list(good.task_ids) == [t.id for t in state.tasks]
 
 
+@pytest.mark.parametrize('method', ['matching+ls', 'rl', 'portfolio+ls'])
+def test_on_a_work_budget_the_searching_methods_plan_through_the_node_as_in_process(nodes, larger_scenario, method):
+    """planning_budget:=work: the searches stop on fixed amounts of search, not on the clock, so the
+    node's plan is the in-process plan step for step (on wall-clock budgets it can differ)."""
+    scenario = larger_scenario
+    from dual_arm_msgs.srv import PlanSchedule
+    from dual_arm_scheduler.core.planning import PlanningConfig, run_planning
+    from dual_arm_scheduler.learning.predictor.inference import table_cost_model
+    from dual_arm_scheduler.methods import WorkBudget, make_allocator
+
+    instance = scenario['instance']
+    local = run_planning(instance, table_cost_model(scenario['model'], instance),
+                         make_allocator(method, '', WorkBudget()), config=PlanningConfig(time_limit_s=60.0))
+    assert local.success, local.reason
+    set_param = _parameter_setter(nodes['node'], 'scheduler')
+    assert set_param('planning_budget', 'work').successful
+    try:
+        response = _call(nodes['plan'], PlanSchedule.Request(state=scenario['state'], method=method), 120.0)
+    finally:
+        assert set_param('planning_budget', 'time').successful
+    assert response.success, response.message
+    ids = instance.task_ids
+    expected = [(ids[l] if l >= 0 else -1, ids[r] if r >= 0 else -1) for l, r in local.steps]
+    assert [(s.left_task, s.right_task) for s in response.schedule.steps] == expected
+    assert response.schedule.predicted_cost == local.predicted_cost_s
+
+
 def test_scheduler_parameters_take_effect_or_are_refused(nodes, scenario):
     from dual_arm_msgs.srv import PlanSchedule
 
@@ -171,6 +212,7 @@ def test_scheduler_parameters_take_effect_or_are_refused(nodes, scenario):
     refused = set_param('planning_time_limit_s', 0.0)
     assert not refused.successful and 'must be in (0, inf)' in refused.reason
     assert not set_param('method', 'no-such-method').successful
+    assert not set_param('planning_budget', 'cycles').successful
     assert set_param('planning_time_limit_s', 1e-9).successful
     try:
         response = _call(nodes['plan'], PlanSchedule.Request(state=scenario['state'], method='greedy'))

@@ -250,3 +250,25 @@ def test_compare_says_how_the_numbers_moved(small_runs, tmp_path, capsys):
     (tmp_path / "before" / "meta.json").write_text(json.dumps({**meta, "cell_hash": "other"}))
     assert main(["compare", "--base", str(tmp_path / "before"), "--out", str(tmp_path / "after")]) == 2
     assert "the runs are of other cells" in capsys.readouterr().err
+
+
+def test_a_work_budget_run_plans_the_same_schedules_twice(small_set, tmp_path):
+    """`--planning-budget work`: the searching methods stop on fixed amounts of search, so two runs
+    make the same plans; the report says so; a run recorded before the setting existed resumes."""
+    d, _ = small_set
+
+    def run(out):
+        assert main(["run", "--n", "3", "--sets-dir", str(d), "--cost-model", "euclidean", "--methods", "matching+ls",
+                     "greedy+ls", "--planning-budget", "work", "--workers", "1", "--loss-instances", "0",
+                     "--out", str(out), "--quiet"]) == 0
+        return sorted((rec["index"], r["method"], [tuple(s) for s in r["steps"]], r["predicted_cost_s"])
+                      for rec in map(json.loads, (out / "results.jsonl").read_text().splitlines())
+                      for r in rec["results"])
+    first = run(tmp_path / "a")
+    assert first == run(tmp_path / "b") and len(first) == 6
+    assert "Planning budget: work" in (tmp_path / "a" / "report.md").read_text()
+    config = json.loads((tmp_path / "a" / "config.json").read_text())
+    del config["config"]["planning_budget"]               # as a run from before the setting wrote it
+    (tmp_path / "a" / "config.json").write_text(json.dumps(config))
+    assert main(["run", "--n", "3", "--sets-dir", str(d), "--cost-model", "euclidean", "--methods", "matching+ls",
+                 "greedy+ls", "--workers", "1", "--loss-instances", "0", "--out", str(tmp_path / "a"), "--quiet"]) == 0

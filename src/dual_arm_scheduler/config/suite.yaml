@@ -44,6 +44,7 @@
     executor_timeout_s: 120.0
     max_step_backs: 20
     planning_time_limit_s: 60.0
+    planning_budget: time      # or work: fixed amounts of search, the same plan under any load
 
 /**/recorder:
   ros__parameters:

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from dual_arm_scheduler.core.costs import CostModel
 from dual_arm_scheduler.core.planning import Allocator, PlanningConfig, Schedule, run_planning
 from dual_arm_scheduler.core.problem import RearrangementInstance
+from dual_arm_scheduler.methods.budget import BUDGET_MODES, WorkBudget, budget_of
 from dual_arm_scheduler.methods.common import AllocatorSolver, LocationCosts, PlanFollower, Solver, sequence_cost
 from dual_arm_scheduler.methods.exact import ExactConfig, ExactSolver, ExactValueTable
 from dual_arm_scheduler.methods.greedy import GreedyAllocator, GreedyConfig
@@ -88,15 +89,26 @@ def check_method(name: str) -> str:
     return name
 
 
-def make_allocator(name: str, allocator_model: str = '') -> Allocator:
-    """A fresh allocator of method `name` (one per planning run: allocators keep per-run state)."""
+def work_budget_config(budget: WorkBudget) -> MethodConfig:
+    """The classical methods' settings under a work budget: the local search bounded by moves
+    alone (`methods.budget`)."""
+    inf = float('inf')
+    return MethodConfig(local_search=LocalSearchConfig(time_budget_s=inf, replan_budget_s=inf,
+                                                       max_iterations=budget.ls_moves,
+                                                       replan_max_iterations=budget.replan_ls_moves))
+
+
+def make_allocator(name: str, allocator_model: str = '', budget: WorkBudget | None = None) -> Allocator:
+    """A fresh allocator of method `name` (one per planning run: allocators keep per-run state).
+    `budget`: None = the methods' wall-clock budgets; a `WorkBudget` = fixed amounts of search, the
+    same plan on any machine and under any load."""
     check_method(name)
     base, _, suffix = name.partition('+')
     if base not in ALLOCATOR_METHODS:
-        return make_method(name)
+        return make_method(name, work_budget_config(budget)) if budget is not None else make_method(name)
     from dual_arm_scheduler.methods.rl import make_rl_allocator  # torch model: loaded only when asked for
     return make_rl_allocator(allocator_model or None, local_search=(suffix == 'ls'),
-                             portfolio=(base == PORTFOLIO_METHOD))
+                             portfolio=(base == PORTFOLIO_METHOD), budget=budget)
 
 
 __all__ = [
@@ -104,5 +116,6 @@ __all__ = [
     "PlanFollower", "Solver", "sequence_cost", "ExactConfig", "ExactSolver", "ExactValueTable",
     "GreedyAllocator", "GreedyConfig", "LocalSearchConfig", "LocalSearchSolver", "with_local_search",
     "MatchingConfig", "MatchingSolver", "MTSPConfig", "MTSPSolver", "RL_METHOD", "PORTFOLIO_METHOD", "ALLOCATOR_METHODS",
-    "method_names", "check_method", "make_allocator",
+    "method_names", "check_method", "make_allocator", "BUDGET_MODES", "WorkBudget", "budget_of",
+    "work_budget_config",
 ]

@@ -36,7 +36,9 @@ Seq = list[tuple[int, int]]
 @dataclass(frozen=True)
 class LocalSearchConfig:
     """time_budget_s: wall time of the first improvement (the whole plan); replan_budget_s: of
-    each later one (re-planning the rest after a failure); max_iterations: moves tried at most;
+    each later one (re-planning the rest after a failure); max_iterations: moves tried at most
+    (replan_max_iterations for a later one; None = the same); with infinite time budgets the
+    moves alone bound the search (`methods.budget.WorkBudget`) and the annealing cools over them;
     start_temperature: simulated-annealing temperature at the start, as a fraction of the
     initial cost (0 = plain hill climbing), cooler for plans longer than anneal_steps steps
     (`_start_temperature`); seed: move sampling; moves_per_batch, max_moves_per_batch: the
@@ -57,6 +59,7 @@ class LocalSearchConfig:
     time_budget_s: float = 1.0
     replan_budget_s: float = 0.1
     max_iterations: int = 200_000
+    replan_max_iterations: int | None = None
     start_temperature: float = 0.02
     seed: int = 0
     joint_budget: bool = False
@@ -153,8 +156,9 @@ def improve(costs: LocationCosts, seq: Seq, start: RearrangementState, first_mas
     stall_moves = config.stall_factor * len(seq) ** 2 if config.stall_factor > 0 else float("inf")
     since_best = 0
     per_batch = batch_moves(len(seq), config)
-    for _ in range(0, config.max_iterations, per_batch):
-        frac = (time.perf_counter() - t0) / budget
+    for tried in range(0, config.max_iterations, per_batch):
+        # progress through whichever budget runs out first: time, or moves (a work budget)
+        frac = max((time.perf_counter() - t0) / budget, tried / config.max_iterations)
         if frac >= 1.0 or since_best >= stall_moves:
             break
         temperature = t_start * (1.0 - frac)
@@ -190,11 +194,14 @@ class LocalSearchSolver:
         seq = self.base.solve(start, first_mask)
         if not seq:
             return seq
-        budget = self.config.time_budget_s if self._solves == 0 else self.config.replan_budget_s
+        first = self._solves == 0
+        budget = self.config.time_budget_s if first else self.config.replan_budget_s
         if self.config.joint_budget:
             budget = max(budget - (time.perf_counter() - t0), self.config.min_budget_s)
+        moves = self.config.max_iterations if first or self.config.replan_max_iterations is None \
+            else self.config.replan_max_iterations
         self._solves += 1
-        cfg = replace(self.config, time_budget_s=budget, replan_budget_s=budget,
+        cfg = replace(self.config, time_budget_s=budget, replan_budget_s=budget, max_iterations=moves,
                       seed=self.config.seed + self._solves)
         best, best_cost = improve(self.costs, seq, start, first_mask, cfg)
         return best if np.isfinite(best_cost) else seq

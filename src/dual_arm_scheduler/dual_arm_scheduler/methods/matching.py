@@ -91,7 +91,6 @@ class MatchingSolver:
 
     def order(self, start: RearrangementState, actions: list[tuple[int, int]]) -> list[tuple[int, int]]:
         """Order `actions` by a TSP on transit durations from the arms' locations at `start`."""
-        n = self.instance.n
         if len(actions) <= 1:
             return actions
 

@@ -81,7 +81,8 @@ class PortfolioSolver:
         for rank, solver in run_order:
             if getattr(solver, "budgeted", False):
                 left_s = max(budget_s - (time.perf_counter() - t0), self.config.min_budget_s)
-                plans.append((rank, solver, solver.solve(start, first_mask, time_budget_s=left_s)))
+                cap_s = left_s if np.isfinite(left_s) else None      # no time budget: the solver's own
+                plans.append((rank, solver, solver.solve(start, first_mask, time_budget_s=cap_s)))
             else:
                 plans.append((rank, solver, solver.solve(start, first_mask)))
         return plans

@@ -36,6 +36,7 @@ from dual_arm_scheduler.core.problem import BASE_FEATURES, RearrangementInstance
 from dual_arm_scheduler.core.state import BatchedState, RearrangementState, index_loc, initial_state
 from dual_arm_scheduler.learning.allocator.policy import (AllocatorPolicy, PolicyInput, compact_observation, expand_actions, load_policy,
                      observation_from_tensors, select_actions)
+from dual_arm_scheduler.methods.budget import WorkBudget
 
 IDENTITY, SWAP, MIRROR, SWAP_MIRROR = 0, 1, 2, 3
 VIEW_NAMES = ("identity", "swap", "mirror", "swap+mirror")
@@ -416,10 +417,13 @@ class RLSolver:
     budgeted = True  # ``methods.portfolio``: solve() takes the time it may use
 
     def __init__(self, policy: AllocatorPolicy, config: SearchConfig = SearchConfig(),
-                 name: str = "rl", replan_time_budget_s: float = REPLAN_SEARCH_BUDGET_S) -> None:
+                 name: str = "rl", replan_time_budget_s: float = REPLAN_SEARCH_BUDGET_S,
+                 replan_config: SearchConfig | None = None) -> None:
+        """replan_config: the re-plans' search (default: ``config`` within replan_time_budget_s)."""
         self.policy, self.config, self.name = policy, config, name
-        self.replan_config = replace(config, time_budget_s=min(config.time_budget_s, replan_time_budget_s)
-                                     if config.time_budget_s > 0 else replan_time_budget_s)
+        self.replan_config = replan_config or replace(
+            config, time_budget_s=min(config.time_budget_s, replan_time_budget_s)
+            if config.time_budget_s > 0 else replan_time_budget_s)
         self.last: SearchResult | None = None
 
     def prepare(self, instance: RearrangementInstance, model: CostModel) -> None:
@@ -484,7 +488,7 @@ def allocator_cell_warning(path: str | Path | None, cell_hash: str) -> str | Non
 
 def rl_allocator(policy: AllocatorPolicy, config: SearchConfig = SearchConfig(),
                  local_search: bool = False, plan_budget_s: float = PLAN_BUDGET_S,
-                 portfolio: bool = False):
+                 portfolio: bool = False, budget: WorkBudget | None = None):
     """``policy`` as a planning-loop allocator: search, follow the plan, re-plan after failures.
 
     ``local_search=True`` improves each plan with ``methods.local_search`` (name 'rl+ls') within
@@ -494,26 +498,39 @@ def rl_allocator(policy: AllocatorPolicy, config: SearchConfig = SearchConfig(),
     ``portfolio=True`` (name 'portfolio', 'portfolio+ls') plans every time with both the search and
     perfect matching + TSP and keeps the plan cheaper under the cost model
     (``methods.portfolio``); the local search, within the same budget, improves the winner.
+
+    ``budget`` (a ``methods.budget.WorkBudget``) replaces every wall-clock budget above by fixed
+    amounts: the search's samples, the local search's moves; no clock decides anything.
     """
     from dual_arm_scheduler.methods.common import PlanFollower
     from dual_arm_scheduler.methods.local_search import LocalSearchConfig, LocalSearchSolver
     from dual_arm_scheduler.methods.matching import MatchingSolver
     from dual_arm_scheduler.methods.portfolio import PortfolioConfig, PortfolioSolver
 
-    solver = RLSolver(policy, config)
+    inf = float("inf")
+    if budget is not None:
+        config = replace(config, samples=budget.search_samples, time_budget_s=0.0)
+        solver = RLSolver(policy, config, replan_config=replace(config, samples=budget.replan_search_samples))
+    else:
+        solver = RLSolver(policy, config)
     if portfolio:
-        budgets = PortfolioConfig(time_budget_s=config.time_budget_s if config.time_budget_s > 0 else float("inf"),
-                                  replan_budget_s=REPLAN_SEARCH_BUDGET_S)
+        budgets = PortfolioConfig(time_budget_s=inf, replan_budget_s=inf) if budget is not None else \
+            PortfolioConfig(time_budget_s=config.time_budget_s if config.time_budget_s > 0 else inf,
+                            replan_budget_s=REPLAN_SEARCH_BUDGET_S)
         solver = PortfolioSolver([solver, MatchingSolver()], budgets, name="portfolio")
     if local_search:
-        ls = LocalSearchConfig(time_budget_s=plan_budget_s, replan_budget_s=REPLAN_SEARCH_BUDGET_S + 0.1,
-                               joint_budget=True)
+        if budget is not None:
+            ls = LocalSearchConfig(time_budget_s=inf, replan_budget_s=inf, max_iterations=budget.ls_moves,
+                                   replan_max_iterations=budget.replan_ls_moves)
+        else:
+            ls = LocalSearchConfig(time_budget_s=plan_budget_s, replan_budget_s=REPLAN_SEARCH_BUDGET_S + 0.1,
+                                   joint_budget=True)
         solver = LocalSearchSolver(solver, ls)
     return PlanFollower(solver, repair="replan", name=solver.name)
 
 
 def make_rl_allocator(path: str | Path | None = None, local_search: bool = False,
                       config: SearchConfig = SearchConfig(), plan_budget_s: float = PLAN_BUDGET_S,
-                      portfolio: bool = False):
+                      portfolio: bool = False, budget: WorkBudget | None = None):
     """The RL methods of ``methods.make_allocator``: the checkpoint at ``path`` (default: shipped)."""
-    return rl_allocator(load_cached_policy(path), config, local_search, plan_budget_s, portfolio)
+    return rl_allocator(load_cached_policy(path), config, local_search, plan_budget_s, portfolio, budget)

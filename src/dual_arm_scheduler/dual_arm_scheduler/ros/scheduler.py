@@ -38,7 +38,7 @@ from dual_arm_sim.ros.qos import latched_qos
 from dual_arm_msgs.action import ExecuteJointAction, Rearrange
 from dual_arm_msgs.msg import JointAction, ObjectTask, Schedule, WorkspaceState
 from dual_arm_msgs.srv import PlanSchedule, PredictCostTables
-from dual_arm_scheduler.methods import ALLOCATOR_METHODS, check_method, make_allocator, method_names
+from dual_arm_scheduler.methods import ALLOCATOR_METHODS, BUDGET_MODES, budget_of, check_method, make_allocator, method_names
 from dual_arm_scheduler.paths import shipped_model
 from dual_arm_scheduler.ros.action_client import RaceFreeActionClient
 from dual_arm_scheduler.ros.cost_tables import ServiceTransitSource, TableRequestError
@@ -79,6 +79,10 @@ SPECS = (
     ParamSpec('max_step_backs', 20, 'failed joint actions tolerated in one rearrangement', minimum=0),
     ParamSpec('planning_time_limit_s', 60.0, 'time limit of one whole-schedule plan [s]', minimum=0.0,
               above_minimum=True),
+    ParamSpec('planning_budget', 'time', "how the searching methods (+ls, rl, portfolio) stop: 'time' "
+              "(their wall-clock budgets) or 'work' (fixed amounts of search: the same plan under any "
+              "load, as `dual-arm-eval run --planning-budget work` makes it in-process)",
+              choices=BUDGET_MODES),
 )
 
 
@@ -323,6 +327,7 @@ class SchedulerNode(Node):
         self.add_on_set_parameters_callback(self.on_set_parameters)
         declare(self, SPECS)
         self.method = check_method(self.get_parameter('method').value)
+        self.work_budget = budget_of(self.get_parameter('planning_budget').value)   # None: time budgets
         self.read_limits()
         self._cell_checked: set[str] = set()  # allocator checkpoints whose cell was checked
         self._state_lock = threading.Lock()
@@ -419,6 +424,11 @@ class SchedulerNode(Node):
             if param.name == 'method':
                 try:
                     updates['method'] = check_method(param.value)
+                except ValueError as error:
+                    return SetParametersResult(successful=False, reason=str(error))
+            elif param.name == 'planning_budget':
+                try:
+                    updates['work_budget'] = budget_of(param.value)
                 except ValueError as error:
                     return SetParametersResult(successful=False, reason=str(error))
             elif param.name in self.LIMITS:
@@ -518,9 +528,11 @@ class SchedulerNode(Node):
         """`methods.make_allocator`, warning once per checkpoint when an RL allocator was trained
         on another cell's costs (allowed: `learning.cell_binding`); the cell's hash comes with the
         cost predictor's tables (this node loads no cell). `allocator_model` '' = the shipped
-        allocator of that cell where one ships (models/cells.json), else the default cell's."""
+        allocator of that cell where one ships (models/cells.json), else the default cell's. The
+        budget is `planning_budget`'s at this moment."""
+        budget = self.work_budget
         if method.partition('+')[0] not in ALLOCATOR_METHODS:
-            return make_allocator(method)
+            return make_allocator(method, budget=budget)
         model = self.allocator_model or str(shipped_model('allocator.pt', cell_hash))
         if model not in self._cell_checked:
             from dual_arm_scheduler.methods.rl import allocator_cell_warning
@@ -529,7 +541,7 @@ class SchedulerNode(Node):
             if warning:
                 self.get_logger().warning(warning)
             self._cell_checked.add(model)
-        return make_allocator(method, model)
+        return make_allocator(method, model, budget)
 
     def schedule_msg(self, context, method, planning_time_s, predicted_cost_s, steps, model) -> Schedule:
         """steps: (left index, right index, (transit_s, transfer_s) or None = look up in the model)."""

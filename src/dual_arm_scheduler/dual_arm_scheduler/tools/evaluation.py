@@ -188,6 +188,7 @@ class EvalConfig:
     time_limit_s: float = 120.0       # per planning run
     max_step_backs: int = 200
     oracle_planning_time_s: float = 1.0
+    planning_budget: str = "time"     # 'work': the searches' fixed amounts (methods/budget.py)
 
 
 @dataclass
@@ -240,9 +241,9 @@ def make_cost_model(kind: str, oracle, cell, predictor_path: str = "", instance=
 
 
 def _make_allocator(method: str, config: EvalConfig):
-    from dual_arm_scheduler.methods import make_allocator
+    from dual_arm_scheduler.methods import budget_of, make_allocator
 
-    return make_allocator(method, config.allocator_path)
+    return make_allocator(method, config.allocator_path, budget_of(config.planning_budget))
 
 
 def _run_method(method: str, instance, model, oracle, config: EvalConfig) -> dict:
@@ -900,7 +901,8 @@ def _check_resumable(out: Path, config: EvalConfig) -> None:
         return
     old = json.loads(old_path.read_text()).get("config", {})
     new = json.loads(json.dumps(asdict(config)))
-    changed = sorted(k for k in new if old.get(k) != new[k])
+    defaults = json.loads(json.dumps(asdict(EvalConfig())))   # a setting added since: its default then
+    changed = sorted(k for k in new if old.get(k, defaults[k]) != new[k])
     if changed:
         raise BenchmarkError(f"{out} holds a run with other settings ({', '.join(changed)}): resume it with "
                              "the same arguments, or choose another --out")
@@ -962,7 +964,7 @@ def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
         loss_n=args.loss_n, loss_method=args.loss_method,
         loss_instances=args.loss_instances,
         exact_max_n=args.exact_max_n, time_limit_s=args.time_limit_s,
-        oracle_planning_time_s=args.oracle_planning_time_s,
+        oracle_planning_time_s=args.oracle_planning_time_s, planning_budget=args.planning_budget,
     )
     notes = check_models_cell(config, cell_hash, cell.n_joints)
     cell.close()
@@ -990,6 +992,9 @@ def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
         "sets_dir": args.sets_dir, "set_counts": {str(n): len(v) for n, v in sets.items()}, "notes": notes,
     }
     meta["models"] = models_line(config)
+    if config.planning_budget == "work":
+        meta["notes"] = [*notes, "Planning budget: work (the searches stop after fixed amounts of search, "
+                         "`methods/budget.py`, not on wall-clock budgets: planning times vary, plans do not)."]
     (out / "meta.json").write_text(json.dumps(meta, indent=2))
     run_jobs(jobs, out / "results.jsonl", args.workers, args.ray_address, progress=not args.quiet)
     wanted = {(j.n, j.index) for j in jobs}
@@ -1079,6 +1084,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--cost-model", default="predicted", help=f"one of {COST_MODELS}")
     r.add_argument("--predictor", default="", help="predictor checkpoint ('' = shipped)")
     r.add_argument("--allocator", default="", help="RL allocator checkpoint ('' = shipped)")
+    r.add_argument("--planning-budget", default="time", choices=("time", "work"),
+                   help="how the searching methods stop: wall-clock budgets, or fixed amounts of search "
+                        "(the same plans on any machine; the scheduler's planning_budget)")
     r.add_argument("--loss-n", type=int, default=10, help="set on which planning on oracle costs is compared")
     r.add_argument("--loss-method", default="greedy")
     r.add_argument("--loss-instances", type=int, default=100, help="first K instances of the loss set")
