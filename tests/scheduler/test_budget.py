@@ -12,7 +12,7 @@ from dual_arm_scheduler.core.problem import sample_geometric_instance
 from dual_arm_scheduler.methods import WorkBudget, budget_of, local_search, make_allocator, portfolio, rl
 
 BUDGETED = ["matching+ls", "greedy+ls", "rl", "rl+ls", "portfolio+ls"]
-SMALL = WorkBudget(search_samples=4, replan_search_samples=2, ls_moves=2_000, replan_ls_moves=200)
+SMALL = WorkBudget(search_cells=20_000, replan_search_cells=5_000, ls_moves=2_000, replan_ls_moves=200)
 
 
 def _plan(method: str, budget: WorkBudget | None):
@@ -66,3 +66,7 @@ def test_budget_modes_are_named():
         budget_of("cycles")
     with pytest.raises(ValueError, match=">= 0"):
         WorkBudget(ls_moves=-1)
+    # the search's cells: a rollout reads (n+1)^2 cells at each of its n states, in each of 4 views
+    budget = WorkBudget()
+    assert [budget.samples_per_view(n, 4) for n in (6, 10, 20, 40)] == [68, 16, 2, 0]
+    assert budget.samples_per_view(10, 4, replan=True) == 4

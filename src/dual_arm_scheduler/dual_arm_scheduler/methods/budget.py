@@ -9,8 +9,11 @@ model and start state give the same plan everywhere. That is what makes the node
 benchmark comparable plan for plan, and a benchmark reproducible on another machine; the planning
 time then varies instead of the plan.
 
-The default amounts are about what the time budgets buy at n = 20 on this project's 2-core
-machine; at n = 40 a work-budgeted plan takes longer than the time-budgeted one.
+The RL search's amount is counted in cost-model cells its rollouts read (a rollout reads the
+(n+1)^2 cells of each of its n states), which is what its time goes into: at a fixed amount it
+samples 16 rollouts per view at n = 10, 2 at n = 20 and none beyond the greedy ones at n = 40,
+about what the wall-clock budget affords on this project's 2-core machine. The local search's is
+counted in moves (20,000: at n = 40 about its time budget; earlier at small n, where it stalls).
 """
 
 from __future__ import annotations
@@ -22,18 +25,24 @@ BUDGET_MODES = ("time", "work")
 
 @dataclass(frozen=True)
 class WorkBudget:
-    """search_samples / replan_search_samples: the RL search's sampled rollouts per view, first
-    plan / each re-plan; ls_moves / replan_ls_moves: the local search's moves tried, first plan /
-    each re-plan."""
+    """search_cells / replan_search_cells: the cost-model cells the RL search's sampled rollouts
+    may read, first plan / each re-plan; ls_moves / replan_ls_moves: the local search's moves
+    tried, first plan / each re-plan."""
 
-    search_samples: int = 16
-    replan_search_samples: int = 4
+    search_cells: int = 80_000
+    replan_search_cells: int = 20_000
     ls_moves: int = 20_000
     replan_ls_moves: int = 2_000
 
     def __post_init__(self) -> None:
-        if min(self.search_samples, self.replan_search_samples, self.ls_moves, self.replan_ls_moves) < 0:
+        if min(self.search_cells, self.replan_search_cells, self.ls_moves, self.replan_ls_moves) < 0:
             raise ValueError("WorkBudget amounts must be >= 0")
+
+    def samples_per_view(self, n: int, views: int, replan: bool = False) -> int:
+        """Sampled rollouts per view that fit the search's cells at n tasks (beside the greedy
+        rollout of each view, which always runs)."""
+        cells = self.replan_search_cells if replan else self.search_cells
+        return cells // (max(views, 1) * max(n, 1) * (n + 1) ** 2)
 
 
 def budget_of(mode: str) -> WorkBudget | None:

@@ -418,15 +418,21 @@ class RLSolver:
 
     def __init__(self, policy: AllocatorPolicy, config: SearchConfig = SearchConfig(),
                  name: str = "rl", replan_time_budget_s: float = REPLAN_SEARCH_BUDGET_S,
-                 replan_config: SearchConfig | None = None) -> None:
-        """replan_config: the re-plans' search (default: ``config`` within replan_time_budget_s)."""
-        self.policy, self.config, self.name = policy, config, name
-        self.replan_config = replan_config or replace(
-            config, time_budget_s=min(config.time_budget_s, replan_time_budget_s)
-            if config.time_budget_s > 0 else replan_time_budget_s)
+                 budget: WorkBudget | None = None) -> None:
+        """budget: a work budget instead of the time budgets (the samples per view at each
+        instance's n: ``WorkBudget.samples_per_view``, no clock)."""
+        self.policy, self.config, self.name, self.budget = policy, config, name, budget
+        self.replan_config = replace(config, time_budget_s=min(config.time_budget_s, replan_time_budget_s)
+                                     if config.time_budget_s > 0 else replan_time_budget_s)
         self.last: SearchResult | None = None
 
     def prepare(self, instance: RearrangementInstance, model: CostModel) -> None:
+        if self.budget is not None:
+            views = self.config.views
+            self.config = replace(self.config, time_budget_s=0.0,
+                                  samples=self.budget.samples_per_view(instance.n, views))
+            self.replan_config = replace(self.config,
+                                         samples=self.budget.samples_per_view(instance.n, views, replan=True))
         self.instance, self.model = instance, model
         self.cache = TableCache(instance, model)   # shared by every re-plan of this run
         self.solves = 0
@@ -508,11 +514,7 @@ def rl_allocator(policy: AllocatorPolicy, config: SearchConfig = SearchConfig(),
     from dual_arm_scheduler.methods.portfolio import PortfolioConfig, PortfolioSolver
 
     inf = float("inf")
-    if budget is not None:
-        config = replace(config, samples=budget.search_samples, time_budget_s=0.0)
-        solver = RLSolver(policy, config, replan_config=replace(config, samples=budget.replan_search_samples))
-    else:
-        solver = RLSolver(policy, config)
+    solver = RLSolver(policy, config, budget=budget)
     if portfolio:
         budgets = PortfolioConfig(time_budget_s=inf, replan_budget_s=inf) if budget is not None else \
             PortfolioConfig(time_budget_s=config.time_budget_s if config.time_budget_s > 0 else inf,
