@@ -21,7 +21,7 @@ from dual_arm_scheduler.methods.budget import BUDGET_MODES, WorkBudget, budget_o
 from dual_arm_scheduler.methods.common import AllocatorSolver, LocationCosts, PlanFollower, Solver, sequence_cost
 from dual_arm_scheduler.methods.exact import ExactConfig, ExactSolver, ExactValueTable
 from dual_arm_scheduler.methods.greedy import GreedyAllocator, GreedyConfig
-from dual_arm_scheduler.methods.local_search import LocalSearchConfig, LocalSearchSolver, with_local_search
+from dual_arm_scheduler.methods.local_search import LocalSearchConfig, LocalSearchSolver, with_local_search, work_budgeted
 from dual_arm_scheduler.methods.matching import MatchingConfig, MatchingSolver
 from dual_arm_scheduler.methods.mtsp import MTSPConfig, MTSPSolver
 
@@ -92,10 +92,7 @@ def check_method(name: str) -> str:
 def work_budget_config(budget: WorkBudget) -> MethodConfig:
     """The classical methods' settings under a work budget: the local search bounded by moves
     alone (`methods.budget`)."""
-    inf = float('inf')
-    return MethodConfig(local_search=LocalSearchConfig(time_budget_s=inf, replan_budget_s=inf,
-                                                       max_iterations=budget.ls_moves,
-                                                       replan_max_iterations=budget.replan_ls_moves))
+    return MethodConfig(local_search=work_budgeted(budget))
 
 
 def make_allocator(name: str, allocator_model: str = '', budget: WorkBudget | None = None) -> Allocator:

@@ -28,6 +28,7 @@ from dual_arm_scheduler.core.costs import CostModel
 from dual_arm_scheduler.core.planning import Allocator
 from dual_arm_scheduler.core.problem import RearrangementInstance
 from dual_arm_scheduler.core.state import RearrangementState, takes_task
+from dual_arm_scheduler.methods.budget import WorkBudget
 from dual_arm_scheduler.methods.common import AllocatorSolver, LocationCosts, PlanFollower, Solver, sequence_costs
 
 Seq = list[tuple[int, int]]
@@ -68,6 +69,13 @@ class LocalSearchConfig:
     max_moves_per_batch: int = 256
     anneal_steps: int = 8
     stall_factor: float = 80.0
+
+
+def work_budgeted(budget: WorkBudget) -> LocalSearchConfig:
+    """The local search bounded by a work budget's moves alone (no time budget: `methods.budget`)."""
+    inf = float("inf")
+    return LocalSearchConfig(time_budget_s=inf, replan_budget_s=inf, max_iterations=budget.ls_moves,
+                             replan_max_iterations=budget.replan_ls_moves)
 
 
 def _moves(seq: Seq, n: int, rng: np.random.Generator) -> Seq | None:

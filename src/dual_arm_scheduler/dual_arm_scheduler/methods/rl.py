@@ -509,7 +509,7 @@ def rl_allocator(policy: AllocatorPolicy, config: SearchConfig = SearchConfig(),
     amounts: the search's samples, the local search's moves; no clock decides anything.
     """
     from dual_arm_scheduler.methods.common import PlanFollower
-    from dual_arm_scheduler.methods.local_search import LocalSearchConfig, LocalSearchSolver
+    from dual_arm_scheduler.methods.local_search import LocalSearchConfig, LocalSearchSolver, work_budgeted
     from dual_arm_scheduler.methods.matching import MatchingSolver
     from dual_arm_scheduler.methods.portfolio import PortfolioConfig, PortfolioSolver
 
@@ -522,8 +522,7 @@ def rl_allocator(policy: AllocatorPolicy, config: SearchConfig = SearchConfig(),
         solver = PortfolioSolver([solver, MatchingSolver()], budgets, name="portfolio")
     if local_search:
         if budget is not None:
-            ls = LocalSearchConfig(time_budget_s=inf, replan_budget_s=inf, max_iterations=budget.ls_moves,
-                                   replan_max_iterations=budget.replan_ls_moves)
+            ls = work_budgeted(budget)
         else:
             ls = LocalSearchConfig(time_budget_s=plan_budget_s, replan_budget_s=REPLAN_SEARCH_BUDGET_S + 0.1,
                                    joint_budget=True)
