@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -145,3 +146,51 @@ def test_portfolio_methods_are_named_and_plan_complete_schedules():
         sched = run_planning(inst, model, alloc)
         assert sched.success, sched.reason
         assert sched.tasks_done == 6
+
+
+class SlowTime:
+    """The `time` module as the searches see it on a heavily loaded machine: each clock read is
+    20 ms after the one before, on top of the real clock, so every search budget runs out early."""
+
+    def __init__(self) -> None:
+        self._extra_s = 0.0
+
+    def perf_counter(self) -> float:
+        self._extra_s += 0.02
+        return time.perf_counter() + self._extra_s
+
+    def __getattr__(self, name: str):
+        return getattr(time, name)
+
+
+def test_on_a_starved_machine_the_portfolio_falls_back_on_matching_not_on_a_dead_end(monkeypatch):
+    """Found in the Panda cell's calibration run on a loaded machine: n = 10 instance 4, where
+    matching's first plan and the search's greedy rollout both break under the model. Falling back
+    on the search's rollout (a dead end) used up the 200 step-backs in 51 s; matching's partial
+    plan is repaired by re-planning, as plain `matching` solves the instance."""
+    from dual_arm_scheduler.learning.predictor.inference import CostPredictor, PredictedCostModel, table_cost_model
+    from dual_arm_scheduler.methods import local_search, portfolio, rl
+    from dual_arm_scheduler.core.planning import PlanningConfig
+    from dual_arm_scheduler.core.problem import RearrangementInstance
+    from dual_arm_scheduler.paths import package_data_dir, shipped_model
+    from dual_arm_scheduler.tools.evaluation import load_set
+    from dual_arm_sim.cell import Cell, load_cell_config
+    from dual_arm_sim.motion import MotionOracle, OracleConfig
+    from dual_arm_sim.scenario import scenario_from_dict
+
+    panda = Cell(load_cell_config(str(Path(__file__).resolve().parents[2] / "src" / "dual_arm_sim" / "config" / "cell_panda.yaml")))
+    try:
+        cell_hash = panda.config.config_hash()
+        scenario = scenario_from_dict(load_set(package_data_dir("models") / "cell_panda" / "sets" / "table1_n10.json")[4])
+        oracle = MotionOracle(panda, scenario, OracleConfig(build_trajectories=False))
+        instance = RearrangementInstance.from_scenario(scenario, panda, oracle)
+        predictor = CostPredictor.load(shipped_model("cost_predictor.pt", cell_hash), threads=1)
+        model = table_cost_model(PredictedCostModel.from_oracle(predictor, oracle), instance)
+        for module in (local_search, portfolio, rl):
+            monkeypatch.setattr(module, "time", SlowTime())
+        schedule = run_planning(instance, model, make_allocator("portfolio+ls", str(shipped_model("allocator.pt", cell_hash))),
+                                config=PlanningConfig(time_limit_s=120.0))
+        assert schedule.success, schedule.reason
+        assert schedule.step_backs < 20
+    finally:
+        panda.close()

@@ -519,7 +519,11 @@ def rl_allocator(policy: AllocatorPolicy, config: SearchConfig = SearchConfig(),
         budgets = PortfolioConfig(time_budget_s=inf, replan_budget_s=inf) if budget is not None else \
             PortfolioConfig(time_budget_s=config.time_budget_s if config.time_budget_s > 0 else inf,
                             replan_budget_s=REPLAN_SEARCH_BUDGET_S)
-        solver = PortfolioSolver([solver, MatchingSolver()], budgets, name="portfolio")
+        # matching first: when no plan completes under the model its partial plan is the fallback,
+        # which re-planning repairs step by step, while the search's is a rollout into a dead end
+        # (on a loaded machine, where the search affords only its greedy rollout, following that
+        # one used up the step-back limit on a Panda-cell instance that matching alone solves)
+        solver = PortfolioSolver([MatchingSolver(), solver], budgets, name="portfolio")
     if local_search:
         if budget is not None:
             ls = work_budgeted(budget)
