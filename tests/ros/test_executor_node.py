@@ -390,13 +390,18 @@ def test_a_stalled_simulator_gets_no_hold_from_stale_joint_states(ros_process, c
 
     from dual_arm_msgs.action import ExecuteJointAction
 
-    simulator = _start(ros_process, 1.0)
+    # a slow cell (the joint action ~6.5 s): the stop must land mid-transfer even when this
+    # process sees the feedback late (beside two CPU hogs, at time_scale 1 the 0.65 s the transfer
+    # had left after the feedback were not enough: the motion ended before the stop)
+    simulator = _start(ros_process, SLOW)
     client.wait_ready()
     feedback = []
     handle = client.send(*actions['feasible'], feedback)
     assert handle.accepted
     assert _wait_phase(feedback, 'transfer', 0.6, 60.0), 'the transfer never got under way'
     os.kill(simulator.pid, signal.SIGSTOP)
+    transfer_end = np.asarray(client.trajectories[1].points[-1].positions)
+    assert np.max(np.abs(client.q() - transfer_end)) > 1e-3, 'the stop came after the transfer had ended'
     try:
         outcome = handle.get_result_async()
         assert wait_for(outcome.done, 30.0), 'no result while the simulator is stopped'
@@ -408,7 +413,6 @@ def test_a_stalled_simulator_gets_no_hold_from_stale_joint_states(ros_process, c
     assert len(client.trajectories) == 2, 'a hold was sent from stale joint_states'
     # resumed, the simulator finishes the transfer it follows: the arms rest at its end, not back
     # where they were when the simulator stopped
-    transfer_end = np.asarray(client.trajectories[1].points[-1].positions)
     assert wait_for(lambda: _still(client) and np.max(np.abs(client.q() - transfer_end)) < 1e-3, 10.0), \
         f'the arms rest {np.max(np.abs(client.q() - transfer_end)):.3f} rad from the end of the transfer'
 
