@@ -299,10 +299,10 @@ def test_cell_rate_measures_the_cell_clock_keeps_it_while_paused_and_restarts_wi
 
     rate = CellRate(window_s=2.0, min_span_s=0.3, default=1.0)
     rate.observe(10.0, 0.0)
-    assert rate.rate() == 1.0                          # not measured yet: the default
+    assert rate.rate() == 1.0 and not rate.measured()  # not measured yet: the default
     for k in range(1, 101):                            # 100 Hz, the cell at 3x real time
         rate.observe(10.0 + 0.01 * k, 0.03 * k)
-    assert rate.rate() == pytest.approx(3.0)
+    assert rate.rate() == pytest.approx(3.0) and rate.measured()
     for k in range(1, 301):                            # paused for 3 s: stamps stand still
         rate.observe(11.0 + 0.01 * k, 3.0)
     assert rate.rate() == pytest.approx(3.0)           # the rate the cell runs at, not 0

@@ -61,6 +61,7 @@ class CellRate:
         self._last: tuple[float, float] | None = None              # (wall s, cell s) of the last report
         self._steps: collections.deque[tuple[float, float, float]] = collections.deque()  # wall s, dwall, dcell
         self._rate = default
+        self._measured = False
 
     def observe(self, wall_s: float, cell_s: float) -> None:
         with self._lock:
@@ -77,7 +78,13 @@ class CellRate:
             wall_span_s = sum(step[1] for step in self._steps)
             if wall_span_s >= self.min_span_s:
                 self._rate = sum(step[2] for step in self._steps) / wall_span_s
+                self._measured = True
 
     def rate(self) -> float:
         with self._lock:
             return self._rate
+
+    def measured(self) -> bool:
+        """Whether `rate` is a measurement yet (else it is `default`)."""
+        with self._lock:
+            return self._measured

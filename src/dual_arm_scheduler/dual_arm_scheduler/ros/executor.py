@@ -59,6 +59,7 @@ GRIPPER_TIMEOUT_S = 5.0       # wall seconds for a gripper service to answer
 SPAN_MATCH_S = 1e-6          # cell s: an 'arrived' span is the accepted one, printed to 1 ns
 FOREIGN_STAMP_S = 86400.0     # a joint_states stamp this far from the node's clock is on another clock
 ARRIVAL_WAIT_S = 1.0          # wall seconds for the controller's 'arrived' report after a goal's motions
+TIME_SCALE_WAIT_S = 2.0       # wall seconds a goal waits for the cell's rate to be measured
 EXECUTED_HISTORY = 1000       # executed_joint_actions records kept for late subscribers
 MOTION_PHASES = ('transit', 'transfer')   # the return home is one 'transit'
 GRIPPER_PHASES = ('grasp', 'release')
@@ -289,7 +290,14 @@ class ExecutorNode(Node):
         return self._motion_clock.now_s(self.get_clock().now().nanoseconds * 1e-9, alive)
 
     def time_scale(self) -> float:
-        """Cell seconds per wall second, as the joint_states stamps advance (core.clocks.CellRate)."""
+        """Cell seconds per wall second, as the joint_states stamps advance (core.clocks.CellRate).
+        A goal that starts before the rate is measured (joint_states for min_span_s after the
+        executor or the cell started) waits for it, up to TIME_SCALE_WAIT_S: the default of 1 would
+        give a cell running slower than real time too short a time limit. A cell whose clock does
+        not advance (paused at start) is never measured: after the wait the default holds."""
+        deadline_s = time.monotonic() + TIME_SCALE_WAIT_S
+        while not self._cell_rate.measured() and time.monotonic() < deadline_s:
+            time.sleep(0.02)
         return self._cell_rate.rate()
 
     def sleep(self, duration_s: float) -> None:
