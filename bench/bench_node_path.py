@@ -341,7 +341,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--rearrange-n', type=int, nargs='*', default=[10, 20, 40], help='one full rearrangement per set')
     p.add_argument('--time-scale', type=float, default=4.0,
                    help='cell seconds per wall second (a loaded machine lags at high scales: measured costs grow)')
-    p.add_argument('--planning-budget', choices=('time', 'work'), default='time',
+    from dual_arm_scheduler.methods.budget import BUDGET_MODES
+
+    p.add_argument('--planning-budget', choices=BUDGET_MODES, default='time',
                    help="both sides' searches on wall-clock budgets (the suite's default) or on fixed amounts")
     args = p.parse_args(argv)
     if args.quick:

@@ -108,3 +108,29 @@ def stop_all_children() -> None:
     """Stop every child still running: the session's last line of defence against orphans."""
     for child in list(_children):
         _stop_process(child)
+
+
+class SlowSearchClock:
+    """The `time` module as the planning searches see it on a slow machine: each read of
+    `perf_counter` is `step_s` later than the one before, on top of the real clock (or of 0 with
+    `real=False`), so their wall-clock budgets run out early (or at their first look)."""
+
+    def __init__(self, step_s: float, real: bool = True) -> None:
+        self.step_s, self.real = step_s, real
+        self._extra_s = 0.0
+
+    def perf_counter(self) -> float:
+        self._extra_s += self.step_s
+        return (time.perf_counter() if self.real else 0.0) + self._extra_s
+
+    def __getattr__(self, name: str):
+        return getattr(time, name)
+
+
+def slow_the_searches(monkeypatch, step_s: float, real: bool = True) -> None:
+    """Give the searching methods (local search, portfolio, RL search) a `SlowSearchClock`; the
+    planning loop's own clock, which only bounds a run, is left alone."""
+    from dual_arm_scheduler.methods import local_search, portfolio, rl
+
+    for module in (local_search, portfolio, rl):
+        monkeypatch.setattr(module, "time", SlowSearchClock(step_s, real))

@@ -1,15 +1,13 @@
 """Work budgets: the searching methods plan the same schedule whatever the clock says."""
 from __future__ import annotations
 
-import itertools
-import time
-
 import pytest
 
 from dual_arm_scheduler.core.costs import EuclideanCostModel
 from dual_arm_scheduler.core.planning import PlanningConfig, run_planning
 from dual_arm_scheduler.core.problem import sample_geometric_instance
-from dual_arm_scheduler.methods import WorkBudget, budget_of, local_search, make_allocator, portfolio, rl
+from dual_arm_scheduler.methods import BUDGET_MODES, WorkBudget, budget_of, make_allocator
+from harness import slow_the_searches
 
 BUDGETED = ["matching+ls", "greedy+ls", "rl", "rl+ls", "portfolio+ls"]
 SMALL = WorkBudget(search_cells=20_000, replan_search_cells=5_000, ls_moves=2_000, replan_ls_moves=200)
@@ -23,25 +21,11 @@ def _plan(method: str, budget: WorkBudget | None):
     return schedule.steps, schedule.predicted_cost_s
 
 
-class RacingTime:
-    """The `time` module as the searches see it on a hopelessly slow machine: each read of the
-    clock is 10 s after the last, so any wall-clock budget is spent at its first look."""
-
-    def __init__(self) -> None:
-        self._ticks = itertools.count(0.0, 10.0)
-
-    def perf_counter(self) -> float:
-        return next(self._ticks)
-
-    def __getattr__(self, name: str):
-        return getattr(time, name)
-
-
 @pytest.fixture
 def racing_clock(monkeypatch):
-    """The searches' clock races (the planning loop's is left alone: it only bounds a run)."""
-    for module in (local_search, portfolio, rl):
-        monkeypatch.setattr(module, "time", RacingTime())
+    """Each read of the searches' clock is 10 s after the last: any wall-clock budget is spent at
+    its first look."""
+    slow_the_searches(monkeypatch, 10.0, real=False)
 
 
 @pytest.mark.parametrize("method", BUDGETED)
@@ -56,7 +40,7 @@ def test_the_time_budget_is_what_a_racing_clock_cuts_short(racing_clock):
     so the plan is the base method's own; the work budget's local search improves on it."""
     base = _plan("matching", None)
     assert _plan("matching+ls", None) == base
-    steps, cost_s = _plan("matching+ls", SMALL)
+    _, cost_s = _plan("matching+ls", SMALL)
     assert cost_s < base[1]
 
 
@@ -70,3 +54,14 @@ def test_budget_modes_are_named():
     budget = WorkBudget()
     assert [budget.samples_per_view(n, 4) for n in (6, 10, 20, 40)] == [68, 16, 2, 0]
     assert budget.samples_per_view(10, 4, replan=True) == 4
+
+
+def test_the_eval_cli_takes_every_budget_mode():
+    """`dual-arm-eval run --planning-budget` spells the modes out (its start stays light): they
+    must be `BUDGET_MODES`."""
+    from dual_arm_scheduler.tools.evaluation import build_parser
+
+    for mode in BUDGET_MODES:
+        assert build_parser().parse_args(["run", "--planning-budget", mode]).planning_budget == mode
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["run", "--planning-budget", "cycles"])

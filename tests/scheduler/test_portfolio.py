@@ -13,6 +13,7 @@ from dual_arm_scheduler.core.costs import EuclideanCostModel
 from dual_arm_scheduler.methods import make_allocator, method_names
 from dual_arm_scheduler.core.planning import run_planning
 from dual_arm_scheduler.core.problem import initial_state, sample_geometric_instance
+from harness import slow_the_searches
 
 
 def make(n: int, seed: int):
@@ -148,28 +149,12 @@ def test_portfolio_methods_are_named_and_plan_complete_schedules():
         assert sched.tasks_done == 6
 
 
-class SlowTime:
-    """The `time` module as the searches see it on a heavily loaded machine: each clock read is
-    20 ms after the one before, on top of the real clock, so every search budget runs out early."""
-
-    def __init__(self) -> None:
-        self._extra_s = 0.0
-
-    def perf_counter(self) -> float:
-        self._extra_s += 0.02
-        return time.perf_counter() + self._extra_s
-
-    def __getattr__(self, name: str):
-        return getattr(time, name)
-
-
 def test_on_a_starved_machine_the_portfolio_falls_back_on_matching_not_on_a_dead_end(monkeypatch):
     """Found in the Panda cell's calibration run on a loaded machine: n = 10 instance 4, where
     matching's first plan and the search's greedy rollout both break under the model. Falling back
     on the search's rollout (a dead end) used up the 200 step-backs in 51 s; matching's partial
     plan is repaired by re-planning, as plain `matching` solves the instance."""
     from dual_arm_scheduler.learning.predictor.inference import CostPredictor, PredictedCostModel, table_cost_model
-    from dual_arm_scheduler.methods import local_search, portfolio, rl
     from dual_arm_scheduler.core.planning import PlanningConfig
     from dual_arm_scheduler.core.problem import RearrangementInstance
     from dual_arm_scheduler.paths import package_data_dir, shipped_model
@@ -186,8 +171,7 @@ def test_on_a_starved_machine_the_portfolio_falls_back_on_matching_not_on_a_dead
         instance = RearrangementInstance.from_scenario(scenario, panda, oracle)
         predictor = CostPredictor.load(shipped_model("cost_predictor.pt", cell_hash), threads=1)
         model = table_cost_model(PredictedCostModel.from_oracle(predictor, oracle), instance)
-        for module in (local_search, portfolio, rl):
-            monkeypatch.setattr(module, "time", SlowTime())
+        slow_the_searches(monkeypatch, 0.02)   # each clock read 20 ms late: a heavily loaded machine
         schedule = run_planning(instance, model, make_allocator("portfolio+ls", str(shipped_model("allocator.pt", cell_hash))),
                                 config=PlanningConfig(time_limit_s=120.0))
         assert schedule.success, schedule.reason

@@ -489,25 +489,34 @@ def _reusable_bounds(earlier: Path, meta: dict) -> dict[tuple[int, int, int], di
     other = json.loads(earlier_meta.read_text())
 
     def model_of(m: dict) -> tuple[str, str]:
-        return m.get("cost_model", "predicted"), m.get("models", "").split("RL allocator")[0].strip(" ,")
+        return m.get("cost_model", "predicted"), _predictor_named(m)
     if model_of(other) != model_of(meta):
         raise BenchmarkError(f"--reuse-bounds {earlier}: its run planned on {model_of(other)}, this one on "
                              f"{model_of(meta)}; a bound holds only for the model it was computed on")
     return {(b["n"], b["index"], b["seed"]): b for b in load_records(path)}
 
 
+def _predictor_named(meta: dict) -> str:
+    """The cost predictor part of a run's `models_line` ('' for a run without one)."""
+    return meta.get("models", "").split("RL allocator")[0].strip(" ,")
+
+
+def _sha12(file: Path) -> str:
+    """A checkpoint's sha256 prefix, as the reports name it."""
+    import hashlib
+
+    return hashlib.sha256(file.read_bytes()).hexdigest()[:12] if file.is_file() else "missing"
+
+
 def _check_same_predictor(meta: dict, predictor_path: str) -> None:
     """The bound must be computed on the predictor the methods planned on: its sha256 prefix must
     be the one the run's header names."""
-    import hashlib
-
     from dual_arm_scheduler.paths import shipped_model
 
-    file = Path(predictor_path) if predictor_path else shipped_model("cost_predictor.pt")
-    digest = hashlib.sha256(file.read_bytes()).hexdigest()[:12] if file.is_file() else "missing"
-    named = meta.get("models", "")
-    if named and f"sha256 {digest}" not in named.split("RL allocator")[0]:
-        raise BenchmarkError(f"the cost predictor here (sha256 {digest}) is not the one the run planned on ({named.split(',')[0]})")
+    digest = _sha12(Path(predictor_path) if predictor_path else shipped_model("cost_predictor.pt"))
+    named = _predictor_named(meta)
+    if named and f"sha256 {digest}" not in named:
+        raise BenchmarkError(f"the cost predictor here (sha256 {digest}) is not the one the run planned on ({named})")
 
 
 def _map_to_jsonl(fn, jobs: list, path: Path, workers: int, progress: bool = True) -> None:
@@ -877,8 +886,6 @@ def write_report(records: list[dict], out_dir: Path, meta: dict) -> Path:
 def models_line(config: EvalConfig) -> str:
     """Which checkpoints a run used (path and sha256 prefix) and the predictor's inference precision:
     a committed report stays readable after a model is replaced."""
-    import hashlib
-
     from dual_arm_scheduler.paths import shipped_model
     from dual_arm_scheduler.learning.predictor.inference import resolve_precision
 
@@ -886,8 +893,7 @@ def models_line(config: EvalConfig) -> str:
     for role, path, default in (("cost predictor", config.predictor_path, "cost_predictor.pt"),
                                 ("RL allocator", config.allocator_path, "allocator.pt")):
         file = Path(path) if path else shipped_model(default)
-        digest = hashlib.sha256(file.read_bytes()).hexdigest()[:12] if file.is_file() else "missing"
-        parts.append(f"{role} `{file.name if not path else path}` (sha256 {digest})")
+        parts.append(f"{role} `{file.name if not path else path}` (sha256 {_sha12(file)})")
     parts.append(f"predictor inference in {resolve_precision('auto')}")
     return ", ".join(parts)
 
@@ -974,6 +980,9 @@ def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     if set_hashes != {cell_hash}:
         notes.append(f"The sets were made for cell {', '.join(sorted(set_hashes))} and run in cell {cell_hash} "
                      "(--skip-cell-check): their scenarios may not fit this cell.")
+    if config.planning_budget == "work":
+        notes.append("Planning budget: work (the searches stop after fixed amounts of search, "
+                     "`methods/budget.py`, not on wall-clock budgets: planning times vary, plans do not).")
     jobs = []
     for n, scenarios in sets.items():
         k = len(scenarios) if args.instances is None else min(args.instances, len(scenarios))
@@ -992,9 +1001,6 @@ def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
         "sets_dir": args.sets_dir, "set_counts": {str(n): len(v) for n, v in sets.items()}, "notes": notes,
     }
     meta["models"] = models_line(config)
-    if config.planning_budget == "work":
-        meta["notes"] = [*notes, "Planning budget: work (the searches stop after fixed amounts of search, "
-                         "`methods/budget.py`, not on wall-clock budgets: planning times vary, plans do not)."]
     (out / "meta.json").write_text(json.dumps(meta, indent=2))
     run_jobs(jobs, out / "results.jsonl", args.workers, args.ray_address, progress=not args.quiet)
     wanted = {(j.n, j.index) for j in jobs}
@@ -1084,6 +1090,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--cost-model", default="predicted", help=f"one of {COST_MODELS}")
     r.add_argument("--predictor", default="", help="predictor checkpoint ('' = shipped)")
     r.add_argument("--allocator", default="", help="RL allocator checkpoint ('' = shipped)")
+    # methods.budget.BUDGET_MODES, spelled out: importing the methods package costs the CLI 1.3 s
     r.add_argument("--planning-budget", default="time", choices=("time", "work"),
                    help="how the searching methods stop: wall-clock budgets, or fixed amounts of search "
                         "(the same plans on any machine; the scheduler's planning_budget)")
