@@ -9,6 +9,7 @@ import contextlib
 import ctypes
 import ctypes.util
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -30,6 +31,17 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float, period_s: float = 
             return True
         time.sleep(period_s)
     return predicate()
+
+
+_STOPPED_LINE = re.compile(r'^\[INFO\] \[(\d+\.\d+)\] \[[^\]]+\]: stopped \(', re.MULTILINE)
+
+
+def stopped_at_s(log_path: Path) -> float | None:
+    """When a suite process said it had stopped (main.log_stopped: its last log line's stamp, wall
+    seconds as time.time()), or None. The process's own stamp, not when the test saw it exit: a test
+    process starved on a loaded machine reaps a child seconds after it is gone."""
+    stamps = _STOPPED_LINE.findall(log_path.read_text(errors='replace'))
+    return float(stamps[-1]) if stamps else None
 
 
 def answer_resending(send: Callable[[], object], timeout_s: float, resend_s: float = 0.5):

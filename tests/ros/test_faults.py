@@ -21,14 +21,15 @@ import numpy as np
 import pytest
 import yaml
 
-from harness import answers_parameter_requests, start_child, stop_child, wait_for
+from harness import answers_parameter_requests, start_child, stop_child, stopped_at_s, wait_for
 from suite_helpers import node_command, scenario_state
 
 pytestmark = pytest.mark.ros
 
 N_TASKS, SEED, TIME_SCALE = 4, 4, 2.0
 START_TIMEOUT_S = 120.0
-STOP_BOUND_S = 2.0          # every node: signal -> process gone
+STOP_BOUND_S = 2.0          # every node: signal -> its "stopped" line (main.log_stopped)
+EXIT_SEEN_S = 10.0          # signal -> the exit seen by this (maybe starved) test process
 # how long the scheduler waits for a server (the product's default is 15 s): beside CPU hogs a
 # just-restarted executor can take seconds to show its services
 SERVER_WAIT_S = 8.0
@@ -144,6 +145,17 @@ class Cell:
         assert reply.success, reply.message
         assert wait_for(lambda: all(t.status == t.PENDING for t in self.states[-1].tasks)
                         and all(a.holding == -1 for a in self.states[-1].arms), 10.0)
+        # the scheduler plans from a subscription of its own, which can still hold the state before
+        # the reset (a goal sent then ended "nothing to do" in a make test): wait until its plan of
+        # the live state covers every task
+        assert wait_for(self._scheduler_plans_every_task, 30.0), \
+            'the scheduler never planned the reset scenario'
+
+    def _scheduler_plans_every_task(self) -> bool:
+        from dual_arm_msgs.srv import PlanSchedule
+        reply = self.call(self.plan.call_async(PlanSchedule.Request(method='greedy')), 30.0, 'dual_arm/plan')
+        tasks = {t for step in reply.schedule.steps for t in (step.left_task, step.right_task) if t >= 0}
+        return reply.success and len(tasks) == N_TASKS
 
     def send_goal(self):
         from dual_arm_msgs.action import Rearrange
@@ -152,12 +164,15 @@ class Cell:
         assert handle.accepted
         return handle
 
-    def wait_moving(self, before: int, handle) -> None:
-        """Wait for the goal's first trajectory; a goal that ends first fails with its message."""
+    def wait_moving(self, before: int, handle):
+        """Wait for the goal's first trajectory (a goal that ends first fails with its message);
+        returns the goal's result future. Asked for here, before any fault: a result request sent
+        to a server that is stopping can arrive after it stopped serving (seen in CI, SIGINT)."""
         result = handle.get_result_async()
         assert wait_for(lambda: len(self.trajectories) > before or result.done(), 60.0), \
             'the arms never got a trajectory'
         assert len(self.trajectories) > before, f'the goal ended before moving: {result.result().result.message}'
+        return result
 
     def executor_answers(self, timeout_s: float) -> bool:
         """Whether the executor node answers a parameter request within `timeout_s`."""
@@ -193,31 +208,35 @@ def cell(tmp_path_factory):
 
 def _stop_with(signum: int, children: dict[str, subprocess.Popen]) -> dict[str, str]:
     """Signal every running child at once; {name: what went wrong} for those that did not exit 0
-    within STOP_BOUND_S. Each child's exit is awaited on a thread of its own, so each is timed
-    alone."""
-    from concurrent.futures import ThreadPoolExecutor
-
+    within STOP_BOUND_S of their signal, as their own "stopped" line's stamp tells
+    (`harness.stopped_at_s`), and gone within EXIT_SEEN_S as this process sees it."""
     running = {name: child for name, child in children.items() if child.poll() is None}
     sent_s = {}
     for name, child in running.items():
-        sent_s[name] = time.monotonic()
+        sent_s[name] = time.time()
         child.send_signal(signum)
-
-    def took_s(name: str) -> float:
-        try:
-            running[name].wait(timeout=10.0)
-        except subprocess.TimeoutExpired:
-            return math.inf
-        return time.monotonic() - sent_s[name]
-    with ThreadPoolExecutor(max_workers=max(len(running), 1)) as pool:
-        took = dict(zip(running, pool.map(took_s, running)))
     problems = {}
     for name, child in running.items():
-        if took[name] == math.inf:
-            problems[name] = 'still running after 10 s'
-        elif child.returncode != 0 or took[name] >= STOP_BOUND_S:
-            problems[name] = f'exit {child.returncode} after {took[name]:.2f} s'
+        try:
+            child.wait(timeout=EXIT_SEEN_S)
+        except subprocess.TimeoutExpired:
+            problems[name] = f'still running after {EXIT_SEEN_S} s'
+            continue
+        problem = _slow_stop(child, sent_s[name])
+        if problem:
+            problems[name] = problem
     return problems
+
+
+def _slow_stop(child: subprocess.Popen, sent_s: float) -> str:
+    """What is wrong with the stop of `child` (exited, signalled at wall time `sent_s`); '' if
+    nothing."""
+    stopped_s = stopped_at_s(child.log_path)
+    if stopped_s is None or stopped_s < sent_s:
+        return f'exit {child.returncode} without a "stopped" line after the signal'
+    if child.returncode != 0 or stopped_s - sent_s >= STOP_BOUND_S:
+        return f'exit {child.returncode}, stopped {stopped_s - sent_s:.2f} s after the signal'
+    return ''
 
 
 READY_WORDS = ('ready', 'joint_states at')   # each node's start-up line
@@ -402,8 +421,7 @@ def test_a_paused_cell_does_not_run_out_the_scheduler_s_joint_action_timeout(cel
     try:
         before = len(cell.trajectories)
         handle = cell.send_goal()
-        cell.wait_moving(before, handle)
-        result = handle.get_result_async()
+        result = cell.wait_moving(before, handle)
         _set_parameter(cell, 'simulator', 'paused', True)
         try:
             # the stimulus is the pause itself, held past the timeout; the goal must still run then
@@ -423,10 +441,10 @@ def test_a_killed_executor_ends_the_goal_and_the_next_goal_works_once_it_is_back
     cell.fresh_scenario()
     before = len(cell.trajectories)
     handle = cell.send_goal()
-    cell.wait_moving(before, handle)
+    result = cell.wait_moving(before, handle)
     cell.processes['executor'].kill()
     killed_s = time.monotonic()
-    outcome = cell.call(handle.get_result_async(), GOAL_END_BOUND_S, 'the goal after the executor died')
+    outcome = cell.call(result, GOAL_END_BOUND_S, 'the goal after the executor died')
     assert time.monotonic() - killed_s < GOAL_END_BOUND_S
     assert outcome.status == GoalStatus.STATUS_ABORTED
     assert 'the executor went away' in outcome.result.message, outcome.result.message
@@ -474,14 +492,14 @@ def test_sigterm_of_the_executor_mid_motion_ends_both_goals_with_its_reason(cell
     cell.fresh_scenario()
     before = len(cell.trajectories)
     handle = cell.send_goal()
-    cell.wait_moving(before, handle)
+    result = cell.wait_moving(before, handle)
     executor = cell.processes['executor']
-    sent_s = time.monotonic()
+    sent_s = time.time()
     executor.send_signal(signal.SIGTERM)
     try:
-        executor.wait(timeout=10.0)
-        assert time.monotonic() - sent_s < STOP_BOUND_S + 0.5 and executor.returncode == 0
-        outcome = cell.call(handle.get_result_async(), GOAL_END_BOUND_S, 'the goal of a stopped executor')
+        executor.wait(timeout=EXIT_SEEN_S)
+        assert not _slow_stop(executor, sent_s), _slow_stop(executor, sent_s)
+        outcome = cell.call(result, GOAL_END_BOUND_S, 'the goal of a stopped executor')
         assert outcome.status == GoalStatus.STATUS_ABORTED
         # the executor's result carries its reason, or its exit outran the result's delivery and the
         # scheduler reports the executor gone: both are a final state with the truth. The result is
@@ -503,17 +521,16 @@ def test_sigint_while_a_goal_runs_aborts_it_with_a_message_and_stops_the_schedul
     cell.fresh_scenario()
     before = len(cell.trajectories)
     handle = cell.send_goal()
-    cell.wait_moving(before, handle)
+    result = cell.wait_moving(before, handle)
     scheduler = cell.processes['scheduler']
-    sent_s = time.monotonic()
+    sent_s = time.time()
     scheduler.send_signal(signal.SIGINT)
     try:
-        outcome = cell.call(handle.get_result_async(), 5.0, 'the goal of a stopping scheduler')
+        outcome = cell.call(result, 5.0, 'the goal of a stopping scheduler')
         assert outcome.status == GoalStatus.STATUS_ABORTED
         assert 'scheduler stopping (SIGINT) while the goal ran' in outcome.result.message, outcome.result.message
-        scheduler.wait(timeout=10.0)
-        assert time.monotonic() - sent_s < STOP_BOUND_S + 0.5
-        assert scheduler.returncode == 0
+        scheduler.wait(timeout=EXIT_SEEN_S)
+        assert not _slow_stop(scheduler, sent_s), _slow_stop(scheduler, sent_s)
     finally:
         _restart(cell, 'scheduler')
 

@@ -26,7 +26,7 @@ from rclpy.node import Node
 
 from dual_arm_sim.ros.health import Health
 from dual_arm_sim.ros.main import (EXIT_BAD_CONFIGURATION, STARTUP_ERRORS, StopSignals,
-                                   init_without_signal_handlers, shut_down_during_wait)
+                                   init_without_signal_handlers, log_stopped, shut_down_during_wait)
 from dual_arm_sim.ros.params import ParamSpec, command_line_overrides, declare, print_help_if_asked, \
     purpose_of
 from dual_arm_scheduler.paths import package_data_dir
@@ -233,8 +233,10 @@ def main(args=None) -> int:
         status = EXIT_OK
     finally:
         node.stop_all()
+        logger = node.get_logger()
         node.destroy_node()
         rclpy.try_shutdown()
+        log_stopped(logger, stop, status)
     return status
 
 

@@ -3,8 +3,9 @@
 init with the process arguments (so `--ros-args` works), construct the node (a bad parameter or
 config -> one line on stderr and exit code 2), spin (single- or multi-threaded) until SIGINT,
 SIGTERM or an external shutdown, then stop: goals in flight are made to end (ABORTED or CANCELED,
-with a message, see `guards`), the node is destroyed and the process exits 0 within
-`StopConfig.goal_stop_s` + a fraction of a second.
+with a message, see `guards`), the node is destroyed, logs "stopped (SIGINT), exit 0" (the
+line's stamp is when the stop was over) and the process exits 0 within `StopConfig.goal_stop_s`
++ a fraction of a second.
 
 Signals are handled here rather than by rclpy: SIGINT and SIGTERM get a handler whatever
 disposition the process inherited (a background job of a non-interactive shell starts with SIGINT
@@ -122,6 +123,13 @@ def end_goals(executor, node: Node, stop: StopSignals, config: StopConfig) -> bo
     return idle
 
 
+def log_stopped(logger, stop: StopSignals, code: int) -> None:
+    """The process's last log line, "stopped (SIGINT), exit 0": its stamp (the ROS log's wall
+    clock) is when the stop was over as the process itself saw it; a supervisor on a loaded machine
+    sees the exit only when it next runs."""
+    logger.info(f'stopped ({stop.signal_name or "shutdown"}), exit {code}')
+
+
 def exit_process(code: int) -> None:
     """Leave the process now: flush output (and a subprocess coverage run's data), skip the
     interpreter's finalization, which frees pybullet, torch and scipy state for up to a second of
@@ -171,8 +179,10 @@ def run_node(make_node: Callable[[], Node], name: str, args=None, threads: int =
             node.get_logger().error(f'a goal did not end within {config.goal_stop_s} s of the stop')
             exit_process(1)   # its worker thread would keep the interpreter alive
         executor.shutdown(timeout_sec=config.goal_stop_s)
+        logger = node.get_logger()
         node.destroy_node()
         rclpy.try_shutdown()
+        log_stopped(logger, stop, EXIT_OK)
     if args is None:
         exit_process(EXIT_OK)
     return EXIT_OK
