@@ -8,7 +8,6 @@ small suite of their own.
 """
 from __future__ import annotations
 
-import math
 import os
 import random
 import signal
