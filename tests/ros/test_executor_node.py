@@ -287,7 +287,10 @@ def test_cancel_during_transit_holds_the_arms_and_reports_canceled(ros_process, 
     goal = actions['plan'].transit.trajectory.positions[-1]
     # short of the goal by more than the executor's goal tolerance (0.01 rad): under load the cancel
     # can land late in the transit, so the margin to the goal is not asked to be large
-    assert np.max(np.abs(q_stop - goal)) > 0.01, 'the arms reached the transit goal: nothing was canceled'
+    at_cancel = next(q for t, q, _ in client.joint_states if t >= cancel_s)
+    assert np.max(np.abs(q_stop - goal)) > 0.01, \
+        ('the arms reached the transit goal: nothing was canceled; '
+         f'{np.max(np.abs(at_cancel - goal)):.3f} rad from it at the cancel; result: {result.message}')
     assert len(client.trajectories) == 2 and not client.trajectories[1].points   # transit, stop
 
 
