@@ -6,6 +6,7 @@ here imports the simulator or PyBullet: the scheduler process must not need a ph
 """
 from __future__ import annotations
 
+import array
 from typing import Callable
 
 import numpy as np
@@ -19,30 +20,44 @@ Call = Callable[[PredictCostTables.Request], PredictCostTables.Response]
 UNKNOWN_SCENARIO_KEY = 'unknown scenario key'
 
 
+def _packed(values, typecode: str) -> array.array:
+    """A numeric sequence field's value: the generated message setter stores an array.array of its
+    type as is, but checks a numpy array element by element (4.7 ms against 0.1 ms for one n = 40
+    request of 20 transit matrices)."""
+    dtype = {'i': np.int32, 'f': np.float32, 'd': np.float64}[typecode]
+    return array.array(typecode, np.ascontiguousarray(values, dtype).tobytes())
+
+
+def _bools(values) -> np.ndarray:
+    """A bool[] field (a list of Python bools) as a numpy array: through bytes, 2.5x faster than
+    np.asarray on the list."""
+    return np.frombuffer(bytes(values), np.uint8).astype(bool)
+
+
 def fill_scenario(response: PredictCostTables.Response, tables: ScenarioTables) -> None:
     """Write the state-independent tables (and their instance) into a response."""
     inst, n = tables.instance, tables.n
     response.n, response.n_joints = n, int(tables.location_q.shape[-1])
-    response.task_ids = np.asarray(inst.task_ids, np.int32)
-    response.pick = np.ascontiguousarray(inst.pick, np.float64).ravel()
-    response.place = np.ascontiguousarray(inst.place, np.float64).ravel()
-    response.size = np.ascontiguousarray(inst.size_m, np.float64).ravel()
+    response.task_ids = _packed(inst.task_ids, 'i')
+    response.pick = _packed(inst.pick, 'd')
+    response.place = _packed(inst.place, 'd')
+    response.size = _packed(inst.size_m, 'd')
     response.instance_reachable = np.asarray(inst.reachable, bool).ravel().tolist()
     response.reachable = np.asarray(tables.reachable, bool).ravel().tolist()
-    response.ee_pos = np.ascontiguousarray(inst.ee_pos, np.float64).ravel()
-    response.ee_euler = np.ascontiguousarray(inst.ee_euler, np.float64).ravel()
+    response.ee_pos = _packed(inst.ee_pos, 'd')
+    response.ee_euler = _packed(inst.ee_euler, 'd')
     response.safety_distance_m = float(inst.safety_distance_m)
-    response.location_q = np.ascontiguousarray(tables.location_q, np.float64).ravel()
-    response.transfer = np.ascontiguousarray(tables.transfer_s, np.float32).ravel()
+    response.location_q = _packed(tables.location_q, 'd')
+    response.transfer = _packed(tables.transfer_s, 'f')
     response.transfer_ok = tables.transfer_ok.ravel().tolist()
-    response.idle_transfer = np.ascontiguousarray(tables.idle_transfer_s, np.float32).ravel()
+    response.idle_transfer = _packed(tables.idle_transfer_s, 'f')
     response.idle_transfer_ok = tables.idle_transfer_ok.ravel().tolist()
-    response.return_home = np.ascontiguousarray(tables.home_s, np.float32).ravel()
+    response.return_home = _packed(tables.home_s, 'f')
     response.return_home_ok = tables.home_ok.ravel().tolist()
 
 
 def _array(values, dtype, shape: tuple[int, ...], name: str) -> np.ndarray:
-    a = np.asarray(values, dtype)
+    a = _bools(values) if dtype is bool else np.asarray(values, dtype)
     if a.size != int(np.prod(shape)):
         raise ValueError(f'cost tables: {name} has {a.size} values, expected {int(np.prod(shape))}')
     return a.reshape(shape)
@@ -84,11 +99,11 @@ def fill_transit(response: PredictCostTables.Response, source, request: PredictC
     if len(request.pair_left):
         dur, ok = source.transit_tables(np.asarray(request.pair_left, np.int64),
                                         np.asarray(request.pair_right, np.int64))
-        response.transit = np.ascontiguousarray(dur, np.float32).ravel()
+        response.transit = _packed(dur, 'f')
         response.transit_ok = np.asarray(ok, bool).ravel().tolist()
     if len(request.cell_left):
         dur, ok = source.transit_cells(*(np.asarray(c, np.int64) for c in cells))
-        response.cell_transit = np.ascontiguousarray(dur, np.float32)
+        response.cell_transit = _packed(dur, 'f')
         response.cell_transit_ok = np.asarray(ok, bool).tolist()
 
 
@@ -133,13 +148,13 @@ class ServiceTransitSource:
         return scenario_tables_from(response)
 
     def transit_tables(self, loc_left: np.ndarray, loc_right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        r = self._request(pair_left=np.asarray(loc_left, np.int32), pair_right=np.asarray(loc_right, np.int32))
+        r = self._request(pair_left=_packed(loc_left, 'i'), pair_right=_packed(loc_right, 'i'))
         shape = (len(loc_left), self.n + 1, self.n + 1)
         return _array(r.transit, np.float32, shape, 'transit'), _array(r.transit_ok, bool, shape, 'transit_ok')
 
     def transit_cells(self, loc_left, loc_right, left_cell, right_cell) -> tuple[np.ndarray, np.ndarray]:
-        r = self._request(cell_left_loc=np.asarray(loc_left, np.int32), cell_right_loc=np.asarray(loc_right, np.int32),
-                          cell_left=np.asarray(left_cell, np.int32), cell_right=np.asarray(right_cell, np.int32))
+        r = self._request(cell_left_loc=_packed(loc_left, 'i'), cell_right_loc=_packed(loc_right, 'i'),
+                          cell_left=_packed(left_cell, 'i'), cell_right=_packed(right_cell, 'i'))
         m = (len(left_cell),)
         return _array(r.cell_transit, np.float32, m, 'cell_transit'), _array(r.cell_transit_ok, bool, m, 'cell_transit_ok')
 
