@@ -39,6 +39,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from dual_arm_sim.ros.guards import guards_of
 from dual_arm_sim.ros.health import Health
+from dual_arm_sim.ros.listener import TopicListener
 from dual_arm_sim.ros.main import run_node
 from dual_arm_sim.ros.params import ParamSpec, declare, purpose_of, values
 from dual_arm_sim.ros.qos import latched_qos
@@ -173,6 +174,10 @@ class ExecutorNode(Node):
         self.get_logger().info(f'executor ready: {len(self._limits.joint_names)} joints, faults '
                                f'{sorted(fail) or "none"}')
 
+    def destroy_node(self) -> None:
+        self._listener.close()
+        super().destroy_node()
+
     # ------------------------------------------------------------------ parameters
     def _parameter_values(self) -> dict:
         return values(self, SPECS)
@@ -211,8 +216,9 @@ class ExecutorNode(Node):
     # ------------------------------------------------------------------ interfaces
     def _make_interfaces(self) -> None:
         group = self._group
-        self.create_subscription(JointState, 'joint_states', self._on_joint_states,
-                                 qos_profile_sensor_data, callback_group=group)
+        # 100 Hz: on a thread of its own (ros/listener.py), not through this node's thread pool
+        self._listener = TopicListener(self, [(JointState, 'joint_states', self._on_joint_states,
+                                               qos_profile_sensor_data)])
         self.create_subscription(WorkspaceState, 'workspace/state', self._on_workspace_state,
                                  latched_qos(), callback_group=group)
         self.create_subscription(DiagnosticStatus, 'arm_controller/status', self._on_controller_status,

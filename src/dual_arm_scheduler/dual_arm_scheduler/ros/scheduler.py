@@ -32,6 +32,7 @@ from rosgraph_msgs.msg import Clock
 
 from dual_arm_sim.ros.guards import guards_of
 from dual_arm_sim.ros.health import Health
+from dual_arm_sim.ros.listener import TopicListener
 from dual_arm_sim.ros.main import run_node
 from dual_arm_sim.ros.params import ParamSpec, declare, purpose_of
 from dual_arm_sim.ros.qos import latched_qos
@@ -343,8 +344,8 @@ class SchedulerNode(Node):
         # when /clock last came (wall s): the cell's clock is followed while it does (MotionClock)
         self._clock_received_s = -math.inf
         self._motion_clock = MotionClock()
-        self.create_subscription(Clock, '/clock', self.on_clock, QoSProfile(depth=1),
-                                 callback_group=clients)
+        # /clock: on a thread of its own (ros/listener.py), not through this node's thread pool
+        self._listener = TopicListener(self, [(Clock, '/clock', self.on_clock, QoSProfile(depth=1))])
         self.tables_client = self.create_client(PredictCostTables, 'cost_predictor/predict_cost_tables',
                                                 callback_group=clients)
         self.execute_client = RaceFreeActionClient(self, ExecuteJointAction, 'executor/execute_joint_action',
@@ -366,6 +367,10 @@ class SchedulerNode(Node):
         self.publish_status(DiagnosticStatus.OK, 'idle')
         self.health.ready()
         self.get_logger().info(f'ready (method {self.method})')
+
+    def destroy_node(self) -> None:
+        self._listener.close()
+        super().destroy_node()
 
     def confirm_executor(self) -> None:
         """One service round trip with the executor node before the first joint action.

@@ -3,7 +3,8 @@
 Publishes `joint_states` (all 12 joints, positions + velocities, `publish_rate_hz`),
 `workspace/state` (latched, republished on every change: tasks, holding, location, fingertip poses),
 `workspace/markers` (boxes and place targets for RViz), `robot/markers` (both arms as stick models
-posed by forward kinematics, `ros/robot_markers.py`) and `/clock` (the cell's clock). Follows
+posed by forward kinematics, `ros/robot_markers.py`) and `/clock` (the cell's clock, at
+`clock_rate_hz`). Follows
 `arm_controller/joint_trajectory` as a joint_trajectory_controller would, at `time_scale` x real time, and reports each trajectory on
 `arm_controller/status`. A trajectory with no points means "stop and hold" (ROS 1 JTC's topic
 convention): every joint brakes from the state it has reached at its acceleration limit. Every stamp it publishes (joint_states, workspace/state, markers) is on the
@@ -64,6 +65,9 @@ SPECS = (
     ParamSpec('cell_config', '', "cell YAML; '' = the package's config/cell.yaml", read_only=True),
     ParamSpec('publish_rate_hz', 100.0, 'joint_states rate [Hz]', minimum=0.0, above_minimum=True,
               maximum=1000.0, read_only=True),
+    ParamSpec('clock_rate_hz', 50.0, "/clock rate [Hz]: every node's time under use_sim_time advances in "
+              "steps of time_scale / clock_rate_hz cell s (each /clock costs every node a wake-up)",
+              minimum=0.0, above_minimum=True, maximum=1000.0, read_only=True),
     ParamSpec('time_scale', 1.0, 'cell seconds per real second', minimum=0.0, above_minimum=True,
               maximum=100.0),
     ParamSpec('grasp_reach_m', 0.07, "largest fingertip height above a box top that still grasps it "
@@ -196,8 +200,9 @@ class SimulatorNode(Node):
         self.create_service(Trigger, 'simulator/reset', guard(self._on_reset, 'simulator/reset'))
         # on the steady clock: under use_sim_time a timer on the node's clock would wait for the
         # /clock that only this timer publishes
-        self.create_timer(1.0 / float(p['publish_rate_hz']), self._on_tick,
-                          clock=RosClock(clock_type=ClockType.STEADY_TIME))
+        steady = RosClock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0 / float(p['publish_rate_hz']), self._on_tick, clock=steady)
+        self.create_timer(1.0 / float(p['clock_rate_hz']), self._publish_clock, clock=steady)
         self._started = True
         self._publish_world()
         self.health.ready()
@@ -286,7 +291,6 @@ class SimulatorNode(Node):
     # ------------------------------------------------------------------ callbacks
     def _on_tick(self) -> None:
         t = self._cell_time_s()
-        self.clock_pub.publish(Clock(clock=cell_stamp(t)))
         self.health.count('joint_states')
         q, v = self.follower.sample(t)
         msg = JointState(name=self.joint_names)
@@ -309,6 +313,9 @@ class SimulatorNode(Node):
         self.health.set_busy(moving)
         if self.viewer is not None:
             self.viewer.update(q, self._box_views(q))
+
+    def _publish_clock(self) -> None:
+        self.clock_pub.publish(Clock(clock=self._cell_stamp()))
 
     def _check_collision(self, q: np.ndarray) -> None:
         """Warn (once per trajectory) when the commanded motion makes something collide."""
