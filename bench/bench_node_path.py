@@ -184,13 +184,14 @@ class Client:
 class InProcess:
     """The same method on the same scenario in this process (the path `dual-arm-eval` measures)."""
 
-    def __init__(self, planning_budget: str = 'time') -> None:
+    def __init__(self, planning_budget: str = 'time', endpoint_checks: bool = True) -> None:
         from dual_arm_scheduler.learning.predictor.inference import CostPredictor
         from dual_arm_scheduler.methods import budget_of
         from dual_arm_scheduler.paths import shipped_model
         from dual_arm_sim.cell import Cell
 
         self.budget = budget_of(planning_budget)     # the scheduler's planning_budget, same value
+        self.endpoint_checks = endpoint_checks       # the cost_predictor's endpoint_checks, same value
         self.cell = Cell()
         self.predictor = CostPredictor.load(shipped_model('cost_predictor.pt'), threads=1)  # as the node
 
@@ -211,8 +212,9 @@ class InProcess:
         from dual_arm_scheduler.learning.predictor.inference import PredictedCostModel, table_cost_model
 
         if self.kept is None:
-            self.kept = table_cost_model(PredictedCostModel.from_oracle(self.predictor, self.oracle, self.scene),
-                                         self.instance)
+            model = PredictedCostModel.from_oracle(self.predictor, self.oracle, self.scene,
+                                                   endpoint_checks=self.endpoint_checks)
+            self.kept = table_cost_model(model, self.instance)
         return self.kept
 
     def plan(self, method: str):
@@ -235,12 +237,14 @@ class InProcess:
                           OnlineConfig.from_limits(MAX_STEP_BACKS, PLANNING_TIME_LIMIT_S))
 
 
-def start_bringup(out: Path, time_scale: float, planning_budget: str = 'time') -> subprocess.Popen:
+def start_bringup(out: Path, time_scale: float, planning_budget: str = 'time',
+                  endpoint_checks: bool = True) -> subprocess.Popen:
     from dual_arm_scheduler.paths import package_data_dir
 
     params = yaml.safe_load((package_data_dir('config') / 'suite.yaml').read_text())
     params['/**/simulator']['ros__parameters'].update(n_tasks=3, seed=0, time_scale=time_scale)
     params['/**/scheduler']['ros__parameters'].update(planning_budget=planning_budget)
+    params.setdefault('/**/cost_predictor', {}).setdefault('ros__parameters', {})['endpoint_checks'] = endpoint_checks
     params_file = out / 'params.yaml'
     params_file.write_text(yaml.safe_dump(params))
     log = open(out / 'bringup.log', 'wb')
@@ -273,7 +277,7 @@ def scenario_files(n: int, count: int, out: Path) -> list[tuple[Path, list[int]]
 
 
 def run(args: argparse.Namespace, out: Path) -> list[Row]:
-    client, local = Client(), InProcess(args.planning_budget)
+    client, local = Client(), InProcess(args.planning_budget, not args.no_endpoint_checks)
     rows: list[Row] = []
     try:
         client.wait_for_suite()
@@ -345,6 +349,8 @@ def main(argv: list[str] | None = None) -> int:
 
     p.add_argument('--planning-budget', choices=BUDGET_MODES, default='time',
                    help="both sides' searches on wall-clock budgets (the suite's default) or on fixed amounts")
+    p.add_argument('--no-endpoint-checks', action='store_true',
+                   help="both sides' predicted costs without the exact start/goal collision checks")
     args = p.parse_args(argv)
     if args.quick:
         args.n, args.instances, args.methods, args.rearrange_n = [10, 40], 1, ['portfolio+ls', 'matching'], [10]
@@ -357,7 +363,7 @@ def main(argv: list[str] | None = None) -> int:
     with domain_id() as domain, tempfile.TemporaryDirectory(prefix='bench_node_path_') as tmp:
         os.environ['ROS_DOMAIN_ID'] = str(domain)
         out = Path(tmp)
-        bringup = start_bringup(out, args.time_scale, args.planning_budget)
+        bringup = start_bringup(out, args.time_scale, args.planning_budget, not args.no_endpoint_checks)
         try:
             rows = run(args, out)
         except RuntimeError as error:

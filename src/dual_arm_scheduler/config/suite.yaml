@@ -20,7 +20,9 @@
     model_path: ''             # '' = the shipped models/cost_predictor.pt
     max_tasks: 40
     torch_threads: 1
-    feasibility_threshold: 0.5
+    feasibility_threshold: 0.5  # the network alone (endpoint_checks false)
+    endpoint_checks: true      # start/goal collisions by the cell's check, the network deciding the rest
+    path_threshold: 0.01       # with endpoint_checks: p(feasible) cut between free endpoints
 
 /**/executor:
   ros__parameters:

@@ -315,8 +315,9 @@ def run_report(config: CalibrateConfig, cell_hash: str) -> dict:
     if report.main(argv) != 0:
         raise CalibrationError("the held-out report failed (see the line above)")
     rows = json.loads((out / "cost_predictor_report.json").read_text())["rows"]
-    first = next(iter(rows.values()))
-    return {k: first[k] for k in first if isinstance(first[k], (int, float))}
+    # the row of what the suite runs: the predictor with its endpoint checks (the report's second)
+    name = next((k for k in rows if "endpoint checks" in k), next(iter(rows)))
+    return {"row": name, **{k: v for k, v in rows[name].items() if isinstance(v, (int, float))}}
 
 
 def model_card(config: CalibrateConfig, cell_hash: str) -> str:

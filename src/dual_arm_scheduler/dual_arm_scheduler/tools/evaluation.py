@@ -171,6 +171,11 @@ def cmd_make_sets(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------------------------------
 # Running one instance (the worker function: module-level so it pickles for pools and Ray)
 # ---------------------------------------------------------------------------------------------
+# Settings added to EvalConfig since runs were first recorded, with the value those runs had (a
+# record's config without the key was made so).
+LEGACY_SETTINGS = {"endpoint_checks": False}
+
+
 @dataclass(frozen=True)
 class EvalConfig:
     """What one evaluation run does on every instance."""
@@ -178,6 +183,7 @@ class EvalConfig:
     methods: tuple[str, ...] = DEFAULT_METHODS
     cost_model: str = "predicted"
     predictor_path: str = ""          # '' = the shipped model
+    endpoint_checks: bool = True      # the predictor's exact start/goal collision checks (endpoints.py)
     cell_config: str = ""             # cell YAML ('' = dual_arm_sim's config/cell.yaml), absolute
     allow_cell_mismatch: bool = False  # plan on a predictor trained for another cell (experts)
     allocator_path: str = ""          # '' = the shipped RL allocator
@@ -220,10 +226,12 @@ def _predictor(path: str):
     return _WORKER_CACHE[key]
 
 
-def make_cost_model(kind: str, oracle, cell, predictor_path: str = "", instance=None):
+def make_cost_model(kind: str, oracle, cell, predictor_path: str = "", instance=None,
+                    endpoint_checks: bool = True):
     """The cost model a method plans on: 'predicted' (the learned predictor's tables through
-    `table_costs.TableCostModel`, what the scheduler node plans on; needs `instance`), 'euclidean'
-    (joint space, URDF limits) or 'oracle' (motion-planning every cell, cached)."""
+    `table_costs.TableCostModel`, what the scheduler node plans on; needs `instance`; with the
+    predictor's exact endpoint checks unless `endpoint_checks` is False), 'euclidean' (joint space,
+    URDF limits) or 'oracle' (motion-planning every cell, cached)."""
     from dual_arm_scheduler.core.costs import EuclideanCostModel, OracleCostModel
 
     if kind == "predicted":
@@ -232,7 +240,8 @@ def make_cost_model(kind: str, oracle, cell, predictor_path: str = "", instance=
         if instance is None:
             raise ValueError("the predicted cost model is the scheduler's tables of one instance: pass it")
 
-        return table_cost_model(PredictedCostModel.from_oracle(_predictor(predictor_path), oracle), instance)
+        model = PredictedCostModel.from_oracle(_predictor(predictor_path), oracle, endpoint_checks=endpoint_checks)
+        return table_cost_model(model, instance)
     if kind == "euclidean":
         return EuclideanCostModel.from_oracle(oracle, cell)
     if kind == "oracle":
@@ -299,7 +308,7 @@ def evaluate_instance(job: InstanceJob) -> dict:
     # must not be timed on matrices an earlier method paid for (IK stays cached in the oracle).
     results = [
         _run_method(m, instance, make_cost_model(job.config.cost_model, oracle, cell, job.config.predictor_path,
-                                                 instance), oracle, job.config)
+                                                 instance, job.config.endpoint_checks), oracle, job.config)
         for m in job.config.methods
     ]
     record: dict[str, Any] = {"n": job.n, "index": job.index, "seed": scenario.seed,
@@ -387,6 +396,7 @@ class BoundJob:
     iterations: int
     time_budget_s: float
     known_bound: dict | None = None   # an earlier run's bound of the same instance and cost model
+    endpoint_checks: bool = False     # as the run's records were made (runs before the checks: False)
 
 
 def bound_instance(job: BoundJob) -> dict:
@@ -412,7 +422,7 @@ def bound_instance(job: BoundJob) -> dict:
     scenario = scenario_from_dict(job.scenario)
     oracle = MotionOracle(cell, scenario, OracleConfig(build_trajectories=False))
     instance = RearrangementInstance.from_scenario(scenario, cell, oracle)
-    model = make_cost_model(job.cost_model, oracle, cell, job.predictor_path, instance)
+    model = make_cost_model(job.cost_model, oracle, cell, job.predictor_path, instance, job.endpoint_checks)
     costs = LocationCosts(instance, model)
     n = instance.n
     model_cost: dict[str, float | None] = {}
@@ -469,7 +479,8 @@ def cmd_bound(args: argparse.Namespace, argv: Sequence[str]) -> int:
             raise BenchmarkError(f"n = {rec['n']} instance {rec['index']}: the set's seed {scenario.get('seed')} is not "
                                  f"the record's {rec['seed']} (other sets)")
         known = reusable.get((rec["n"], rec["index"], rec["seed"]))
-        jobs.append(BoundJob(scenario, rec, cost_model, predictor_path, args.iterations, args.time_budget_s, known))
+        jobs.append(BoundJob(scenario, rec, cost_model, predictor_path, args.iterations, args.time_budget_s, known,
+                             bool(config.get("endpoint_checks", LEGACY_SETTINGS["endpoint_checks"]))))
     jobs.sort(key=lambda j: (j.record["index"], j.record["n"]))
     bounds_path = out / BOUNDS_FILE
     done = _done_keys(bounds_path)
@@ -794,6 +805,16 @@ def write_plot(cells: dict, methods: list[str], sizes: list[int], path: Path) ->
     plt.close(fig)
 
 
+def _feasibility_note(meta: dict) -> str:
+    """How the predicted model decided feasibility, for the report's cost-model line (a run
+    recorded before the endpoint checks has no key: the network alone)."""
+    if meta.get("cost_model") != "predicted":
+        return ""
+    if meta.get("endpoint_checks", LEGACY_SETTINGS["endpoint_checks"]):
+        return " (feasibility: exact start/goal collision checks, the network deciding the rest)"
+    return " (feasibility: the network alone)"
+
+
 def _sets_dir_name(sets_dir: str | None) -> str:
     """How a report names its sets' directory: `benchmarks/` for the package's, else the path given."""
     if not sets_dir:
@@ -823,7 +844,7 @@ def write_report(records: list[dict], out_dir: Path, meta: dict) -> Path:
     lines += [
         f"Generated {meta['date']} by `{meta['command']}` on {meta['machine']}.",
         *([meta["replaced"]] if meta.get("replaced") else []),
-        f"Cost model the methods plan on: `{meta['cost_model']}`; each method runs through the scheduler node's "
+        f"Cost model the methods plan on: `{meta['cost_model']}`{_feasibility_note(meta)}; each method runs through the scheduler node's "
         "online loop (`online.run_online`): every joint action is executed by the motion-planning oracle (OMPL + "
         "time parameterization) and never reverted; a failed one is masked and the method re-decides.",
         f"Cell config hash `{meta.get('cell_hash', '?')}` (cell config `{meta.get('cell_config', '(default)')}`); "
@@ -907,7 +928,7 @@ def _check_resumable(out: Path, config: EvalConfig) -> None:
         return
     old = json.loads(old_path.read_text()).get("config", {})
     new = json.loads(json.dumps(asdict(config)))
-    defaults = json.loads(json.dumps(asdict(EvalConfig())))   # a setting added since: its default then
+    defaults = {**json.loads(json.dumps(asdict(EvalConfig()))), **LEGACY_SETTINGS}
     changed = sorted(k for k in new if old.get(k, defaults[k]) != new[k])
     if changed:
         raise BenchmarkError(f"{out} holds a run with other settings ({', '.join(changed)}): resume it with "
@@ -965,7 +986,7 @@ def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     config = EvalConfig(
         methods=tuple(args.methods), cost_model=args.cost_model,
         predictor_path=args.predictor or _cell_shipped_model("cost_predictor.pt", cell_hash),
-        cell_config=cell_config, allow_cell_mismatch=args.allow_cell_mismatch,
+        endpoint_checks=not args.no_endpoint_checks, cell_config=cell_config, allow_cell_mismatch=args.allow_cell_mismatch,
         allocator_path=args.allocator or _cell_shipped_model("allocator.pt", cell_hash),
         loss_n=args.loss_n, loss_method=args.loss_method,
         loss_instances=args.loss_instances,
@@ -997,7 +1018,7 @@ def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     meta = {
         "command": "dual-arm-eval " + " ".join(argv),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {args.workers if not args.ray_address else 'Ray'} workers",
-        "cost_model": args.cost_model, "cell_hash": cell_hash, "cell_config": args.cell_config or "(default)",
+        "cost_model": args.cost_model, "endpoint_checks": config.endpoint_checks, "cell_hash": cell_hash, "cell_config": args.cell_config or "(default)",
         "sets_dir": args.sets_dir, "set_counts": {str(n): len(v) for n, v in sets.items()}, "notes": notes,
     }
     meta["models"] = models_line(config)
@@ -1090,6 +1111,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--cost-model", default="predicted", help=f"one of {COST_MODELS}")
     r.add_argument("--predictor", default="", help="predictor checkpoint ('' = shipped)")
     r.add_argument("--allocator", default="", help="RL allocator checkpoint ('' = shipped)")
+    r.add_argument("--no-endpoint-checks", action="store_true",
+                   help="the predictor's network alone decides feasibility (no exact start/goal collision checks)")
     # methods.budget.BUDGET_MODES, spelled out: importing the methods package costs the CLI 1.3 s
     r.add_argument("--planning-budget", default="time", choices=("time", "work"),
                    help="how the searching methods stop: wall-clock budgets, or fixed amounts of search "

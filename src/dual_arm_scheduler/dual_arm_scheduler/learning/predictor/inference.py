@@ -11,8 +11,9 @@ Three layers, from the lowest:
   so it is predicted once per scenario and cached.
 
 Matrix convention (docs/core_api.md): row = left arm's choice, column = right arm's choice, index
-n = idle. The feasibility of `matrices()` combines the learned feasibility of both motions with the
-hard rules (`dual_arm_sim.rules.global_mask`); the `CostModel` methods return learned feasibility
+n = idle. A model built `from_oracle` decides each motion's start and goal collisions with the cell's
+own check (`endpoints.py`) and leaves the rest to the network. The feasibility of `matrices()`
+combines the feasibility of both motions with the hard rules (`dual_arm_sim.rules.global_mask`); the `CostModel` methods return learned feasibility
 AND reachability only, since the state's mask applies the other hard rules on top.
 """
 
@@ -29,6 +30,7 @@ import numpy as np
 import torch
 
 from dual_arm_scheduler.core.costs import BatchedCostViews, assemble_step_costs
+from dual_arm_scheduler.learning.predictor.endpoints import DEFAULT_PATH_THRESHOLD, EndpointChecker
 from dual_arm_scheduler.learning.predictor.features import TRANSFER, TRANSIT, MotionLayout, encode_motions
 from dual_arm_scheduler.learning.predictor.model import CheckpointInfo, CostPredictorNet, load_checkpoint
 from dual_arm_sim import rules
@@ -233,6 +235,7 @@ class PredictedCostModel(BatchedCostViews):
         predictor: CostPredictor,
         geometry: TaskGeometry,
         safety_distance_m: float = SAFETY_DISTANCE_M,
+        endpoints: EndpointChecker | None = None,
     ) -> None:
         if geometry.n_joints != predictor.n_joints:
             raise InferenceInputError(
@@ -242,6 +245,7 @@ class PredictedCostModel(BatchedCostViews):
             raise InferenceInputError(f"safety_distance_m must be finite and >= 0, got {safety_distance_m}")
         self.predictor = predictor
         self.geometry = geometry
+        self.endpoints = endpoints
         self.safety_distance_m = float(safety_distance_m)
         self.n = geometry.n
         self._static = rules.static_mask(geometry.pick_xy, geometry.place_xy, geometry.reachable,
@@ -257,11 +261,17 @@ class PredictedCostModel(BatchedCostViews):
         self._home_cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
     @classmethod
-    def from_oracle(cls, predictor: CostPredictor, oracle, scenario=None, safety_distance_m: float | None = None):
-        """Build from a `MotionOracle` (IK cached there) with its safety distance unless given."""
+    def from_oracle(cls, predictor: CostPredictor, oracle, scenario=None, safety_distance_m: float | None = None,
+                    endpoint_checks: bool = True, path_threshold: float = DEFAULT_PATH_THRESHOLD):
+        """Build from a `MotionOracle` (IK cached there) with its safety distance unless given.
+
+        endpoint_checks: decide start and goal collisions with the oracle's cell exactly
+        (`endpoints.py`), the network deciding the rest at `path_threshold`; False: the network's
+        feasibility alone, at the predictor's threshold."""
         if safety_distance_m is None:  # the oracle's resolved value (its config's, else the cell's)
             safety_distance_m = float(oracle.safety_distance_m)
-        return cls(predictor, TaskGeometry.from_oracle(oracle, scenario), safety_distance_m)
+        endpoints = EndpointChecker(oracle.cell, predictor.layout, path_threshold) if endpoint_checks else None
+        return cls(predictor, TaskGeometry.from_oracle(oracle, scenario), safety_distance_m, endpoints)
 
     # --- row building (vectorized over cells) ---------------------------------------------------
     def _transit_rows(self, q_left: np.ndarray, q_right: np.ndarray) -> np.ndarray:
@@ -321,6 +331,8 @@ class PredictedCostModel(BatchedCostViews):
         dur = np.zeros(rows.shape[0], np.float32)
         if keep.any():
             prob[keep], dur[keep] = self.predictor.predict_rows(rows[keep])
+            if self.endpoints is not None:   # the decision itself, as 1 / 0 (`endpoints.py`)
+                prob[keep] = self.endpoints.feasible(rows[keep], prob[keep])
         return prob, dur
 
     # --- cached pieces ------------------------------------------------------------------------------
@@ -620,7 +632,7 @@ class PredictedCostModel(BatchedCostViews):
         todo = np.flatnonzero(possible)
         if todo.size:
             rows = self._transit_cell_rows(self._loc_q[0, il[todo]], self._loc_q[1, ir[todo]], i[todo], j[todo])
-            prob, dur[todo] = self.predictor.predict_rows(rows)
+            prob, dur[todo] = self._predict(rows, np.ones(todo.size, bool))
             ok[todo] = prob >= self.predictor.threshold
         return dur, ok
 
@@ -633,7 +645,8 @@ def predict_cost_matrices(
     safety_distance_m: float = SAFETY_DISTANCE_M,
 ) -> CostMatrices:
     """One-shot form of `PredictedCostModel.matrices` (no cache kept between calls: for repeated
-    queries on one scenario keep a `PredictedCostModel`)."""
+    queries on one scenario keep a `PredictedCostModel`). Without a cell there are no endpoint
+    checks: the network alone decides feasibility."""
     return PredictedCostModel(predictor, geometry, safety_distance_m).matrices(q_current, done)
 
 
@@ -670,11 +683,13 @@ class PredictedCostCache:
     when the task set changes; the least recently used scenarios beyond `max_scenarios` go.
     """
 
-    def __init__(self, predictor: CostPredictor, cell, max_scenarios: int = 8) -> None:
+    def __init__(self, predictor: CostPredictor, cell, max_scenarios: int = 8, endpoint_checks: bool = True,
+                 path_threshold: float = DEFAULT_PATH_THRESHOLD) -> None:
         if max_scenarios <= 0:
             raise InferenceInputError(f"max_scenarios must be positive, got {max_scenarios}")
         self.predictor = predictor
         self.cell = cell
+        self.endpoint_checks, self.path_threshold = bool(endpoint_checks), float(path_threshold)
         self.max_scenarios = int(max_scenarios)
         self._scenarios: dict = {}
         self._tasks_by_key: dict[str, tuple] = {}
@@ -691,7 +706,9 @@ class PredictedCostCache:
             from dual_arm_sim.motion import MotionOracle, OracleConfig
 
             oracle = MotionOracle(self.cell, scenario, OracleConfig(build_trajectories=False))
-            prepared = PreparedScenario(scenario, oracle, PredictedCostModel.from_oracle(self.predictor, oracle, scenario))
+            model = PredictedCostModel.from_oracle(self.predictor, oracle, scenario, endpoint_checks=self.endpoint_checks,
+                                                   path_threshold=self.path_threshold)
+            prepared = PreparedScenario(scenario, oracle, model)
             digest = hashlib.sha1(repr(key).encode()).hexdigest()[:16]
             self._key_by_tasks[key] = f"{self._key_prefix}-{digest}"
             self._tasks_by_key[self._key_by_tasks[key]] = key

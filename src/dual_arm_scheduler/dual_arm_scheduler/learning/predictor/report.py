@@ -31,6 +31,7 @@ import torch
 from dual_arm_scheduler.learning.cell_binding import CellMismatchError, check_predictor_cell
 from dual_arm_scheduler.learning.predictor.model import load_checkpoint
 from dual_arm_scheduler.learning.predictor.dataset import REASONS, SAMPLE_TYPES, MotionDataset, load_dataset
+from dual_arm_scheduler.learning.predictor.endpoints import DEFAULT_PATH_THRESHOLD, EndpointChecker
 from dual_arm_scheduler.learning.predictor.features import MotionLayout
 from dual_arm_scheduler.learning.predictor.inference import CostPredictor
 from dual_arm_scheduler.learning.predictor.metrics import prediction_metrics
@@ -94,10 +95,12 @@ def checkpoint_predictions(
 
 def evaluate_all(
     model_paths: dict[str, str], test: MotionDataset, train: MotionDataset | None, manifest: dict,
-    precisions: tuple[str, ...] = ("float32",),
+    precisions: tuple[str, ...] = ("float32",), endpoints: EndpointChecker | None = None,
 ) -> dict:
     """Metrics of every model and baseline on `test` (baselines' scales fitted on `train`); each
-    model once per inference precision (rows after the first precision are named by it)."""
+    model once per inference precision (rows after the first precision are named by it), and with
+    `endpoints` once more as the suite runs it by default: exact start/goal collision checks, the
+    network deciding the rest (`endpoints.py`)."""
     rows: dict[str, dict] = {}
     details: dict[str, dict] = {}
     for name, path in model_paths.items():
@@ -107,6 +110,12 @@ def evaluate_all(
             rows[row_name] = prediction_metrics(test.feasible, p, test.duration_s, d)
             details[row_name] = info
             rows[row_name]["by_type"] = _breakdown(test, p, d)
+            if endpoints is not None and k == 0:
+                checked = endpoints.feasible(test.x, p).astype(np.float32)
+                row_name = f"{name} + exact endpoint checks (path threshold {endpoints.path_threshold:g})"
+                rows[row_name] = prediction_metrics(test.feasible, checked, test.duration_s, d)
+                details[row_name] = {**info, "endpoint_checks": endpoints.checks}
+                rows[row_name]["by_type"] = _breakdown(test, checked, d)
     fit_on = train if train is not None else test
     for name, fn in (("Euclidean distance (Cartesian, fitted speed)", euclidean_cartesian_s),
                      ("Joint-space distance (URDF limits)", lambda data: joint_space_s(data, manifest))):
@@ -233,6 +242,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--cell-config", default=None,
                         help="the cell the report is for (default: the cell of the held-out labels); "
                              "the labels and every model must be made for it")
+    parser.add_argument("--no-endpoint-checks", action="store_true",
+                        help="leave out the rows with exact start/goal collision checks (they need the cell)")
+    parser.add_argument("--path-threshold", type=float, default=DEFAULT_PATH_THRESHOLD,
+                        help="the network's threshold between collision-free endpoints (endpoints.py)")
     parser.add_argument("--allow-cell-mismatch", action="store_true",
                         help="evaluate models trained for another cell than the labels' (experts)")
     return parser.parse_args(argv)
@@ -262,6 +275,19 @@ def check_cells(args: argparse.Namespace, test_manifests: list[dict]) -> list[st
     return [w for w in warnings if w]
 
 
+def _endpoint_checker(args: argparse.Namespace, manifest: dict) -> EndpointChecker | None:
+    """The checker on the labels' cell: --cell-config's, else the default cell when the labels
+    were made in it (None, with a note, when the cell is not at hand)."""
+    from dual_arm_sim.cell import Cell, load_cell_config
+
+    config = load_cell_config(args.cell_config)
+    if config.config_hash() != manifest.get("cell_hash"):
+        print("dual-arm-predictor-report: note: no endpoint-check rows (the labels' cell is not the default "
+              "cell: pass its --cell-config)", file=sys.stderr)
+        return None
+    return EndpointChecker(Cell(config), MotionLayout(int(manifest["n_joints"])), args.path_threshold)
+
+
 def _model_name(path: str) -> str:
     predictor = CostPredictor.load(path, precision="float32")
     config = predictor.net.config
@@ -283,7 +309,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.train:
         train, train_manifests = load_dataset(args.train, max_motions=args.max_train)
     models = {_model_name(p): p for p in [args.model, *args.ablation]}
-    result = evaluate_all(models, test, train, test_manifests[0], tuple(args.precisions))
+    endpoints = None if args.no_endpoint_checks else _endpoint_checker(args, test_manifests[0])
+    result = evaluate_all(models, test, train, test_manifests[0], tuple(args.precisions), endpoints)
     text = render_markdown(result, test, test_manifests, None if train is None else len(train), train_manifests)
     print(text)
     if args.out:
