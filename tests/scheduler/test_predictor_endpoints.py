@@ -77,7 +77,7 @@ def test_each_distinct_endpoint_is_checked_once(cell):
 
 def test_feasible_needs_free_endpoints_and_the_path_threshold(cell):
     rows = random_motions(cell, 120, seed=2)
-    checker = EndpointChecker(cell, MotionLayout(cell.n_joints), path_threshold=0.3)
+    checker = EndpointChecker(cell, MotionLayout(cell.n_joints), path_threshold=0.3, confidence=1.0)
     collides = direct_collisions(cell, rows)
     p = np.linspace(0.0, 1.0, len(rows))
     feasible = checker.feasible(rows, p)
@@ -85,17 +85,35 @@ def test_feasible_needs_free_endpoints_and_the_path_threshold(cell):
     np.testing.assert_array_equal(feasible[~collides], p[~collides] >= 0.3)
 
 
+def test_the_networks_sure_answers_stand_unchecked(cell):
+    """Above `confidence` feasible, below 1 - `confidence` infeasible, whatever the endpoints; only
+    the rows between are checked."""
+    rows = random_motions(cell, 120, seed=5)
+    collides = direct_collisions(cell, rows)
+    p = np.where(np.arange(120) % 3 == 0, 0.9995, np.where(np.arange(120) % 3 == 1, 0.0005, 0.5))
+    checker = EndpointChecker(cell, MotionLayout(cell.n_joints), path_threshold=0.01, confidence=0.999)
+    feasible = checker.feasible(rows, p)
+    np.testing.assert_array_equal(feasible[p > 0.999], True)
+    np.testing.assert_array_equal(feasible[p < 0.001], False)
+    middle = p == 0.5
+    np.testing.assert_array_equal(feasible[middle], ~collides[middle])
+    assert collides[p > 0.999].any() and not collides[p < 0.001].all(), 'the sample should test both overrides'
+    assert checker.decided <= 2 * middle.sum(), 'a sure row was checked'
+
+
 def test_bad_settings_are_refused(cell):
     with pytest.raises(ValueError, match="path_threshold"):
         EndpointChecker(cell, MotionLayout(cell.n_joints), path_threshold=1.0)
+    with pytest.raises(ValueError, match="confidence"):
+        EndpointChecker(cell, MotionLayout(cell.n_joints), confidence=0.4)
     with pytest.raises(ValueError, match="joints"):
         EndpointChecker(cell, MotionLayout(cell.n_joints + 1))
 
 
 def test_the_predicted_model_never_offers_a_motion_into_collision():
-    """On a real scenario, with a random network that calls most cells feasible: with the checks
-    no transit or transfer cell whose goal collides is feasible, and every free cell the network
-    calls feasible is; without them the network alone decides."""
+    """On a real scenario, with a random network that calls most cells feasible (p about 0.9997):
+    with every cell checked (confidence 1) no transit into collision is feasible, and every free
+    cell the network calls feasible is; without the checks the network alone decides."""
     from dual_arm_sim.cell import Cell
     from dual_arm_sim.motion import MotionOracle, OracleConfig
     from dual_arm_sim.scenario import sample_scenario
@@ -113,7 +131,7 @@ def test_the_predicted_model_never_offers_a_motion_into_collision():
         with torch.no_grad():
             net.mlp[-1].bias.add_(torch.tensor([8.0, 0.0, 0.0]))   # feasibility logit high: 'feasible' nearly everywhere
         predictor = CostPredictor(net, precision="float32")
-        checked = PredictedCostModel.from_oracle(predictor, oracle, scenario)
+        checked = PredictedCostModel.from_oracle(predictor, oracle, scenario, confidence=1.0)
         plain = PredictedCostModel.from_oracle(predictor, oracle, scenario, endpoint_checks=False)
         geometry, n = checked.geometry, 8
         done = np.zeros(n, bool)

@@ -23,6 +23,7 @@
     feasibility_threshold: 0.5  # the network alone (endpoint_checks false)
     endpoint_checks: true      # start/goal collisions by the cell's check, the network deciding the rest
     path_threshold: 0.01       # with endpoint_checks: p(feasible) cut between free endpoints
+    check_confidence: 0.999    # with endpoint_checks: the network's surer answers stand unchecked
 
 /**/executor:
   ros__parameters:

@@ -10,8 +10,12 @@ A collision check costs about 0.1 ms, the price of a few network rows, so the pr
 exactly and learns what is expensive: whether a planner finds a path between two free
 configurations, and how long the motion takes.
 
-A motion is feasible when neither endpoint collides and the network's probability reaches
-`path_threshold`. That threshold is lower than the network's own 0.5, because the network's
+Where the network is sure it stands: a probability above `confidence` (0.999) is feasible and one
+below 1 - `confidence` infeasible without a check. On the held-out labels of both cells not one
+motion above 0.999 collided and not one below 0.001 was feasible, and those are two thirds of the
+rows: checking only the rest (28-37 % of the rows) kept the accuracy of checking all of them within
+0.0-0.07 points on the validation labels, at a third of the checks. Between the two, a motion is
+feasible when neither endpoint collides and the network's probability reaches `path_threshold`. That threshold is lower than the network's own 0.5, because the network's
 probability also carries the collision risk the check has already excluded: among endpoint-free
 held-out motions a planner failed on 1 of 4,711 (Panda) and 0 of 5,007 (default cell), and the
 network's probability of those feasible motions fell below 0.5 for 2.9 % of them (Panda). The
@@ -20,8 +24,8 @@ default is chosen on a validation label set (models/cost_predictor.md, "Endpoint
 Rows repeat configurations (the goals of a transit matrix are the same pre-grasp pairs from every
 start pair, a transfer's start is a transit's goal with the boxes held), so each distinct
 (configuration, held boxes) is checked once and its answer kept for the checker's lifetime (one
-scenario in `PredictedCostModel`). The cost: about 6,000 checks for a first plan at n = 40 (0.3-0.5 s in-process, a fifth of a
-`portfolio+ls` plan; README, "Exact endpoint checks"). Deciding pairs of arm poses whose
+scenario in `PredictedCostModel`). The cost (README, "Exact endpoint checks"): checking every row took about 6,000 checks for a
+first plan at n = 40 (0.3-0.5 s in-process). Deciding pairs of arm poses whose
 bounding boxes are apart from each arm alone took 70 % fewer two-arm checks and no less time:
 the checks of overlapping pairs, which remain, are where the time goes.
 """
@@ -33,6 +37,7 @@ import numpy as np
 from dual_arm_scheduler.learning.predictor.features import MotionLayout
 
 DEFAULT_PATH_THRESHOLD = 0.01
+DEFAULT_CONFIDENCE = 0.999
 
 
 class EndpointChecker:
@@ -43,13 +48,17 @@ class EndpointChecker:
     client is not; the cost_predictor serves one request at a time).
     """
 
-    def __init__(self, cell, layout: MotionLayout, path_threshold: float = DEFAULT_PATH_THRESHOLD) -> None:
+    def __init__(self, cell, layout: MotionLayout, path_threshold: float = DEFAULT_PATH_THRESHOLD,
+                 confidence: float = DEFAULT_CONFIDENCE) -> None:
         if not 0.0 <= path_threshold < 1.0:
             raise ValueError(f"path_threshold must be in [0, 1), got {path_threshold}")
+        if not 0.5 <= confidence <= 1.0:
+            raise ValueError(f"confidence must be in [0.5, 1] (1: check every motion), got {confidence}")
         if cell.n_joints != layout.n_joints:
             raise ValueError(f"the cell's arms have {cell.n_joints} joints, the rows {layout.n_joints}")
         self.cell, self.layout = cell, layout
         self.path_threshold = float(path_threshold)
+        self.confidence = float(confidence)
         self._known: dict[bytes, bool] = {}
         self.checks = 0   # collision checks run (cache misses)
 
@@ -92,5 +101,11 @@ class EndpointChecker:
         return hit[:b] | hit[b:]
 
     def feasible(self, rows: np.ndarray, p_feasible: np.ndarray) -> np.ndarray:
-        """bool [B]: both endpoints free and the network's probability >= path_threshold."""
-        return ~self.collides(rows) & (np.asarray(p_feasible) >= self.path_threshold)
+        """bool [B]: the network's answer where it is sure (p above `confidence` or below
+        1 - `confidence`), else both endpoints free and p >= `path_threshold`."""
+        p = np.asarray(p_feasible)
+        unsure = (p >= 1.0 - self.confidence) & (p <= self.confidence)
+        out = p > self.confidence
+        if unsure.any():
+            out[unsure] = ~self.collides(np.asarray(rows)[unsure]) & (p[unsure] >= self.path_threshold)
+        return out

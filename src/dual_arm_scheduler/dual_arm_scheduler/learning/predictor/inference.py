@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from dual_arm_scheduler.core.costs import BatchedCostViews, assemble_step_costs
-from dual_arm_scheduler.learning.predictor.endpoints import DEFAULT_PATH_THRESHOLD, EndpointChecker
+from dual_arm_scheduler.learning.predictor.endpoints import DEFAULT_CONFIDENCE, DEFAULT_PATH_THRESHOLD, EndpointChecker
 from dual_arm_scheduler.learning.predictor.features import TRANSFER, TRANSIT, MotionLayout, encode_motions
 from dual_arm_scheduler.learning.predictor.model import CheckpointInfo, CostPredictorNet, load_checkpoint
 from dual_arm_sim import rules
@@ -262,15 +262,18 @@ class PredictedCostModel(BatchedCostViews):
 
     @classmethod
     def from_oracle(cls, predictor: CostPredictor, oracle, scenario=None, safety_distance_m: float | None = None,
-                    endpoint_checks: bool = True, path_threshold: float = DEFAULT_PATH_THRESHOLD):
+                    endpoint_checks: bool = True, path_threshold: float = DEFAULT_PATH_THRESHOLD,
+                    confidence: float = DEFAULT_CONFIDENCE):
         """Build from a `MotionOracle` (IK cached there) with its safety distance unless given.
 
         endpoint_checks: decide start and goal collisions with the oracle's cell exactly
-        (`endpoints.py`), the network deciding the rest at `path_threshold`; False: the network's
-        feasibility alone, at the predictor's threshold."""
+        (`endpoints.py`) where the network is not sure (`confidence`), the network deciding the
+        rest at `path_threshold`; False: the network's feasibility alone, at the predictor's
+        threshold."""
         if safety_distance_m is None:  # the oracle's resolved value (its config's, else the cell's)
             safety_distance_m = float(oracle.safety_distance_m)
-        endpoints = EndpointChecker(oracle.cell, predictor.layout, path_threshold) if endpoint_checks else None
+        endpoints = (EndpointChecker(oracle.cell, predictor.layout, path_threshold, confidence)
+                     if endpoint_checks else None)
         return cls(predictor, TaskGeometry.from_oracle(oracle, scenario), safety_distance_m, endpoints)
 
     # --- row building (vectorized over cells) ---------------------------------------------------
@@ -684,12 +687,13 @@ class PredictedCostCache:
     """
 
     def __init__(self, predictor: CostPredictor, cell, max_scenarios: int = 8, endpoint_checks: bool = True,
-                 path_threshold: float = DEFAULT_PATH_THRESHOLD) -> None:
+                 path_threshold: float = DEFAULT_PATH_THRESHOLD, confidence: float = DEFAULT_CONFIDENCE) -> None:
         if max_scenarios <= 0:
             raise InferenceInputError(f"max_scenarios must be positive, got {max_scenarios}")
         self.predictor = predictor
         self.cell = cell
         self.endpoint_checks, self.path_threshold = bool(endpoint_checks), float(path_threshold)
+        self.confidence = float(confidence)
         self.max_scenarios = int(max_scenarios)
         self._scenarios: dict = {}
         self._tasks_by_key: dict[str, tuple] = {}
@@ -707,7 +711,7 @@ class PredictedCostCache:
 
             oracle = MotionOracle(self.cell, scenario, OracleConfig(build_trajectories=False))
             model = PredictedCostModel.from_oracle(self.predictor, oracle, scenario, endpoint_checks=self.endpoint_checks,
-                                                   path_threshold=self.path_threshold)
+                                                   path_threshold=self.path_threshold, confidence=self.confidence)
             prepared = PreparedScenario(scenario, oracle, model)
             digest = hashlib.sha1(repr(key).encode()).hexdigest()[:16]
             self._key_by_tasks[key] = f"{self._key_prefix}-{digest}"

@@ -31,7 +31,7 @@ import torch
 from dual_arm_scheduler.learning.cell_binding import CellMismatchError, check_predictor_cell
 from dual_arm_scheduler.learning.predictor.model import load_checkpoint
 from dual_arm_scheduler.learning.predictor.dataset import REASONS, SAMPLE_TYPES, MotionDataset, load_dataset
-from dual_arm_scheduler.learning.predictor.endpoints import DEFAULT_PATH_THRESHOLD, EndpointChecker
+from dual_arm_scheduler.learning.predictor.endpoints import DEFAULT_CONFIDENCE, DEFAULT_PATH_THRESHOLD, EndpointChecker
 from dual_arm_scheduler.learning.predictor.features import MotionLayout
 from dual_arm_scheduler.learning.predictor.inference import CostPredictor
 from dual_arm_scheduler.learning.predictor.metrics import prediction_metrics
@@ -112,7 +112,8 @@ def evaluate_all(
             rows[row_name]["by_type"] = _breakdown(test, p, d)
             if endpoints is not None and k == 0:
                 checked = endpoints.feasible(test.x, p).astype(np.float32)
-                row_name = f"{name} + exact endpoint checks (path threshold {endpoints.path_threshold:g})"
+                row_name = (f"{name} + exact endpoint checks (path threshold {endpoints.path_threshold:g}, "
+                            f"confidence {endpoints.confidence:g})")
                 rows[row_name] = prediction_metrics(test.feasible, checked, test.duration_s, d)
                 details[row_name] = {**info, "endpoint_checks": endpoints.checks}
                 rows[row_name]["by_type"] = _breakdown(test, checked, d)
@@ -246,6 +247,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         help="leave out the rows with exact start/goal collision checks (they need the cell)")
     parser.add_argument("--path-threshold", type=float, default=DEFAULT_PATH_THRESHOLD,
                         help="the network's threshold between collision-free endpoints (endpoints.py)")
+    parser.add_argument("--check-confidence", type=float, default=DEFAULT_CONFIDENCE,
+                        help="network answers beyond it stand without a check (1: check every motion)")
     parser.add_argument("--allow-cell-mismatch", action="store_true",
                         help="evaluate models trained for another cell than the labels' (experts)")
     return parser.parse_args(argv)
@@ -285,7 +288,8 @@ def _endpoint_checker(args: argparse.Namespace, manifest: dict) -> EndpointCheck
         print("dual-arm-predictor-report: note: no endpoint-check rows (the labels' cell is not the default "
               "cell: pass its --cell-config)", file=sys.stderr)
         return None
-    return EndpointChecker(Cell(config), MotionLayout(int(manifest["n_joints"])), args.path_threshold)
+    return EndpointChecker(Cell(config), MotionLayout(int(manifest["n_joints"])), args.path_threshold,
+                           args.check_confidence)
 
 
 def _model_name(path: str) -> str:
