@@ -212,8 +212,10 @@ class InProcess:
         from dual_arm_scheduler.learning.predictor.inference import PredictedCostModel, table_cost_model
 
         if self.kept is None:
+            from dual_arm_scheduler.learning.predictor.endpoints import EndpointChecks
+
             model = PredictedCostModel.from_oracle(self.predictor, self.oracle, self.scene,
-                                                   endpoint_checks=self.endpoint_checks)
+                                                   checks=EndpointChecks(enabled=self.endpoint_checks))
             self.kept = table_cost_model(model, self.instance)
         return self.kept
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from dual_arm_scheduler.learning.predictor.endpoints import EndpointChecker
+from dual_arm_scheduler.learning.predictor.endpoints import EndpointChecker, EndpointChecks
 from dual_arm_scheduler.learning.predictor.features import TRANSFER, TRANSIT, MotionLayout, encode_motions
 
 
@@ -131,8 +131,8 @@ def test_the_predicted_model_never_offers_a_motion_into_collision():
         with torch.no_grad():
             net.mlp[-1].bias.add_(torch.tensor([8.0, 0.0, 0.0]))   # feasibility logit high: 'feasible' nearly everywhere
         predictor = CostPredictor(net, precision="float32")
-        checked = PredictedCostModel.from_oracle(predictor, oracle, scenario, confidence=1.0)
-        plain = PredictedCostModel.from_oracle(predictor, oracle, scenario, endpoint_checks=False)
+        checked = PredictedCostModel.from_oracle(predictor, oracle, scenario, checks=EndpointChecks(confidence=1.0))
+        plain = PredictedCostModel.from_oracle(predictor, oracle, scenario, checks=EndpointChecks(enabled=False))
         geometry, n = checked.geometry, 8
         done = np.zeros(n, bool)
         starts = [cell.home_q()] + [np.concatenate([geometry.preplace_q[0, a], geometry.preplace_q[1, b]])

@@ -31,7 +31,7 @@ from dual_arm_scheduler.core.validation import WorkspaceRules
 from dual_arm_scheduler.ros.conversions import validated_snapshot
 from dual_arm_scheduler.paths import shipped_model
 from dual_arm_scheduler.learning.cell_binding import check_predictor_cell
-from dual_arm_scheduler.learning.predictor.endpoints import DEFAULT_CONFIDENCE, DEFAULT_PATH_THRESHOLD
+from dual_arm_scheduler.learning.predictor.endpoints import EndpointChecks
 from dual_arm_scheduler.learning.predictor.inference import (CostPredictor, InferenceInputError,
                                                              PredictedCostCache, PredictedCostModel,
                                                              PreparedScenario)
@@ -52,10 +52,10 @@ SPECS = (
               'counts as feasible', minimum=0.0, maximum=1.0, read_only=True),
     ParamSpec('endpoint_checks', True, "decide a motion's start and goal collisions with the cell's "
               'collision check, the network deciding the rest (learning/predictor/endpoints.py)', read_only=True),
-    ParamSpec('path_threshold', DEFAULT_PATH_THRESHOLD, 'with endpoint_checks: the network probability '
+    ParamSpec('path_threshold', EndpointChecks.path_threshold, 'with endpoint_checks: the network probability '
               'above which a motion between free endpoints counts as feasible', minimum=0.0, maximum=0.999,
               read_only=True),
-    ParamSpec('check_confidence', DEFAULT_CONFIDENCE, 'with endpoint_checks: network probabilities above '
+    ParamSpec('check_confidence', EndpointChecks.confidence, 'with endpoint_checks: network probabilities above '
               'this (or below 1 - this) stand without a check (1 = check every motion)', minimum=0.5,
               maximum=1.0, read_only=True),
     ParamSpec('prepare_from_workspace_state', True, 'compute IK and cost tables of each new scenario '
@@ -76,9 +76,9 @@ class CostPredictorNode(Node):
         self.model_path = p['model_path'] or str(shipped_model('cost_predictor.pt', self.cell.config.config_hash()))
         self.predictor = self.load_predictor(self.model_path)
         self.check_cell()
-        self.scenarios = PredictedCostCache(   # IK and tables once per scenario
-            self.predictor, self.cell, endpoint_checks=bool(p['endpoint_checks']),
-            path_threshold=float(p['path_threshold']), confidence=float(p['check_confidence']))
+        checks = EndpointChecks(bool(p['endpoint_checks']), float(p['path_threshold']), float(p['check_confidence']))
+        # IK and tables once per scenario
+        self.scenarios = PredictedCostCache(self.predictor, self.cell, checks=checks)
         self.health = Health(self)
         self.service = self.create_service(PredictCosts, 'cost_predictor/predict_costs', guards_of(self).service(
             self.on_predict, 'cost_predictor/predict_costs'))

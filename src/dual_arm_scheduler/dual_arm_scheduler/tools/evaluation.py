@@ -235,12 +235,13 @@ def make_cost_model(kind: str, oracle, cell, predictor_path: str = "", instance=
     from dual_arm_scheduler.core.costs import EuclideanCostModel, OracleCostModel
 
     if kind == "predicted":
+        from dual_arm_scheduler.learning.predictor.endpoints import EndpointChecks
         from dual_arm_scheduler.learning.predictor.inference import PredictedCostModel, table_cost_model
 
         if instance is None:
             raise ValueError("the predicted cost model is the scheduler's tables of one instance: pass it")
-
-        model = PredictedCostModel.from_oracle(_predictor(predictor_path), oracle, endpoint_checks=endpoint_checks)
+        checks = EndpointChecks(enabled=endpoint_checks)
+        model = PredictedCostModel.from_oracle(_predictor(predictor_path), oracle, checks=checks)
         return table_cost_model(model, instance)
     if kind == "euclidean":
         return EuclideanCostModel.from_oracle(oracle, cell)
@@ -986,7 +987,8 @@ def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     config = EvalConfig(
         methods=tuple(args.methods), cost_model=args.cost_model,
         predictor_path=args.predictor or _cell_shipped_model("cost_predictor.pt", cell_hash),
-        endpoint_checks=not args.no_endpoint_checks, cell_config=cell_config, allow_cell_mismatch=args.allow_cell_mismatch,
+        endpoint_checks=not args.no_endpoint_checks,
+        cell_config=cell_config, allow_cell_mismatch=args.allow_cell_mismatch,
         allocator_path=args.allocator or _cell_shipped_model("allocator.pt", cell_hash),
         loss_n=args.loss_n, loss_method=args.loss_method,
         loss_instances=args.loss_instances,

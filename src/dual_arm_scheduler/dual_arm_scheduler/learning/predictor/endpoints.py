@@ -32,12 +32,29 @@ the checks of overlapping pairs, which remain, are where the time goes.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from dual_arm_scheduler.learning.predictor.features import MotionLayout
 
-DEFAULT_PATH_THRESHOLD = 0.01
-DEFAULT_CONFIDENCE = 0.999
+
+
+@dataclass(frozen=True)
+class EndpointChecks:
+    """How a predicted cost model decides feasibility. enabled: the checks below, else the network
+    alone at its own threshold; path_threshold: the network's cut between collision-free
+    endpoints; confidence: network probabilities above it (or below 1 - it) stand unchecked
+    (1 = check every motion). The defaults are the values best on validation labels of both
+    shipped cells (models/cost_predictor.md)."""
+
+    enabled: bool = True
+    path_threshold: float = 0.01
+    confidence: float = 0.999
+
+    def checker(self, cell, layout: MotionLayout) -> "EndpointChecker | None":
+        """A checker on `cell` (None when disabled)."""
+        return EndpointChecker(cell, layout, self.path_threshold, self.confidence) if self.enabled else None
 
 
 class EndpointChecker:
@@ -48,8 +65,8 @@ class EndpointChecker:
     client is not; the cost_predictor serves one request at a time).
     """
 
-    def __init__(self, cell, layout: MotionLayout, path_threshold: float = DEFAULT_PATH_THRESHOLD,
-                 confidence: float = DEFAULT_CONFIDENCE) -> None:
+    def __init__(self, cell, layout: MotionLayout, path_threshold: float = EndpointChecks.path_threshold,
+                 confidence: float = EndpointChecks.confidence) -> None:
         if not 0.0 <= path_threshold < 1.0:
             raise ValueError(f"path_threshold must be in [0, 1), got {path_threshold}")
         if not 0.5 <= confidence <= 1.0:

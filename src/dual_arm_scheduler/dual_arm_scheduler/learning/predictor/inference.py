@@ -11,10 +11,11 @@ Three layers, from the lowest:
   so it is predicted once per scenario and cached.
 
 Matrix convention (docs/core_api.md): row = left arm's choice, column = right arm's choice, index
-n = idle. A model built `from_oracle` decides each motion's start and goal collisions with the cell's
-own check (`endpoints.py`) and leaves the rest to the network. The feasibility of `matrices()`
-combines the feasibility of both motions with the hard rules (`dual_arm_sim.rules.global_mask`); the `CostModel` methods return learned feasibility
-AND reachability only, since the state's mask applies the other hard rules on top.
+n = idle. A model built `from_oracle` decides the start and goal collisions of each motion the
+network is unsure of with the cell's own check (`endpoints.py`) and leaves the rest to the network.
+The feasibility of `matrices()` combines the feasibility of both motions with the hard rules
+(`dual_arm_sim.rules.global_mask`); the `CostModel` methods return predicted feasibility AND
+reachability only, since the state's mask applies the other hard rules on top.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import numpy as np
 import torch
 
 from dual_arm_scheduler.core.costs import BatchedCostViews, assemble_step_costs
-from dual_arm_scheduler.learning.predictor.endpoints import DEFAULT_CONFIDENCE, DEFAULT_PATH_THRESHOLD, EndpointChecker
+from dual_arm_scheduler.learning.predictor.endpoints import EndpointChecker, EndpointChecks
 from dual_arm_scheduler.learning.predictor.features import TRANSFER, TRANSIT, MotionLayout, encode_motions
 from dual_arm_scheduler.learning.predictor.model import CheckpointInfo, CostPredictorNet, load_checkpoint
 from dual_arm_sim import rules
@@ -262,19 +263,13 @@ class PredictedCostModel(BatchedCostViews):
 
     @classmethod
     def from_oracle(cls, predictor: CostPredictor, oracle, scenario=None, safety_distance_m: float | None = None,
-                    endpoint_checks: bool = True, path_threshold: float = DEFAULT_PATH_THRESHOLD,
-                    confidence: float = DEFAULT_CONFIDENCE):
-        """Build from a `MotionOracle` (IK cached there) with its safety distance unless given.
-
-        endpoint_checks: decide start and goal collisions with the oracle's cell exactly
-        (`endpoints.py`) where the network is not sure (`confidence`), the network deciding the
-        rest at `path_threshold`; False: the network's feasibility alone, at the predictor's
-        threshold."""
+                    checks: EndpointChecks = EndpointChecks()):
+        """Build from a `MotionOracle` (IK cached there) with its safety distance unless given;
+        `checks`: the exact start/goal collision checks on the oracle's cell (`endpoints.py`)."""
         if safety_distance_m is None:  # the oracle's resolved value (its config's, else the cell's)
             safety_distance_m = float(oracle.safety_distance_m)
-        endpoints = (EndpointChecker(oracle.cell, predictor.layout, path_threshold, confidence)
-                     if endpoint_checks else None)
-        return cls(predictor, TaskGeometry.from_oracle(oracle, scenario), safety_distance_m, endpoints)
+        return cls(predictor, TaskGeometry.from_oracle(oracle, scenario), safety_distance_m,
+                   checks.checker(oracle.cell, predictor.layout))
 
     # --- row building (vectorized over cells) ---------------------------------------------------
     def _transit_rows(self, q_left: np.ndarray, q_right: np.ndarray) -> np.ndarray:
@@ -686,14 +681,13 @@ class PredictedCostCache:
     when the task set changes; the least recently used scenarios beyond `max_scenarios` go.
     """
 
-    def __init__(self, predictor: CostPredictor, cell, max_scenarios: int = 8, endpoint_checks: bool = True,
-                 path_threshold: float = DEFAULT_PATH_THRESHOLD, confidence: float = DEFAULT_CONFIDENCE) -> None:
+    def __init__(self, predictor: CostPredictor, cell, max_scenarios: int = 8,
+                 checks: EndpointChecks = EndpointChecks()) -> None:
         if max_scenarios <= 0:
             raise InferenceInputError(f"max_scenarios must be positive, got {max_scenarios}")
         self.predictor = predictor
         self.cell = cell
-        self.endpoint_checks, self.path_threshold = bool(endpoint_checks), float(path_threshold)
-        self.confidence = float(confidence)
+        self.checks = checks
         self.max_scenarios = int(max_scenarios)
         self._scenarios: dict = {}
         self._tasks_by_key: dict[str, tuple] = {}
@@ -710,8 +704,7 @@ class PredictedCostCache:
             from dual_arm_sim.motion import MotionOracle, OracleConfig
 
             oracle = MotionOracle(self.cell, scenario, OracleConfig(build_trajectories=False))
-            model = PredictedCostModel.from_oracle(self.predictor, oracle, scenario, endpoint_checks=self.endpoint_checks,
-                                                   path_threshold=self.path_threshold, confidence=self.confidence)
+            model = PredictedCostModel.from_oracle(self.predictor, oracle, scenario, checks=self.checks)
             prepared = PreparedScenario(scenario, oracle, model)
             digest = hashlib.sha1(repr(key).encode()).hexdigest()[:16]
             self._key_by_tasks[key] = f"{self._key_prefix}-{digest}"

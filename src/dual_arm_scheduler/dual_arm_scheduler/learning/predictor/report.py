@@ -31,7 +31,7 @@ import torch
 from dual_arm_scheduler.learning.cell_binding import CellMismatchError, check_predictor_cell
 from dual_arm_scheduler.learning.predictor.model import load_checkpoint
 from dual_arm_scheduler.learning.predictor.dataset import REASONS, SAMPLE_TYPES, MotionDataset, load_dataset
-from dual_arm_scheduler.learning.predictor.endpoints import DEFAULT_CONFIDENCE, DEFAULT_PATH_THRESHOLD, EndpointChecker
+from dual_arm_scheduler.learning.predictor.endpoints import EndpointChecker, EndpointChecks
 from dual_arm_scheduler.learning.predictor.features import MotionLayout
 from dual_arm_scheduler.learning.predictor.inference import CostPredictor
 from dual_arm_scheduler.learning.predictor.metrics import prediction_metrics
@@ -245,9 +245,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                              "the labels and every model must be made for it")
     parser.add_argument("--no-endpoint-checks", action="store_true",
                         help="leave out the rows with exact start/goal collision checks (they need the cell)")
-    parser.add_argument("--path-threshold", type=float, default=DEFAULT_PATH_THRESHOLD,
+    parser.add_argument("--path-threshold", type=float, default=EndpointChecks.path_threshold,
                         help="the network's threshold between collision-free endpoints (endpoints.py)")
-    parser.add_argument("--check-confidence", type=float, default=DEFAULT_CONFIDENCE,
+    parser.add_argument("--check-confidence", type=float, default=EndpointChecks.confidence,
                         help="network answers beyond it stand without a check (1: check every motion)")
     parser.add_argument("--allow-cell-mismatch", action="store_true",
                         help="evaluate models trained for another cell than the labels' (experts)")
