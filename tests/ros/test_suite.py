@@ -6,7 +6,6 @@ One suite serves the whole module (starting it costs seconds); the tests run in 
 """
 from __future__ import annotations
 
-import math
 import os
 import sys
 import threading
@@ -173,12 +172,15 @@ def _all_methods() -> list[str]:
 
 @pytest.fixture(scope='module')
 def in_process_plans():
-    """Every method planned in this process on the suite's scenario with the same predictor:
-    what the node must reproduce. {method: (success, predicted cost)}."""
+    """Every method planned in this process on the suite's scenario with the same predictor and
+    the same work budget (`methods/budget.py`: fixed amounts of search, so that a loaded machine
+    gives the searching methods no less search in one process than in the other): what the node
+    must reproduce. {method: (success, predicted cost)}."""
     from dual_arm_scheduler.core.planning import PlanningConfig, run_planning
     from dual_arm_scheduler.core.problem import RearrangementInstance
-    from dual_arm_scheduler.learning.predictor.inference import CostPredictor, PredictedCostModel
+    from dual_arm_scheduler.learning.predictor.inference import CostPredictor, PredictedCostModel, table_cost_model
     from dual_arm_scheduler.methods import make_allocator
+    from dual_arm_scheduler.methods.budget import WorkBudget
     from dual_arm_sim.cell import Cell
     from dual_arm_sim.motion import MotionOracle
     from dual_arm_sim.scenario import sample_scenario
@@ -190,19 +192,30 @@ def in_process_plans():
     predictor = CostPredictor.load(predictor_model())
     plans = {}
     for method in _all_methods():
-        plan = run_planning(instance, PredictedCostModel.from_oracle(predictor, oracle),
-                            make_allocator(method, ''), config=PlanningConfig(time_limit_s=60.0))
+        model = table_cost_model(PredictedCostModel.from_oracle(predictor, oracle, scenario), instance)
+        plan = run_planning(instance, model, make_allocator(method, '', WorkBudget()),
+                            config=PlanningConfig(time_limit_s=60.0))
         plans[method] = (plan.success, plan.predicted_cost_s)
     cell.close()
     return plans
 
 
+@pytest.fixture
+def work_budget(suite):
+    """The scheduler on the work budget (`planning_budget:=work`) during a test that compares its
+    plans with in-process ones; back to wall-clock budgets after it."""
+    _set_parameter(suite['watcher'], 'scheduler', 'planning_budget', 'work')
+    yield
+    _set_parameter(suite['watcher'], 'scheduler', 'planning_budget', 'time')
+
+
 @pytest.mark.parametrize('method', _all_methods())
-def test_every_method_plans_through_the_node_as_in_process(suite, in_process_plans, method):
+def test_every_method_plans_through_the_node_as_in_process(suite, work_budget, in_process_plans, method):
     """Each method of the registry through dual_arm/plan on the live state (n = 6) succeeds
-    exactly when it succeeds in-process on the same scenario, with the same predicted cost (a
-    local search, time-budgeted, at most its start plan's), and answers with a message; exact and mtsp enumerate location pairs no arm can rest at, which the
-    node answers as infeasible without asking the predictor."""
+    exactly when it succeeds in-process on the same scenario, with the same predicted cost (both
+    on the same work budget: under load a wall-clock budget buys the two processes different
+    amounts of search), and answers with a message; exact and mtsp enumerate location pairs no
+    arm can rest at, which the node answers as infeasible without asking the predictor."""
     from dual_arm_msgs.srv import PlanSchedule
 
     watcher = suite['watcher']
@@ -210,13 +223,8 @@ def test_every_method_plans_through_the_node_as_in_process(suite, in_process_pla
     success, cost_s = in_process_plans[method]
     assert response.message, f'{method}: empty message'
     assert response.success == success, f'{method}: node {response.message!r}, in-process success {success}'
-    if method.endswith('+ls'):     # a time-budgeted search: never worse than the plan it starts from
-        base_success, base_cost_s = in_process_plans[method[:-3]]
-        bound_s = base_cost_s if base_success else math.inf
-        assert 0 < response.schedule.predicted_cost <= bound_s * (1 + 1e-3), method
-    else:
-        assert response.schedule.predicted_cost == pytest.approx(cost_s, rel=1e-3), method
     if success:
+        assert response.schedule.predicted_cost == pytest.approx(cost_s, rel=1e-6), method
         taken = [t for s in response.schedule.steps for t in (s.left_task, s.right_task) if t >= 0]
         assert sorted(taken) == sorted(_task_ids(watcher)), f'{method}: every task exactly once'
         assert response.schedule.method == method

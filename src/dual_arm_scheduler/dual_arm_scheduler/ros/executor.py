@@ -60,7 +60,7 @@ GRIPPER_TIMEOUT_S = 5.0       # wall seconds for a gripper service to answer
 SPAN_MATCH_S = 1e-6          # cell s: an 'arrived' span is the accepted one, printed to 1 ns
 FOREIGN_STAMP_S = 86400.0     # a joint_states stamp this far from the node's clock is on another clock
 ARRIVAL_WAIT_S = 1.0          # wall seconds for the controller's 'arrived' report after a goal's motions
-TIME_SCALE_WAIT_S = 2.0       # wall seconds a goal waits for the cell's rate to be measured
+TIME_SCALE_WAIT_S = 5.0       # wall seconds a goal waits for the cell's rate to be measured
 EXECUTED_HISTORY = 1000       # executed_joint_actions records kept for late subscribers
 MOTION_PHASES = ('transit', 'transfer')   # the return home is one 'transit'
 GRIPPER_PHASES = ('grasp', 'release')
@@ -304,6 +304,11 @@ class ExecutorNode(Node):
         deadline_s = time.monotonic() + TIME_SCALE_WAIT_S
         while not self._cell_rate.measured() and time.monotonic() < deadline_s:
             time.sleep(0.02)
+        if not self._cell_rate.measured():
+            self.get_logger().warning(
+                f'the cell clock\'s rate is not measured (joint_states stamps did not advance over '
+                f'{self._cell_rate.min_span_s} s within {TIME_SCALE_WAIT_S} s): time limits assume '
+                f'time_scale {self._cell_rate.rate()}')
         return self._cell_rate.rate()
 
     def sleep(self, duration_s: float) -> None:
