@@ -127,7 +127,7 @@ def test_training_lowers_the_loss_and_resumes(dataset, tmp_path, capsys):
     small = tmp_path / "small64"
     assert train_main([*args[:2], "--hidden", "64,64", "--epochs", "3", "--out", str(small)]) == 0
     card = tmp_path / "card.md"
-    card.write_text(f"# Card\n\n{report.CARD_BEGIN}\nold\n{report.CARD_END}\n\ntail\n")
+    card.write_text(f"# Card\n\n{report.CARD_BEGIN}\nthe stale block\n{report.CARD_END}\n\ntail\n")
     out = tmp_path / "report.md"
     assert report.main(["--model", str(full / "best.pt"), "--ablation", str(small / "best.pt"), "--test", str(dataset),
                         "--train", str(dataset), "--out", str(out), "--card", str(card), "--threads", "1"]) == 0
@@ -136,7 +136,7 @@ def test_training_lowers_the_loss_and_resumes(dataset, tmp_path, capsys):
         assert f"| {row}" in text
     assert "Held-out label set: seed 3: 120 motions in 2 shards" in text
     new_card = card.read_text()
-    assert "old" not in new_card and "| learned MLP 3x512" in new_card and new_card.endswith("tail\n")
+    assert "the stale block" not in new_card and "| learned MLP 3x512" in new_card and new_card.endswith("tail\n")
 
 
 def test_ray_runs_the_same_shards(dataset, tmp_path):
