@@ -1020,7 +1020,8 @@ def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     meta = {
         "command": "dual-arm-eval " + " ".join(argv),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {args.workers if not args.ray_address else 'Ray'} workers",
-        "cost_model": args.cost_model, "endpoint_checks": config.endpoint_checks, "cell_hash": cell_hash, "cell_config": args.cell_config or "(default)",
+        "cost_model": args.cost_model, "endpoint_checks": config.endpoint_checks, "cell_hash": cell_hash,
+        "cell_config": args.cell_config or "(default)",
         "sets_dir": args.sets_dir, "set_counts": {str(n): len(v) for n, v in sets.items()}, "notes": notes,
     }
     meta["models"] = models_line(config)

@@ -1,12 +1,12 @@
 """Exact collision checks of a motion's start and goal, beside the learned feasibility.
 
-The oracle refuses a motion before planning when its start or its goal configuration is in
-collision (`MotionOracle.plan_motion`: 'start_in_collision', 'goal_in_collision', decided by
+The oracle refuses a motion before planning when its start or its goal configuration is in collision
+(`MotionOracle.plan_motion`: 'start_in_collision', 'goal_in_collision', decided by
 `Cell.check_collision` with the held boxes). In both shipped cells these are nearly all the
 infeasible motions (held-out labels: default cell 993 of 993, two Pandas 1,289 of 1,290), and they
 are where the learned feasibility errs: arm-arm contact of two configurations is a sharp boundary
-that an MLP over joint angles draws only approximately (Panda: 86-91 % accuracy on those motions).
-A collision check costs about 0.1 ms, the price of a few network rows, so the predictor does it
+that an MLP over joint angles draws only approximately (Panda: 86-91 % accuracy on those motions). A
+collision check costs about 0.1 ms, the price of a few network rows, so the predictor does it
 exactly and learns what is expensive: whether a planner finds a path between two free
 configurations, and how long the motion takes.
 
@@ -15,19 +15,20 @@ below 1 - `confidence` infeasible without a check. On the held-out labels of bot
 motion above 0.999 collided and not one below 0.001 was feasible, and those are two thirds of the
 rows: checking only the rest (28-37 % of the rows) kept the accuracy of checking all of them within
 0.0-0.07 points on the validation labels, at a third of the checks. Between the two, a motion is
-feasible when neither endpoint collides and the network's probability reaches `path_threshold`. That threshold is lower than the network's own 0.5, because the network's
-probability also carries the collision risk the check has already excluded: among endpoint-free
-held-out motions a planner failed on 1 of 4,711 (Panda) and 0 of 5,007 (default cell), and the
-network's probability of those feasible motions fell below 0.5 for 2.9 % of them (Panda). The
-default is chosen on a validation label set (models/cost_predictor.md, "Endpoint checks").
+feasible when neither endpoint collides and the network's probability reaches `path_threshold`. That
+threshold is lower than the network's own 0.5, because the network's probability also carries the
+collision risk the check has already excluded: among endpoint-free held-out motions a planner failed
+on 1 of 4,711 (Panda) and 0 of 5,007 (default cell), and the network's probability of those feasible
+motions fell below 0.5 for 2.9 % of them (Panda). The default is chosen on a validation label set
+(models/cost_predictor.md, "Exact endpoint checks").
 
 Rows repeat configurations (the goals of a transit matrix are the same pre-grasp pairs from every
 start pair, a transfer's start is a transit's goal with the boxes held), so each distinct
 (configuration, held boxes) is checked once and its answer kept for the checker's lifetime (one
-scenario in `PredictedCostModel`). The cost (README, "Exact endpoint checks"): checking every row took about 6,000 checks for a
-first plan at n = 40 (0.3-0.5 s in-process). Deciding pairs of arm poses whose
-bounding boxes are apart from each arm alone took 70 % fewer two-arm checks and no less time:
-the checks of overlapping pairs, which remain, are where the time goes.
+scenario in `PredictedCostModel`). The cost (README, "Exact endpoint checks"): checking every row
+took about 6,000 checks for a first plan at n = 40 (0.3-0.5 s in-process). Deciding pairs of arm
+poses whose bounding boxes are apart from each arm alone took 70 % fewer two-arm checks and no less
+time: the checks of overlapping pairs, which remain, are where the time goes.
 """
 
 from __future__ import annotations
@@ -37,7 +38,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from dual_arm_scheduler.learning.predictor.features import MotionLayout
-
 
 
 @dataclass(frozen=True)
