@@ -117,3 +117,41 @@ def test_a_signal_inside_the_stop_signal_handler_never_hangs():
     assert done.returncode == 0, done.stderr[-2000:]
     assert 'hung [] ' in done.stdout, done.stdout
     assert 'outcomes [0, 143]' in done.stdout, done.stdout   # nested: exits at once; else: the flag
+
+
+FROZEN_NODE = '''
+import gc
+import sys
+
+import rclpy
+from rclpy.node import Node
+
+from dual_arm_sim.ros.main import run_node
+
+
+class Probe(Node):
+    """Looks at the collector from its first timer callback, then ends the spin."""
+
+    def __init__(self):
+        super().__init__('frozen_probe')
+        self.big = [[k] for k in range(50_000)]   # what the node holds from its start (tracked)
+        self.create_timer(0.01, self.look)
+
+    def look(self):
+        print('spinning freeze count', gc.get_freeze_count(), flush=True)
+        rclpy.shutdown()
+
+
+code = run_node(Probe, 'frozen_probe', args=[])
+print('after the stop freeze count', gc.get_freeze_count(), 'exit', code, flush=True)
+'''
+
+
+def test_a_node_spins_with_its_startup_objects_frozen_out_of_the_collector():
+    """A full collection traversed the scheduler's 200,000 startup objects (126 ms): a node spins
+    with them frozen, and an in-process run leaves them collectable again after the stop."""
+    done = subprocess.run([sys.executable, '-c', FROZEN_NODE], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    spinning = [line for line in done.stdout.splitlines() if line.startswith('spinning freeze count')]
+    assert spinning and int(spinning[0].split()[-1]) >= 50_000, done.stdout
+    assert 'after the stop freeze count 0 exit 0' in done.stdout, done.stdout

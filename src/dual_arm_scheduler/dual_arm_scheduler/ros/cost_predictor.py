@@ -11,7 +11,6 @@ node computes it (and the scenario's tables) as soon as a new scenario appears o
 """
 from __future__ import annotations
 
-import gc
 import sys
 import time
 
@@ -87,9 +86,6 @@ class CostPredictorNode(Node):
             guards_of(self).service(self.on_predict_tables, 'cost_predictor/predict_cost_tables'))
         if self.get_parameter('prepare_from_workspace_state').value:
             self.create_subscription(WorkspaceState, 'workspace/state', self.on_workspace_state, latched_qos())
-        # Startup objects (torch, the model, the cell) are frozen out of the cyclic GC: a full
-        # collection would traverse them all and add tens of ms to an unlucky request.
-        gc.freeze()
         self.health.ready()
         self.get_logger().info(f'ready ({self.model_path}, cell {self.predictor.info.cell_hash}, '
                                f'inference in {self.predictor.precision})')
@@ -115,10 +111,6 @@ class CostPredictorNode(Node):
             joints=(self.predictor.net.config.n_joints, self.cell.n_joints))
         if warning:
             self.get_logger().warning(warning)
-
-    def destroy_node(self) -> None:
-        gc.unfreeze()  # let the startup objects be freed at exit again
-        super().destroy_node()
 
     def on_parameters_set(self, params) -> None:
         """Post-set: max_tasks applies from the next request (the others are read-only)."""

@@ -13,6 +13,12 @@ ignored, and `timeout` or a supervisor may hand down an ignored SIGTERM), and th
 valid while the goals end, so their results still reach the clients. A second signal exits at once.
 Only public rclpy API is used.
 
+The objects a node holds once it is constructed (rclpy, torch, numpy, the models and the cell: about
+200,000 in the scheduler) are frozen out of the cyclic garbage collector (`gc.freeze`): a full
+collection would traverse them all, 126 ms in the scheduler, and the scheduler's planning makes
+enough garbage for one such pause in every n = 40 first plan (a DDS request waiting 145 ms longer).
+Collections then look at what was made since.
+
 A stop that hangs in the middleware still ends: Fast DDS 2.14 can deadlock in an entity's
 destructor (its event thread and a receive thread wait on each other, eProsima/Fast-DDS#6502) while
 the main thread holds the GIL, so no Python signal handler runs again. A C-level watchdog
@@ -22,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import faulthandler
+import gc
 import logging
 import os
 import signal
@@ -169,6 +176,7 @@ def run_node(make_node: Callable[[], Node], name: str, args=None, threads: int =
         return EXIT_BAD_CONFIGURATION
     executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
     executor.add_node(node)
+    gc.freeze()   # the startup objects out of the collector's way (module docstring)
     try:
         spin_until_stopped(executor, node, stop, config)
     finally:
@@ -182,6 +190,7 @@ def run_node(make_node: Callable[[], Node], name: str, args=None, threads: int =
         logger = node.get_logger()
         node.destroy_node()
         rclpy.try_shutdown()
+        gc.unfreeze()   # a node run in-process (args given) leaves its objects collectable
         log_stopped(logger, stop, EXIT_OK)
     if args is None:
         exit_process(EXIT_OK)
