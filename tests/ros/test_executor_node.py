@@ -58,6 +58,7 @@ class Client:
     were dropped."""
 
     def __init__(self, node):
+        from diagnostic_msgs.msg import DiagnosticStatus
         from dual_arm_scheduler.ros.action_client import RaceFreeActionClient
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
         from sensor_msgs.msg import JointState
@@ -74,7 +75,11 @@ class Client:
         self.states: list = []
         self.markers: list = []
         self.trajectories: list = []
+        self.on_cell_clock: list = []         # (stamp on the cell's clock [s], q, v) of each joint_states
+        self.controller_reports: list = []    # the simulator's arm_controller/status
         node.create_subscription(JointState, 'joint_states', self._on_joint_state, qos_profile_sensor_data)
+        node.create_subscription(DiagnosticStatus, 'arm_controller/status', self.controller_reports.append,
+                                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
         node.create_subscription(WorkspaceState, 'workspace/state', self.states.append, latched)
         node.create_subscription(MarkerArray, 'workspace/markers', self.markers.append, latched)
         node.create_subscription(JointTrajectory, 'arm_controller/joint_trajectory', self.trajectories.append,
@@ -91,7 +96,19 @@ class Client:
             received.append(msg)
 
     def _on_joint_state(self, msg) -> None:
-        self.joint_states.append((time.monotonic(), np.asarray(msg.position), np.asarray(msg.velocity)))
+        q, v = np.asarray(msg.position), np.asarray(msg.velocity)
+        self.joint_states.append((time.monotonic(), q, v))
+        self.on_cell_clock.append((msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec, q, v))
+
+    def brakes(self) -> list[tuple[float, float]]:
+        """(start, end) on the cell's clock of each braking hold the simulator accepted (the stop:
+        a trajectory of no points)."""
+        spans = []
+        for report in self.controller_reports:
+            values = {kv.key: kv.value for kv in report.values}
+            if report.message == 'accepted' and values.get('points') == '0':
+                spans.append((float(values['start_s']), float(values['end_s'])))
+        return spans
 
     def wait_ready(self) -> None:
         assert wait_for(lambda: self.joint_states and self.states and self.markers, START_TIMEOUT_S), \
@@ -284,13 +301,20 @@ def test_cancel_during_transit_holds_the_arms_and_reports_canceled(ros_process, 
     q_stop = client.q().copy()
     time.sleep(0.3)
     np.testing.assert_allclose(client.q(), q_stop, atol=1e-6)
+    # the arms stopped where the brake from the state they had reached puts them: every joint
+    # decelerates uniformly, so from any state (q, v) during the brake they stop v (end - t) / 2
+    # further on. Short of the transit goal, unless the stop landed in the transit's own final
+    # deceleration (at the acceleration limit, as the brake's), which ends at the goal: under load
+    # a cancel can land that late, and the arms then end exactly at the goal (seen once in CI)
+    assert wait_for(lambda: client.brakes(), 5.0), 'the simulator never accepted a braking hold'
+    (start_s, end_s), = client.brakes()
+    during = [(t, q, v) for t, q, v in client.on_cell_clock if start_s < t < end_s]
+    assert during, f'no joint_states during the brake ({start_s:.3f} .. {end_s:.3f} s on the cell clock)'
+    t, q, v = during[0]
     goal = actions['plan'].transit.trajectory.positions[-1]
-    # short of the goal by more than the executor's goal tolerance (0.01 rad): under load the cancel
-    # can land late in the transit, so the margin to the goal is not asked to be large
-    at_cancel = next(q for t, q, _ in client.joint_states if t >= cancel_s)
-    assert np.max(np.abs(q_stop - goal)) > 0.01, \
-        ('the arms reached the transit goal: nothing was canceled; '
-         f'{np.max(np.abs(at_cancel - goal)):.3f} rad from it at the cancel; result: {result.message}')
+    np.testing.assert_allclose(q_stop, q + 0.5 * v * (end_s - t), atol=2e-3,
+                               err_msg=f'not where the brake puts them; {np.max(np.abs(q - goal)):.3f} rad '
+                                       f'from the transit goal at the brake, result: {result.message}')
     assert len(client.trajectories) == 2 and not client.trajectories[1].points   # transit, stop
 
 
