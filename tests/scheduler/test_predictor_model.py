@@ -165,3 +165,30 @@ def test_unique_rows_reconstructs_every_row():
     unique, inverse = _unique_rows(rows)
     assert unique.shape[0] == 5
     assert torch.equal(unique[inverse], rows)
+
+
+def test_duration_error_sources_split_the_mean_by_what_the_oracle_and_the_model_chose():
+    """Four feasible motions and one infeasible: the shares are each group's part of the mean
+    relative error over the feasible ones, and they sum to it."""
+    from dual_arm_scheduler.learning.predictor.dataset import MotionDataset
+    from dual_arm_scheduler.learning.predictor.report import duration_error_sources
+
+    n = 5
+    true_s = np.array([1.0, 2.0, 4.0, 1.0, np.nan], np.float32)
+    straight_s = np.array([1.0, 1.0, 2.0, 1.0, 1.0])         # the lower bound of each motion
+    predicted_s = np.array([1.0, 1.0, 5.0, 1.2, 3.0])        # straight, straight, planner, planner, -
+    data = MotionDataset(
+        x=np.zeros((n, 1), np.float32), feasible=np.array([True, True, True, True, False]),
+        duration_s=true_s, reason=np.zeros(n, np.int8), sample_type=np.zeros(n, np.int8),
+        used_planner=np.array([False, True, True, False, False]), planning_time_s=np.zeros(n, np.float32),
+        scenario_seed=np.zeros(n, np.int64), ee_start=np.zeros((n, 2, 3), np.float32),
+        ee_goal=np.zeros((n, 2, 3), np.float32))
+    sources = duration_error_sources(data, predicted_s, straight_s)
+    assert {k: v["count"] for k, v in sources.items()} == {
+        "oracle straight, model straight": 1, "oracle straight, model planner": 1,
+        "oracle planner, model straight": 1, "oracle planner, model planner": 1}
+    assert sources["oracle planner, model straight"]["rel_duration_error"] == pytest.approx(0.5)   # 1 s for 2
+    assert sources["oracle planner, model planner"]["rel_duration_error"] == pytest.approx(0.25)   # 5 s for 4
+    assert sources["oracle straight, model planner"]["rel_duration_error"] == pytest.approx(0.2)
+    assert sources["oracle straight, model straight"]["share"] == 0.0
+    assert sum(v["share"] for v in sources.values()) == pytest.approx((0.5 + 0.25 + 0.2) / 4)

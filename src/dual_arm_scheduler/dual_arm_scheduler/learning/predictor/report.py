@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from dual_arm_scheduler.learning.cell_binding import CellMismatchError, check_predictor_cell
-from dual_arm_scheduler.learning.predictor.model import load_checkpoint
+from dual_arm_scheduler.learning.predictor.model import MIN_DURATION_S, load_checkpoint
 from dual_arm_scheduler.learning.predictor.dataset import REASONS, SAMPLE_TYPES, MotionDataset, load_dataset
 from dual_arm_scheduler.learning.predictor.endpoints import EndpointChecker, EndpointChecks
 from dual_arm_scheduler.learning.predictor.features import MotionLayout
@@ -110,6 +110,8 @@ def evaluate_all(
             rows[row_name] = prediction_metrics(test.feasible, p, test.duration_s, d)
             details[row_name] = info
             rows[row_name]["by_type"] = _breakdown(test, p, d)
+            if k == 0:
+                rows[row_name]["duration_sources"] = duration_error_sources(test, d, joint_space_s(test, manifest))
             if endpoints is not None and k == 0:
                 checked = endpoints.feasible(test.x, p).astype(np.float32)
                 row_name = (f"{name} + exact endpoint checks (path threshold {endpoints.path_threshold:g}, "
@@ -138,6 +140,27 @@ def _breakdown(data: MotionDataset, p: np.ndarray, d: np.ndarray) -> dict:
     for name, mask in groups.items():
         if mask.sum() >= 1:
             out[name] = prediction_metrics(data.feasible[mask], p[mask], data.duration_s[mask], d[mask])
+    return out
+
+
+def duration_error_sources(data: MotionDataset, duration_s: np.ndarray, straight_s: np.ndarray) -> dict:
+    """Where a model's mean relative duration error over the feasible motions comes from, by
+    whether the oracle timed the straight segment or a planner path, against what the model chose:
+    its straight head predicts the straight duration `straight_s` exactly (the lower bound,
+    `joint_space_s`), its residual head anything else. Per group: count, mean relative error and
+    `share` = the group's part of the overall mean (the shares sum to it)."""
+    ok = data.feasible & np.isfinite(data.duration_s)
+    err = np.abs(duration_s - data.duration_s) / data.duration_s
+    chose_straight = np.isclose(duration_s, np.maximum(straight_s, MIN_DURATION_S), rtol=1e-4, atol=0.0)
+    out = {}
+    for truth, planner in (("straight", False), ("planner", True)):
+        for chosen, straight in (("straight", True), ("planner", False)):
+            mask = ok & (data.used_planner == planner) & (chose_straight == straight)
+            out[f"oracle {truth}, model {chosen}"] = {
+                "count": int(mask.sum()),
+                "rel_duration_error": float(err[mask].mean()) if mask.any() else float("nan"),
+                "share": float(err[mask].sum() / max(int(ok.sum()), 1)),
+            }
     return out
 
 
@@ -214,6 +237,18 @@ def render_markdown(result: dict, test: MotionDataset, test_manifests: list[dict
             f"| {group} | {int(m['count'])} | {_fmt(m['feasible_share'], True)} | {_fmt(m['feasibility_accuracy'], True)} | "
             f"{_fmt(m['rel_duration_error'], True)} / {_fmt(m['rel_duration_error_median'], True)} | {_fmt(m['spearman'])} |"
         )
+    sources = result["rows"][first].get("duration_sources")
+    if sources:
+        lines.append("")
+        lines.append(f"Where the mean duration error of {first} comes from (feasible motions; the oracle "
+                     "timed the straight segment or a planner path, the model predicted the straight "
+                     "duration exactly or a planner residual):")
+        lines.append("")
+        lines.append("| oracle, model | motions | rel. duration error (mean) | points of the overall mean |")
+        lines.append("| --- | --- | --- | --- |")
+        for group, m in sources.items():
+            lines.append(f"| {group} | {m['count']} | {_fmt(m['rel_duration_error'], True)} | "
+                         f"{_fmt(m['share'], True)} |")
     return "\n".join(lines) + "\n"
 
 
