@@ -298,37 +298,10 @@ def test_a_forgotten_scenario_key_is_answered_with_the_state_again(scenario):
     known['key'] = 'second'                         # the predictor restarted
     assert source.key() == 'second'
     assert [bool(r.scenario_key) for r in sent[-2:]] == [True, False]
-    kept = ServiceTransitSource(call, scenario['state'], N_TASKS, scenario_key='second')  # an earlier plan's
-    assert kept.key() == 'second' and sent[-1].scenario_key == 'second' and not sent[-1].state.tasks
     other = PredictCostTables.Response(success=False, message='n = 3 is out of range')
     source = ServiceTransitSource(lambda request: other, scenario['state'], N_TASKS)
     with pytest.raises(ValueError, match='out of range'):
         source.key()
-
-
-def test_the_scenario_digest_names_the_tasks_geometry_only(scenario):
-    """What the scheduler keeps a scenario's model by: the tasks' ids, poses and sizes, not their
-    statuses or the arms' configurations (the tables depend on neither)."""
-    import copy
-
-    from dual_arm_msgs.msg import ObjectTask
-    from dual_arm_scheduler.ros.cost_tables import scenario_digest
-
-    state = scenario['state']
-    moved_on = copy.deepcopy(state)
-    moved_on.tasks[0].status = ObjectTask.DONE
-    for arm in moved_on.arms:
-        arm.positions = [p + 0.1 for p in arm.positions]
-    assert scenario_digest(moved_on) == scenario_digest(state)
-    for change in ('pose', 'size', 'id'):
-        other = copy.deepcopy(state)
-        if change == 'pose':
-            other.tasks[1].place_pose.position.x += 1e-6
-        elif change == 'size':
-            other.tasks[1].size.z += 1e-6
-        else:
-            other.tasks[1].id += 100
-        assert scenario_digest(other) != scenario_digest(state), change
 
 
 def test_the_predictor_prepares_a_scenario_it_sees_on_workspace_state(nodes):

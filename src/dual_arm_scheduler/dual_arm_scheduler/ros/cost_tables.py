@@ -7,7 +7,6 @@ here imports the simulator or PyBullet: the scheduler process must not need a ph
 from __future__ import annotations
 
 import array
-import hashlib
 from typing import Callable
 
 import numpy as np
@@ -33,20 +32,6 @@ def _bools(values) -> np.ndarray:
     """A bool[] field (a list of Python bools) as a numpy array: through bytes, 2.5x faster than
     np.asarray on the list."""
     return np.frombuffer(bytes(values), np.uint8).astype(bool)
-
-
-def scenario_digest(state) -> str:
-    """A digest of a WorkspaceState's tasks (ids, pick and place poses, sizes): what names its
-    scenario for the cost predictor, whose tables depend on nothing else (not the statuses, not
-    the arms' configurations). Two states with one digest have the same scenario tables."""
-    values = []
-    for task in state.tasks:
-        values.append(float(task.id))
-        for pose in (task.pick_pose, task.place_pose):
-            p, q = pose.position, pose.orientation
-            values += [p.x, p.y, p.z, q.x, q.y, q.z, q.w]
-        values += [task.size.x, task.size.y, task.size.z]
-    return hashlib.sha1(np.asarray(values, np.float64).tobytes()).hexdigest()
 
 
 def fill_scenario(response: PredictCostTables.Response, tables: ScenarioTables) -> None:
@@ -128,15 +113,14 @@ class ServiceTransitSource:
     `call(request) -> response` does the round trip (the node waits on a future); a failed
     response raises `TableRequestError` with the predictor's message. The first request carries
     the workspace state; the later ones carry the scenario key its answer gave, which spares both
-    sides converting and validating the whole state again (a third of a round trip at n = 40);
-    `scenario_key` given (one an earlier source of the same scenario learnt), even the first
-    does. A predictor that does not know the key (it restarted) gets the state again.
+    sides converting and validating the whole state again (a third of a round trip at n = 40). A
+    predictor that does not know the key (it restarted) gets the state again.
     """
 
-    def __init__(self, call: Call, state, n: int, scenario_key: str = '') -> None:
+    def __init__(self, call: Call, state, n: int) -> None:
         self.call, self.state, self.n = call, state, int(n)
         self.cell_hash = ''   # the predictor's cell, from its scenario answer
-        self.scenario_key = scenario_key   # '' = unknown yet: the first request carries the state
+        self.scenario_key = ''
 
     def _request(self, **fields) -> PredictCostTables.Response:
         if self.scenario_key:

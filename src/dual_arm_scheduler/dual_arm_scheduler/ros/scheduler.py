@@ -42,7 +42,7 @@ from dual_arm_msgs.srv import PlanSchedule, PredictCostTables
 from dual_arm_scheduler.methods import ALLOCATOR_METHODS, BUDGET_MODES, budget_of, check_method, make_allocator, method_names
 from dual_arm_scheduler.paths import shipped_model
 from dual_arm_scheduler.ros.action_client import RaceFreeActionClient
-from dual_arm_scheduler.ros.cost_tables import ServiceTransitSource, TableRequestError, scenario_digest
+from dual_arm_scheduler.ros.cost_tables import ServiceTransitSource, TableRequestError
 from dual_arm_scheduler.core.online import (ExecutionAborted, OnlineConfig, OnlineResult, OnlineStep,
                                             StopRequested, run_online)
 from dual_arm_scheduler.core.planning import PlanningConfig, StepOutcome, run_planning
@@ -334,7 +334,7 @@ class SchedulerNode(Node):
         self._state_lock = threading.Lock()
         self._latest_state: WorkspaceState | None = None
         self._busy = threading.Lock()
-        self._models: dict[str, TableCostModel] = {}   # by cost_tables.scenario_digest (table_model)
+        self._models: dict[str, TableCostModel] = {}   # by the predictor's scenario key (table_model)
         self._models_lock = threading.Lock()
 
         clients = ReentrantCallbackGroup()
@@ -487,23 +487,22 @@ class SchedulerNode(Node):
     def table_model(self, state: WorkspaceState, should_stop=None) -> TableCostModel:
         """The cost model of the state's scenario: the one an earlier plan or goal built, with every
         table and transit answer it fetched, while the predictor names the scenario by the same key
-        (same predictor process, same tasks); else a new one, kept for the next. A kept scenario's
-        key is confirmed by sending it alone (the predictor neither converts nor validates the
-        state again); a predictor that does not know it gets the state and answers a new key."""
+        (same predictor process, same tasks); else a new one, kept for the next. The key is asked
+        for with the whole state on every plan and goal: the predictor's validator (the one
+        validator, on the cell this process does not load) checks each request's state, joint
+        limits, NaNs and held boxes included, before anything is planned on it."""
         call = lambda request: self.call_tables(request, should_stop)  # noqa: E731
-        digest = scenario_digest(state)
-        with self._models_lock:
-            kept = self._models.pop(digest, None)
-        source = ServiceTransitSource(call, state, len(state.tasks), kept.source.scenario_key if kept else '')
+        source = ServiceTransitSource(call, state, len(state.tasks))
         key = source.key()
-        if kept is not None and key == kept.source.scenario_key:
-            source.cell_hash = kept.source.cell_hash
-            kept.source = source      # asks with this request's state and stop
-            model = kept
-        else:   # a new scenario, or a predictor process that did not build the kept answers
-            model = TableCostModel(source.scenario_tables(), source)
         with self._models_lock:
-            self._models[digest] = model  # most recently used last
+            model = self._models.pop(key, None)
+        if model is None:
+            model = TableCostModel(source.scenario_tables(), source)
+        else:
+            source.cell_hash = model.source.cell_hash
+            model.source = source      # asks with this request's state and stop
+        with self._models_lock:
+            self._models[key] = model  # most recently used last
             while len(self._models) > KEPT_SCENARIO_MODELS:
                 self._models.pop(next(iter(self._models)))
         return model
