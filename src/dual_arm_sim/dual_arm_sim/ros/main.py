@@ -15,8 +15,8 @@ Only public rclpy API is used.
 
 The objects a node holds once it is constructed (rclpy, torch, numpy, the models and the cell: about
 200,000 in the scheduler) are frozen out of the cyclic garbage collector (`gc.freeze`): a full
-collection would traverse them all, 126 ms in the scheduler, and the scheduler's planning makes
-enough garbage for one such pause in every n = 40 first plan (a DDS request waiting 145 ms longer).
+collection would traverse them all, 126 ms in the scheduler, whose planning makes enough garbage
+for such a pause in an n = 40 first plan (one was measured holding a DDS request 145 ms longer).
 Collections then look at what was made since.
 
 A stop that hangs in the middleware still ends: Fast DDS 2.14 can deadlock in an entity's
