@@ -121,7 +121,6 @@ def test_a_signal_inside_the_stop_signal_handler_never_hangs():
 
 FROZEN_NODE = '''
 import gc
-import sys
 
 import rclpy
 from rclpy.node import Node
