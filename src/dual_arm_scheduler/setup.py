@@ -46,6 +46,7 @@ setup(
             'dual-arm-train-predictor = dual_arm_scheduler.learning.predictor.train:main',
             'dual-arm-predictor-report = dual_arm_scheduler.learning.predictor.report:main',
             'dual-arm-train-allocator = dual_arm_scheduler.learning.allocator.ppo:main',
+            'dual-arm-imitate-allocator = dual_arm_scheduler.learning.allocator.imitation:main',
             'dual-arm-eval = dual_arm_scheduler.tools.evaluation:main',
             'dual-arm-calibrate = dual_arm_scheduler.tools.calibrate:main',
             'dual-arm-demo = dual_arm_scheduler.ros.demo:main',

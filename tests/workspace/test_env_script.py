@@ -8,7 +8,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 TOOLS = ['dual-arm-labels', 'dual-arm-train-predictor', 'dual-arm-predictor-report', 'dual-arm-eval',
-         'dual-arm-train-allocator', 'dual-arm-demo', 'dual-arm-cell-controller']
+         'dual-arm-train-allocator', 'dual-arm-imitate-allocator', 'dual-arm-demo', 'dual-arm-cell-controller']
 
 
 def _in_sourced_shell(command: str) -> subprocess.CompletedProcess:

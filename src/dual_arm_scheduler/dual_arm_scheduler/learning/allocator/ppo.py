@@ -441,13 +441,24 @@ LOG = "progress.csv"
 CURVE = "training_curve.png"
 
 
+def rng_states() -> dict:
+    """The random generators' states (torch, numpy, random): a resumed run continues their streams."""
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "random": random.getstate()}
+
+
+def restore_rng(states: dict) -> None:
+    """Set the generators to states saved by ``rng_states``."""
+    torch.set_rng_state(states["torch"])
+    np.random.set_state(states["numpy"])
+    random.setstate(states["random"])
+
+
 def save_checkpoint(run_dir: Path, policy: AllocatorPolicy, optimizer, args: Args,
                     counters: dict, name: str = CHECKPOINT) -> None:
     """Atomic write (tmp + rename) so an interrupted save never corrupts the resume point."""
     blob = {"config": dataclasses.asdict(policy.config), "state_dict": policy.state_dict(),
             "optimizer": optimizer.state_dict(), "args": dataclasses.asdict(args),
-            "meta": dict(counters), "rng": {"torch": torch.get_rng_state(),
-                                            "numpy": np.random.get_state(), "random": random.getstate()}}
+            "meta": dict(counters), "rng": rng_states()}
     tmp = run_dir / (name + ".tmp")
     torch.save(blob, str(tmp))
     os.replace(tmp, run_dir / name)
@@ -534,9 +545,7 @@ def train(args: Args) -> Path:
     if resume is not None:
         policy.load_state_dict(resume["state_dict"])
         optimizer.load_state_dict(resume["optimizer"])
-        torch.set_rng_state(resume["rng"]["torch"])
-        np.random.set_state(resume["rng"]["numpy"])
-        random.setstate(resume["rng"]["random"])
+        restore_rng(resume["rng"])
         print(f"resumed {ckpt_path} at iteration {counters['iteration']}")
     elif args.init_from:
         init = torch.load(args.init_from, weights_only=False)

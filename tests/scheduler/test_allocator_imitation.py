@@ -1,0 +1,128 @@
+"""Imitation of expert plans (learning/allocator/imitation.py): replay, targets, learning, CLI."""
+
+import json
+
+import pytest
+import torch
+
+from dual_arm_scheduler.core.problem import BatchedRearrangementEnv
+from dual_arm_scheduler.learning.allocator import imitation, ppo
+from dual_arm_scheduler.learning.allocator.instances import synthetic_instance
+from dual_arm_scheduler.learning.allocator.policy import AllocatorPolicy, PolicyConfig, load_policy
+from dual_arm_scheduler.methods.exact import ExactValueTable
+from dual_arm_scheduler.core.state import RearrangementState
+
+
+def _source(n, seed):
+    return synthetic_instance(n, seed)
+
+
+def _tiny_policy(shard) -> AllocatorPolicy:
+    probe = shard["env"].reset()
+    return AllocatorPolicy(PolicyConfig(f_task=probe.task_features.shape[-1] + 1,
+                                        f_depot=probe.depot_features.shape[-1], d_model=16, n_heads=2, d_coop=8))
+
+
+def test_a_shard_replays_the_exact_plans_at_their_optimal_cost():
+    seeds = [11, 12, 13]
+    shard = imitation.collect_shard(_source, 5, seeds, "exact")
+    assert shard["ok"].all()
+    for k, seed in enumerate(seeds):
+        inst, model = synthetic_instance(5, seed)
+        optimum = ExactValueTable(inst, model).cost_to_go(RearrangementState.initial(5))
+        plan, cost = imitation.expert_actions("exact", inst, model)
+        assert shard["expert_cost_s"][k].item() == pytest.approx(cost, rel=1e-6)
+        assert cost == pytest.approx(optimum, rel=1e-4)
+        # the shard's actions are the plan, padded with idle steps
+        assert shard["actions"][k, :len(plan)].tolist() == [list(a) for a in plan]
+        assert (shard["actions"][k, len(plan):] == 5).all()
+    # the environment priced the plans as the planning loop did (collect_shard checks it too)
+    assert torch.allclose(shard["env"].state.cost_s, shard["expert_cost_s"], rtol=1e-4)
+
+
+def test_an_illegal_expert_action_drops_its_instance_and_keeps_the_batch_legal():
+    pairs = [synthetic_instance(4, s) for s in (1, 2)]
+    env = BatchedRearrangementEnv([p[0] for p in pairs], [p[1] for p in pairs], lazy_tables=True)
+    good = imitation.expert_actions("exact", *pairs[0])[0]
+    other = imitation.expert_actions("exact", *pairs[1])[0]
+    bad = [other[0], other[0]] + other[1:]          # takes the same tasks twice: masked at step 2
+    actions, ok = imitation.replay_expert(env, [good, bad])
+    assert ok.tolist() == [True, False]
+    assert bool(env.state.finished.all())           # every row ended, on legal actions only
+    actions, ok = imitation.replay_expert(env, [good, None])
+    assert ok.tolist() == [True, False]
+
+
+def test_decision_batches_hold_each_expert_decision_once_with_its_return_to_go():
+    shard = imitation.collect_shard(_source, 6, [21, 22, 23, 24], "exact")
+    batches = imitation.decision_batches(shard)
+    n = 6
+    plan_lengths = [int((shard["actions"][k] != n).any(1).sum()) for k in range(4)]
+    assert sum(b.target.numel() for b in batches) == sum(plan_lengths)
+    # the first decision's return-to-go is the whole plan's reward: -cost / 2
+    assert torch.allclose(batches[0].return_to_go, -shard["expert_cost_s"] / 2, rtol=1e-4)
+    # every target is a legal cell of its compact input
+    for b in batches:
+        assert b.obs.mask.flatten(1).gather(1, b.target[:, None]).all()
+
+
+def test_behaviour_cloning_learns_the_exact_plans():
+    torch.manual_seed(0)
+    torch.set_num_threads(1)
+    shard = imitation.collect_shard(_source, 5, list(range(100, 108)), "exact")
+    policy = _tiny_policy(shard)
+    optimizer = torch.optim.Adam(policy.parameters(), lr=3e-3)
+    batches = imitation.decision_batches(shard)
+    before = sum(imitation.imitation_loss(policy, b, 0.0)[1]["ce"] for b in batches)
+    for _ in range(40):
+        for b in batches:
+            loss, _ = imitation.imitation_loss(policy, b, 0.5)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+    after = [imitation.imitation_loss(policy, b, 0.0)[1] for b in batches]
+    assert sum(m["ce"] for m in after) < 0.5 * before
+    assert min(m["agreement"] for m in after) > 0.7
+    # decoding the training instances greedily then costs about what the optimal plans cost
+    scores = imitation.held_out_scores(policy, [shard])
+    assert scores[5]["success"] == 1.0
+    assert scores[5]["ratio"] < 1.03
+
+
+def test_cli_collects_trains_resumes_and_exports(tmp_path, capsys):
+    run = str(tmp_path / "run")
+    common = ["--run-dir", run, "--costs", "synthetic"]
+    assert imitation.main(["collect", *common, "--sizes", "4,7", "--instances", "4", "--held-out", "2",
+                           "--shard-size", "2", "--exact-max-n", "4"]) == 0
+    assert sorted(p.name for p in (tmp_path / "run" / "demos").iterdir()) == [
+        "n04_000.pt", "n04_001.pt", "n07_000.pt", "n07_001.pt"]
+    experts = {torch.load(str(p), weights_only=False)["expert"] for p in (tmp_path / "run" / "demos").iterdir()}
+    assert experts == {"exact", "matching+ls"}
+    # collecting again writes nothing: every shard is there
+    assert imitation.main(["collect", *common, "--sizes", "4,7", "--instances", "4", "--held-out", "2",
+                           "--shard-size", "2", "--exact-max-n", "4"]) == 0
+    assert '"shards_written": 0' in capsys.readouterr().out
+    train = ["train", "--run-dir", run, "--d-model", "16", "--n-heads", "2", "--d-coop", "8"]
+    assert imitation.main([*train, "--epochs", "1"]) == 0
+    assert imitation.main([*train, "--epochs", "2"]) == 0          # resumes after epoch 1
+    rows = (tmp_path / "run" / ppo.LOG).read_text().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == ["0", "1", "2"]
+    meta = ppo.export_policy(run, tmp_path / "il.pt", tmp_path / "run" / imitation.BEST)
+    assert meta["n_tasks"] == "4,7" and meta["costs"] == "synthetic"
+    policy, stored = load_policy(tmp_path / "il.pt")
+    assert policy.config.d_model == 16 and stored["args"]["imitation"]["epochs"] == 2
+
+
+def test_cli_refuses_mixed_sources_and_missing_shards(tmp_path, capsys):
+    run = str(tmp_path / "run")
+    assert imitation.main(["train", "--run-dir", run]) == 2
+    assert "run `imitation collect` first" in capsys.readouterr().err
+    assert imitation.main(["collect", "--run-dir", run, "--costs", "synthetic", "--sizes", "3",
+                           "--instances", "1", "--held-out", "0"]) == 0
+    assert imitation.main(["collect", "--run-dir", run, "--costs", "synthetic", "--sizes", "3",
+                           "--instances", "1", "--held-out", "0", "--expert", "greedy"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "use another --run-dir" in err[0]
+    assert json.loads((tmp_path / "run" / "source.json").read_text())["expert"] == "matching+ls"
+    assert imitation.main(["nonsense"]) == 2
+    assert imitation.main(["--help"]) == 0
