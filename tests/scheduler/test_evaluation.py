@@ -272,3 +272,23 @@ def test_a_work_budget_run_plans_the_same_schedules_twice(small_set, tmp_path):
     (tmp_path / "a" / "config.json").write_text(json.dumps(config))
     assert main(["run", "--n", "3", "--sets-dir", str(d), "--cost-model", "euclidean", "--methods", "matching+ls",
                  "greedy+ls", "--workers", "1", "--loss-instances", "0", "--out", str(tmp_path / "a"), "--quiet"]) == 0
+
+
+def test_the_paired_section_divides_each_instance_by_its_yardstick():
+    from dual_arm_scheduler.tools.evaluation import paired_ratios, paired_section
+
+    def rec(n, index, **costs):
+        return {"n": n, "index": index, "results": [
+            {"method": m, "status": "ok", "success": c is not None, "cost_s": c} for m, c in costs.items()]}
+
+    records = [rec(6, 0, matching=10.0, exact=9.0, rl=11.0),
+               rec(6, 1, matching=20.0, exact=16.0, rl=None),       # rl failed: left out of its ratio
+               rec(20, 0, matching=30.0, rl=27.0)]
+    assert paired_ratios(records, "rl", "matching", 6) == [1.1]
+    assert paired_ratios(records, "exact", "matching", 6) == [0.9, 0.8]
+    text = paired_section(records, ["matching", "exact", "rl"], [6, 20])
+    assert "| method / `matching` | n=6 | n=20 |" in text
+    assert "| `exact` | 0.850 | – |" in text            # mean of 0.9 and 0.8; no exact at n = 20
+    assert "| `rl` | 1.100 (1) | 0.900 |" in text       # one of the two n = 6 instances completed
+    assert "| method / `exact` | n=6 |" in text           # the optimum's table has only the sizes it ran
+    assert "`matching+ls`" not in text                    # a yardstick the run lacks gets no table

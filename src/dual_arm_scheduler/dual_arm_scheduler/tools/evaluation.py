@@ -608,6 +608,46 @@ def _fmt(x: float, digits: int = 2) -> str:
     return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
 
 
+#: The yardsticks of the paired-ratio section: the paper's headline (perfect matching), the best
+#: classical plan, and the optimum where the DP reaches.
+PAIRED_BASES = ("matching", "matching+ls", "exact")
+
+
+def paired_ratios(records: list[dict], method: str, base: str, n: int) -> list[float]:
+    """cost(method) / cost(base) on each instance of size n where both completed."""
+    out = []
+    for rec in records:
+        if rec["n"] != n:
+            continue
+        done = {r["method"]: r["cost_s"] for r in rec["results"] if r.get("status") == "ok" and r.get("success")}
+        if method in done and base in done:
+            out.append(done[method] / done[base])
+    return out
+
+
+def paired_section(records: list[dict], methods: list[str], sizes: list[int]) -> str:
+    """Each method's mean per-instance cost ratio to each yardstick of ``PAIRED_BASES`` the run
+    holds, over the instances both completed (the count when some were not)."""
+    present = {r["method"] for rec in records for r in rec["results"]}
+    lines = ["## Against perfect matching, the best classical plan and the optimum", "",
+             "Mean over the instances of cost(method) / cost(yardstick), both oracle-measured, on the instances "
+             "both completed (their number in brackets where it is not the whole set).", ""]
+    for base in (b for b in PAIRED_BASES if b in present):
+        counts = {n: sum(1 for r in records if r["n"] == n) for n in sizes}
+        cols = [n for n in sizes if paired_ratios(records, base, base, n)]
+        lines += [f"| method / `{base}` | " + " | ".join(f"n={n}" for n in cols) + " |",
+                  "|---|" + "---|" * len(cols)]
+        for m in (m for m in methods if m != base):
+            row = []
+            for n in cols:
+                ratios = paired_ratios(records, m, base, n)
+                note = f" ({len(ratios)})" if ratios and len(ratios) < counts[n] else ""
+                row.append(_fmt(_mean(ratios), 3) + note if ratios else "–")
+            lines.append(f"| `{m}` | " + " | ".join(row) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
 def loss_section(records: list[dict], cost_model: str) -> str:
     """Predicted-vs-oracle-costs loss: the same method planned on both, on the same instances."""
     pairs = []
@@ -872,6 +912,7 @@ def write_report(records: list[dict], out_dir: Path, meta: dict) -> Path:
             row += [f"{100 * c.successes / c.attempted:.0f} %", _fmt(_mean(c.costs)), _fmt(_mean(c.ratios), 3),
                     _fmt(_mean(c.times), 3)]
         lines.append("| " + " | ".join(row) + " |")
+    lines += ["", paired_section(records, methods, sizes).rstrip()]
     bounds_path = out_dir / BOUNDS_FILE
     if bounds_path.is_file():
         lines += ["", bound_section(records, load_records(bounds_path), meta["cost_model"]).rstrip(),
