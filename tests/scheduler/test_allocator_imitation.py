@@ -126,3 +126,39 @@ def test_cli_refuses_mixed_sources_and_missing_shards(tmp_path, capsys):
     assert json.loads((tmp_path / "run" / "source.json").read_text())["expert"] == "matching+ls"
     assert imitation.main(["nonsense"]) == 2
     assert imitation.main(["--help"]) == 0
+
+
+LOAD_AND_DECODE = """
+import json, sys, torch
+from dual_arm_scheduler.learning.allocator import ppo
+from dual_arm_scheduler.learning.allocator.policy import load_policy
+from dual_arm_scheduler.methods.rl import default_model_path
+shard = torch.load(sys.argv[1], weights_only=False)
+visited = shard["env"].tables.tabulated_pairs
+ev = ppo.collect_rollout(load_policy(default_model_path())[0], shard["env"], greedy=True)
+print(json.dumps({"visited": visited, "after": shard["env"].tables.tabulated_pairs,
+                  "success": ev.success.tolist(), "cost_s": ev.episode_cost_s.tolist()}))
+"""
+
+
+def test_a_saved_predicted_shard_prices_new_location_pairs_in_another_process(tmp_path):
+    """Training loads shards in a new process and the held-out decoding leaves the expert's path:
+    the loaded cost models must still price (their endpoint checks reconnect the cell's world)."""
+    import subprocess
+    import sys
+
+    from dual_arm_scheduler.learning.allocator.instances import instance_source
+    from dual_arm_scheduler.methods.rl import default_model_path
+
+    shard = imitation.collect_shard(instance_source("predicted"), 5, [31, 32, 33, 34], "exact")
+    torch.save(shard, str(tmp_path / "shard.pt"))
+    done = subprocess.run([sys.executable, "-c", LOAD_AND_DECODE, str(tmp_path / "shard.pt")],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    there = json.loads(done.stdout.strip().splitlines()[-1])
+    here = ppo.collect_rollout(load_policy(default_model_path())[0], shard["env"], greedy=True)
+    assert there["after"] > there["visited"]          # it priced pairs the plans never visited
+    assert there["success"] == here.success.tolist() and any(there["success"])
+    assert there["cost_s"] == pytest.approx(here.episode_cost_s.tolist(), rel=1e-5)
+    # the optimum bounds every completed decoding on the same model
+    assert bool((here.episode_cost_s[here.success] >= shard["expert_cost_s"][here.success] - 1e-4).all())

@@ -138,3 +138,22 @@ def test_box_region_mostly_reachable_by_both_arms(cell):
         anyone += any(ok)
     assert both / len(grid) >= 0.4
     assert anyone / len(grid) >= 0.9
+
+
+def test_a_pickled_cell_checks_collisions_in_another_process(cell, tmp_path):
+    """A cost model saved with its cell (a training pool, an imitation shard) is loaded by another
+    process, where the PyBullet world it was pickled with does not exist."""
+    import pickle
+    import subprocess
+    import sys
+
+    free = np.concatenate([cell.home(LEFT), cell.home(RIGHT)])
+    clash = np.concatenate([cell.ik_top_down(LEFT, [0.0, 0.0, 0.12], 0.0),
+                            cell.ik_top_down(RIGHT, [0.0, 0.0, 0.12], 0.0)])   # both arms at one point
+    (tmp_path / "cell.pkl").write_bytes(pickle.dumps((cell, free, clash)))
+    script = ("import pickle, sys; cell, free, clash = pickle.loads(open(sys.argv[1], 'rb').read()); "
+              "print(cell.check_collision(free), cell.check_collision(clash))")
+    done = subprocess.run([sys.executable, "-c", script, str(tmp_path / "cell.pkl")],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.split()[-2:] == ["False", "True"]

@@ -253,6 +253,17 @@ class Cell:
         for arm in (LEFT, RIGHT):
             self._check_home(arm)
 
+    def __reduce__(self):
+        """A cell pickles as its config: unpickling connects a new PyBullet world with the same
+        arms and table. The world itself (a client id of this process) cannot travel, and a cost
+        model saved with its cell (a training pool with lazy tables) must still check collisions
+        when it is loaded again."""
+        return (Cell, (self.config,))
+
+    def __setstate__(self, state: dict) -> None:
+        """A cell pickled as its attributes (before ``__reduce__`` existed) reconnects the same way."""
+        self.__init__(state["config"])
+
     # ------------------------------------------------------------------ construction
     def _load_arm(self, cfg: ArmConfig) -> _ArmModel:
         c = self._client
