@@ -10,7 +10,7 @@ from dual_arm_scheduler.learning.allocator import imitation, ppo
 from dual_arm_scheduler.learning.allocator.instances import synthetic_instance
 from dual_arm_scheduler.learning.allocator.policy import AllocatorPolicy, PolicyConfig, load_policy
 from dual_arm_scheduler.methods.exact import ExactValueTable
-from dual_arm_scheduler.core.state import RearrangementState
+from dual_arm_scheduler.core.state import RearrangementState, initial_state
 
 
 def _source(n, seed):
@@ -162,3 +162,53 @@ def test_a_saved_predicted_shard_prices_new_location_pairs_in_another_process(tm
     assert there["cost_s"] == pytest.approx(here.episode_cost_s.tolist(), rel=1e-5)
     # the optimum bounds every completed decoding on the same model
     assert bool((here.episode_cost_s[here.success] >= shard["expert_cost_s"][here.success] - 1e-4).all())
+
+
+def test_soft_targets_put_the_mass_on_the_dp_optimal_actions():
+    shard = imitation.collect_shard(_source, 5, [41, 42, 43], "exact")
+    tables = imitation.exact_tables(shard["env"])
+    batches = imitation.dagger_batches(None, shard, tables, temperature_s=1e-3)
+    assert sum(b.target.shape[0] for b in batches) == sum(
+        int((shard["actions"][k] != 5).any(1).sum()) for k in range(3))   # every expert state, once
+    for b in batches:
+        assert torch.allclose(b.target.sum(1), torch.ones(b.target.shape[0]))
+        assert not (b.target * ~b.obs.mask.flatten(1)).any()          # nothing on an illegal action
+    # at a tiny temperature the first state's target is the optimal first action(s)
+    first = batches[0]
+    for k in range(3):
+        q = tables[k].action_values(initial_state(5)).flatten()
+        best = torch.as_tensor(q == q.min())
+        # the first state is uncompacted (nothing done), so compact and real cells coincide
+        assert first.target[k][best].sum() > 0.99
+    # a wider temperature spreads it over near-optimal actions
+    wide = imitation.dagger_batches(None, shard, tables, temperature_s=1.0)[0]
+    assert bool((wide.target.max(1).values < first.target.max(1).values).all())
+
+
+def test_dagger_cli_runs_rounds_on_the_policys_own_states(tmp_path):
+    run = str(tmp_path / "run")
+    assert imitation.main(["collect", "--run-dir", run, "--costs", "synthetic", "--sizes", "4", "--instances", "4",
+                           "--held-out", "2", "--shard-size", "2"]) == 0
+    out = tmp_path / "dagger"
+    argv = ["dagger", "--run-dir", run, "--out-dir", str(out), "--init-from",
+            str(imitation_policy_path(tmp_path)), "--rounds", "2"]
+    assert imitation.main(argv) == 0
+    rows = (out / ppo.LOG).read_text().splitlines()
+    header = rows[0].split(",")
+    states = [int(r.split(",")[header.index("states")]) for r in rows[1:]]
+    assert len(states) == 3 and states[0] < states[1] < states[2]    # each round adds the policy's states
+    assert (out / imitation.BEST).exists() and (out / imitation.CHECKPOINT).exists()
+    assert imitation.main(argv[:-2] + ["--rounds", "3"]) == 0         # resumes after round 2
+    assert len((out / ppo.LOG).read_text().splitlines()) == 5
+
+
+def imitation_policy_path(tmp_path):
+    """A tiny fresh policy saved as a checkpoint (dagger starts from one)."""
+    from dual_arm_scheduler.learning.allocator.policy import save_policy
+
+    inst, model = synthetic_instance(4, 0)
+    probe = BatchedRearrangementEnv([inst], [model]).reset()
+    policy = AllocatorPolicy(PolicyConfig(f_task=probe.task_features.shape[-1] + 1,
+                                          f_depot=probe.depot_features.shape[-1], d_model=16, n_heads=2, d_coop=8))
+    save_policy(policy, tmp_path / "tiny.pt")
+    return tmp_path / "tiny.pt"

@@ -130,3 +130,47 @@ def test_compaction_drops_done_tasks_and_maps_actions_back():
         assert torch.equal(real[:undone.numel()], undone)
     acts = torch.tensor([[0, m], [m, 0], [0, 0], [m, m]])
     assert torch.equal(expand_actions(acts, index)[:, 1][acts[:, 1] == m], torch.tensor([6, 6]))
+
+
+def test_a_zero_initialized_pair_head_leaves_the_joint_map_unchanged():
+    from dual_arm_scheduler.learning.allocator.imitation import policy_from
+
+    base = make_policy()
+    blob = {"config": {**base.config.__dict__}, "state_dict": base.state_dict()}
+    paired = policy_from(blob, pair_scores=True)
+    assert paired.config.pair_scores and hasattr(paired, "pair_head")
+    obs = random_obs(4, 5)
+    with torch.no_grad():
+        assert torch.equal(paired(obs).joint_logp, base(obs).joint_logp)
+
+
+def test_pair_scores_express_a_pairing_the_product_map_cannot():
+    """Target: half the mass on (0, 1), half on (2, 3), with (0, 3) and (2, 1) legal too: two pairs
+    of a matching. A product p_L(i) p_R(j) with mass on both also puts p_L(0) p_R(3) on (0, 3) and
+    p_L(2) p_R(1) on (2, 1) (at best half the mass stays on the target); a score per pair need not."""
+    n = 4
+    obs = random_obs(1, n, seed=3)
+    mask = torch.zeros(1, n + 1, n + 1, dtype=torch.bool)
+    for i, j in ((0, 1), (2, 3), (0, 3), (2, 1)):
+        mask[0, i, j] = True
+    transfer_s = torch.full((1, n + 1, n + 1), 3.0)
+    transfer_s[0, 0, 1] = transfer_s[0, 2, 3] = 1.0          # the pairs are cheap: the cells differ
+    obs = observation_from_tensors(obs.task_x[..., :-1], obs.depot_x, torch.zeros(1, n, dtype=torch.bool),
+                                   torch.ones(1, n + 1, n + 1), transfer_s, mask)
+    target = torch.zeros(1, (n + 1) ** 2)
+    target[0, 0 * (n + 1) + 1] = target[0, 2 * (n + 1) + 3] = 0.5
+
+    def fitted_mass(pair_scores: bool) -> float:
+        policy = make_policy(pair_scores=pair_scores)
+        opt = torch.optim.Adam(policy.parameters(), lr=1e-2)
+        for _ in range(200):
+            logp = policy(obs).joint_logp
+            loss = -torch.where(target > 0, target * logp, torch.zeros_like(logp)).sum()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        with torch.no_grad():
+            return float((policy(obs).joint_logp.exp() * (target > 0)).sum())
+
+    assert fitted_mass(False) < 0.55       # the product's best: a = c = 1/2, a quarter on each cell
+    assert fitted_mass(True) > 0.95

@@ -55,6 +55,28 @@ def test_dp_equals_brute_force(n, seed, crowded):
     assert sched.success and sched.cost_s == pytest.approx(bf, rel=1e-9)
 
 
+@pytest.mark.parametrize("n,seed,crowded", [(3, 2, True), (4, 6, True), (5, 5, False)])
+def test_action_values_are_each_first_actions_optimal_cost(n, seed, crowded):
+    inst, model = make(n, seed, crowded)
+    table = ExactValueTable(inst, model)
+    state = initial_state(inst)
+    for _ in range(n):                     # along the optimal plan, every state on it
+        if state.complete:
+            break
+        q = table.action_values(state)
+        cm = cost_matrix(inst, model, state)
+        assert not np.isfinite(q[~cm.mask]).any()              # an illegal action has no value
+        for i, j in np.argwhere(cm.mask):
+            res = step(inst, model, state, (int(i), int(j)))
+            if res.finished:                                   # done (return home in the step) or dead
+                expected = res.step_cost_s if res.success else np.inf
+            else:
+                expected = res.step_cost_s + table.cost_to_go(res.state)
+            assert q[i, j] == pytest.approx(expected, rel=1e-9)
+        assert q.min() == pytest.approx(table.cost_to_go(state), rel=1e-12)
+        state = state.update(divmod(int(q.argmin()), n + 1))
+
+
 def test_dp_with_unreachable_task_and_first_mask():
     inst, _ = make(4, 9)
     reach = inst.reachable.copy()

@@ -131,16 +131,32 @@ class ExactValueTable:
         """Optimal remaining cost (return home included) from `state`; inf when none exists."""
         return float(self.value[self._index(state)])
 
+    def action_values(self, state: RearrangementState, feasible: np.ndarray | None = None) -> np.ndarray:
+        """Q [A, A]: the optimal cost from `state` when its next joint action is (i, j), that
+        action's cost plus the cost-to-go after it; inf where the action is not legal (or not in
+        `feasible`). Its minimum is `cost_to_go(state)`. What an imitation learner is taught at
+        every state it visits, ties and near-ties included."""
+        n = self.n
+        A = n + 1
+        done_set, l, r = self._index(state)
+        legal = state.mask(self.instance.static_mask, np.isfinite(self.cost[l, r]),
+                           *(() if feasible is None else (feasible,)))
+        bit = np.array([1 << i for i in range(n)] + [0], np.int64)        # idle adds nothing
+        new = done_set | bit[:, None] | bit[None, :]
+        cells = np.arange(A)
+        next_l = np.where(cells == n, l, cells)[:, None]                  # an idle arm stays
+        next_r = np.where(cells == n, r, cells)[None, :]
+        with np.errstate(invalid="ignore"):
+            q = self.cost[l, r] + self.value[new, next_l, next_r]
+        return np.where(legal, q, np.inf)
+
     def plan_from(self, state: RearrangementState, first_mask: np.ndarray | None = None) -> list[tuple[int, int]] | None:
         """The optimal sequence from `state`; its first action restricted to `first_mask`."""
         A = self.n + 1
         cur = RearrangementState(np.array(state.done, bool), state.loc)
         actions: list[tuple[int, int]] = []
         if first_mask is not None and not cur.complete:
-            l, r = cur.loc_indices()
-            q = np.full((A, A), np.inf)
-            for i, j in np.argwhere(cur.mask(self.instance.static_mask, first_mask)):
-                q[i, j] = self.cost[l, r, i, j] + self.value[self._index(cur.update((i, j)))]
+            q = self.action_values(cur, first_mask)
             flat = int(q.argmin())
             if not np.isfinite(q.flat[flat]):
                 return None

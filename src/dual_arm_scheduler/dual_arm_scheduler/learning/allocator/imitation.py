@@ -51,7 +51,8 @@ from dual_arm_scheduler.core.state import task_to_cell
 from dual_arm_scheduler.learning.allocator.instances import InstanceSource, instance_source
 from dual_arm_scheduler.learning.allocator.ppo import append_log, collect_rollout, restore_rng, rng_states
 from dual_arm_scheduler.learning.allocator.policy import (AllocatorPolicy, PolicyConfig, PolicyInput,
-                                                          compact_observation, observation_from_state)
+                                                          compact_observation, observation_from_state,
+                                                          select_actions)
 
 #: Seeds of the instances (k-th instance of size n): training and held-out never meet, nor meet
 #: PPO's (1,000,000 / 10,000,000 on) or the benchmark's (90,000,000 on).
@@ -137,6 +138,22 @@ class TrainArgs:
     d_coop: int = 32
     coop_encoder: str = "attention"
     action_generator: str = "attention"
+    pair_scores: bool = False
+    """Give the network a score per joint action (``PolicyConfig.pair_scores``); added to an
+    --init-from checkpoint without one, zero-initialized."""
+
+
+def policy_from(blob: dict, pair_scores: bool = False) -> AllocatorPolicy:
+    """The policy of a checkpoint; with ``pair_scores`` and a checkpoint without the pair head,
+    the head is added, zero-initialized (the policy then decides as the checkpoint did)."""
+    config = PolicyConfig(**blob["config"])
+    if pair_scores and not config.pair_scores:
+        config = dataclasses.replace(config, pair_scores=True)
+    policy = AllocatorPolicy(config)
+    missing, unexpected = policy.load_state_dict(blob["state_dict"], strict=False)
+    if unexpected or any(not k.startswith("pair_head.") for k in missing):
+        raise ValueError(f"the checkpoint does not fit the network: missing {missing}, unexpected {unexpected}")
+    return policy
 
 
 def _parse(cls, argv: list[str]):
@@ -144,7 +161,10 @@ def _parse(cls, argv: list[str]):
                                      description=cls.__doc__)
     for f in dataclasses.fields(cls):
         opt = "--" + f.name.replace("_", "-")
-        kind = str if f.default is None else type(f.default)
+        if isinstance(f.default, bool):
+            kind = lambda text: text.lower() in ("1", "true", "yes")  # noqa: E731
+        else:
+            kind = str if f.default is None else type(f.default)
         parser.add_argument(opt, type=kind, default=f.default)
     return cls(**vars(parser.parse_args(argv)))
 
@@ -360,6 +380,17 @@ def _save(run_dir: Path, name: str, policy: AllocatorPolicy, optimizer, args: Tr
     os.replace(tmp, run_dir / name)
 
 
+def _optimizer_and_counters(policy: AllocatorPolicy, learning_rate: float, resume: dict | None):
+    """Adam and the run's counters, fresh or as a checkpoint left them (the RNG streams too)."""
+    optimizer = torch.optim.Adam(policy.parameters(), lr=learning_rate, eps=1e-5)
+    counters = {"iteration": 0, "episodes": 0, "global_step": 0, "wall_s": 0.0, "best_score": math.inf}
+    if resume is not None:
+        optimizer.load_state_dict(resume["optimizer"])
+        counters.update(resume["meta"])
+        restore_rng(resume["rng"])
+    return optimizer, counters
+
+
 def _eval_row(scores: dict[int, dict[str, float]]) -> dict:
     row = {"eval/score": float(np.mean([s["score"] for s in scores.values()])) if scores else math.nan}
     for n, s in scores.items():
@@ -382,24 +413,18 @@ def train(args: TrainArgs) -> Path:
     ckpt_path = run_dir / CHECKPOINT
     resume = torch.load(str(ckpt_path), weights_only=False) if ckpt_path.exists() else None
     if resume is not None:
-        policy = AllocatorPolicy(PolicyConfig(**resume["config"]))
-        policy.load_state_dict(resume["state_dict"])
+        policy = policy_from(resume)
     elif args.init_from:
-        init = torch.load(args.init_from, weights_only=False)
-        policy = AllocatorPolicy(PolicyConfig(**init["config"]))
-        policy.load_state_dict(init["state_dict"])
+        policy = policy_from(torch.load(args.init_from, weights_only=False), args.pair_scores)
     else:
         probe = train_shards[0]["env"].reset()
         policy = AllocatorPolicy(PolicyConfig(
             f_task=probe.task_features.shape[-1] + 1, f_depot=probe.depot_features.shape[-1],
             d_model=args.d_model, n_heads=args.n_heads, d_coop=args.d_coop,
-            coop_encoder=args.coop_encoder, action_generator=args.action_generator))
-    optimizer = torch.optim.Adam(policy.parameters(), lr=args.learning_rate, eps=1e-5)
-    counters = {"iteration": 0, "episodes": 0, "global_step": 0, "wall_s": 0.0, "best_score": math.inf}
+            coop_encoder=args.coop_encoder, action_generator=args.action_generator,
+            pair_scores=args.pair_scores))
+    optimizer, counters = _optimizer_and_counters(policy, args.learning_rate, resume)
     if resume is not None:
-        optimizer.load_state_dict(resume["optimizer"])
-        counters.update(resume["meta"])
-        restore_rng(resume["rng"])
         print(f"resumed {ckpt_path} after epoch {counters['iteration']}", flush=True)
     (run_dir / "train_args.json").write_text(json.dumps(dataclasses.asdict(args), indent=2))
     sizes = ",".join(str(n) for n in sorted({s["n"] for s in train_shards}))
@@ -446,21 +471,198 @@ def train(args: TrainArgs) -> Path:
     return ckpt_path
 
 
+# --------------------------------------------------------------------------------------------------
+# DAgger on the exact DP: the policy's own states, taught every action's optimal value
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class DaggerArgs:
+    """Arguments of ``dagger`` (each field is a command-line option, '_' written as '-')."""
+
+    run_dir: str = "runs/imitation"
+    """The collection's run directory: its exact-expert training shards are the instances, its
+    held-out shards (every size) the evaluation."""
+    out_dir: str = "runs/imitation_dagger"
+    """Checkpoints, args and the CSV log."""
+    init_from: str | None = None
+    """Start from these policy weights (e.g. the shipped allocator.pt)."""
+    seed: int = 1
+    """Seed of torch, numpy and random (sampling and batch order)."""
+    rounds: int = 10
+    """Rounds of (sample the policy on every instance, label its states, train)."""
+    epochs_per_round: int = 2
+    """Passes over all states gathered so far, per round."""
+    temperature_s: float = 0.05
+    """Target p(a) ~ exp(-(Q(a) - min Q) / temperature_s): actions within a few temperatures of the
+    optimum share the mass (ties are not forced apart), worse ones get almost none."""
+    learning_rate: float = 2e-4
+    """Adam learning rate."""
+    max_grad_norm: float = 0.5
+    """Gradient clipping."""
+    max_minutes: float = 0.0
+    """Stop after this many minutes of this process (0 = no limit); a resumed run continues."""
+    threads: int = 1
+    """torch intra-op threads."""
+    pair_scores: bool = False
+    """Add the per-joint-action score head (``PolicyConfig.pair_scores``) to an --init-from
+    checkpoint without one, zero-initialized."""
+
+
+@dataclass
+class SoftBatch:
+    """Decision states of one step of one shard with a target distribution over their actions."""
+
+    obs: PolicyInput              # compact
+    target: torch.Tensor          # [B', M+1 * M+1], sums to 1 over each row's legal actions
+
+
+def exact_tables(env: BatchedRearrangementEnv) -> list:
+    """The DP's value table of every instance of a lazy-table environment (its own cost models)."""
+    from dual_arm_scheduler.methods.exact import ExactValueTable
+
+    return [ExactValueTable(inst, model) for inst, model in zip(env.instances, env.tables.models)]
+
+
+def soft_targets(tables: list, state, rows: torch.Tensor, index: torch.Tensor,
+                 temperature_s: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Target distributions [B', (M+1)^2] over the compact actions of the states ``rows`` of the
+    batched ``state`` and which rows have one (a state from which nothing completes has none)."""
+    from dual_arm_scheduler.core.state import RearrangementState, index_locs
+
+    n = state.done.shape[1]
+    out, keep = [], []
+    for k, row in enumerate(rows.tolist()):
+        here = RearrangementState(state.done[row].numpy().copy(),
+                                  tuple(int(x) for x in index_locs(state.loc[row].numpy(), n)))
+        q = torch.as_tensor(tables[row].action_values(here), dtype=torch.float64)
+        q = q[index[k][:, None], index[k][None, :]].flatten()
+        finite = torch.isfinite(q)
+        keep.append(bool(finite.any()))
+        logits = torch.where(finite, -(q - q[finite].min()) / temperature_s, float("-inf")) if keep[-1] \
+            else torch.zeros_like(q)
+        out.append(torch.softmax(logits, 0).float())
+    return torch.stack(out), torch.tensor(keep)
+
+
+@torch.no_grad()
+def dagger_batches(policy: AllocatorPolicy | None, shard: dict, tables: list, temperature_s: float,
+                   generator: torch.Generator | None = None) -> list[SoftBatch]:
+    """Walk every instance of ``shard`` (sampling the policy; with ``policy`` None, along the
+    expert's plans) and label each state it visits with the DP's soft targets."""
+    env: BatchedRearrangementEnv = shard["env"]
+    n = env.n
+    state = env.reset()
+    batches = []
+    for t in range(n):
+        rows = (~state.finished).nonzero().squeeze(1)
+        if not rows.numel():
+            break
+        obs, index = compact_observation(observation_from_state(state).index(rows))
+        target, keep = soft_targets(tables, state, rows, index, temperature_s)
+        if bool(keep.any()):
+            batches.append(SoftBatch(obs.index(keep.nonzero().squeeze(1)), target[keep]))
+        act = torch.full((env.batch_size, 2), n, dtype=torch.long)
+        if policy is None:
+            act[rows] = shard["actions"][rows, t]
+        else:
+            joint = policy(obs).joint_logp
+            _, flat = select_actions(joint, obs.mask, greedy=False, generator=generator)
+            act[rows] = index.gather(1, torch.stack([flat // index.shape[1], flat % index.shape[1]], 1))
+        state, _, _ = env.step(act)
+    return batches
+
+
+def soft_loss(policy: AllocatorPolicy, batch: SoftBatch) -> torch.Tensor:
+    """Cross-entropy of the policy's joint distribution against the soft target."""
+    logp = policy(batch.obs).joint_logp
+    return -torch.where(batch.target > 0, batch.target * logp, torch.zeros_like(logp)).sum(1).mean()
+
+
+def dagger(args: DaggerArgs) -> Path:
+    """Run (or resume) DAgger with the exact DP as the teacher; returns the checkpoint path."""
+    torch.set_num_threads(args.threads)
+    run_dir, out_dir = Path(args.run_dir), Path(args.out_dir)
+    shards = [s for s in load_shards(run_dir, "demos") if s["expert"] == "exact"]
+    held_out = load_shards(run_dir, "held_out")
+    if not shards:
+        raise FileNotFoundError(f"no exact-expert training shards in {run_dir / 'demos'}: run `imitation collect` "
+                                "with sizes up to --exact-max-n first")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "source.json").write_text((run_dir / "source.json").read_text())
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    gen = torch.Generator().manual_seed(args.seed)
+    ckpt_path = out_dir / CHECKPOINT
+    resume = torch.load(str(ckpt_path), weights_only=False) if ckpt_path.exists() else None
+    blob = resume or (torch.load(args.init_from, weights_only=False) if args.init_from else None)
+    if blob is None:
+        raise ValueError("dagger starts from a policy: give --init-from (e.g. the shipped allocator.pt)")
+    policy = policy_from(blob, args.pair_scores and resume is None)
+    optimizer, counters = _optimizer_and_counters(policy, args.learning_rate, resume)
+    (out_dir / "dagger_args.json").write_text(json.dumps(dataclasses.asdict(args), indent=2))
+    sizes = ",".join(str(n) for n in sorted({s["n"] for s in shards}))
+    start, wall0 = time.time(), float(counters["wall_s"])
+    tables = [exact_tables(s["env"]) for s in shards]
+    data = [b for s, tab in zip(shards, tables) for b in dagger_batches(None, s, tab, args.temperature_s)]
+    print(f"{len(shards)} shards (n = {sizes}), {sum(s['env'].batch_size for s in shards)} instances, "
+          f"{sum(b.target.shape[0] for b in data)} expert states", flush=True)
+    if resume is None:
+        scores = held_out_scores(policy, held_out)
+        append_log(out_dir, {"iteration": 0, "episodes": 0, "global_step": 0, "wall_s": 0.0, "loss": math.nan,
+                             "states": len(data), **_eval_row(scores)})
+        print(f"round 0 (initial policy): {json.dumps({n: round(s['score'], 4) for n, s in scores.items()})}", flush=True)
+    while counters["iteration"] < args.rounds:
+        if args.max_minutes and time.time() - start > args.max_minutes * 60:
+            break
+        policy.eval()
+        for s, tab in zip(shards, tables):
+            data += dagger_batches(policy, s, tab, args.temperature_s, gen)
+        policy.train()
+        losses = []
+        for _ in range(args.epochs_per_round):
+            for k in torch.randperm(len(data)).tolist():
+                loss = soft_loss(policy, data[k])
+                optimizer.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(policy.parameters(), args.max_grad_norm)
+                optimizer.step()
+                losses.append(loss.item())
+        counters["iteration"] += 1
+        counters["episodes"] += sum(s["env"].batch_size for s in shards)
+        counters["global_step"] += sum(b.target.shape[0] for b in data) * args.epochs_per_round
+        counters["wall_s"] = wall0 + time.time() - start
+        scores = held_out_scores(policy, held_out)
+        row = {"iteration": counters["iteration"], "episodes": counters["episodes"],
+               "global_step": counters["global_step"], "wall_s": round(counters["wall_s"], 1),
+               "loss": float(np.mean(losses)), "states": sum(b.target.shape[0] for b in data), **_eval_row(scores)}
+        append_log(out_dir, row)
+        if row["eval/score"] < counters["best_score"]:
+            counters["best_score"] = row["eval/score"]
+            _save(out_dir, BEST, policy, optimizer, args, counters, sizes)
+        _save(out_dir, CHECKPOINT, policy, optimizer, args, counters, sizes)
+        print(f"round {counters['iteration']}: loss {row['loss']:.3f}, {row['states']} states, held-out "
+              f"{json.dumps({n: round(s['score'], 4) for n, s in scores.items()})} ({row['wall_s']:.0f} s)", flush=True)
+    _save(out_dir, CHECKPOINT, policy, optimizer, args, counters, sizes)
+    return ckpt_path
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    usage = "usage: imitation {collect,train} [options]  (--help after the command lists them)"
+    usage = "usage: imitation {collect,train,dagger} [options]  (--help after the command lists them)"
     if argv[:1] in (["-h"], ["--help"]):
         print(f"{usage}\n\n{__doc__}")
         return 0
-    if not argv or argv[0] not in ("collect", "train"):
+    if not argv or argv[0] not in ("collect", "train", "dagger"):
         print(usage, file=sys.stderr)
         return 2
     command, rest = argv[0], argv[1:]
     try:
         if command == "collect":
             print(json.dumps(collect(_parse(CollectArgs, rest))))
-        else:
+        elif command == "train":
             train(_parse(TrainArgs, rest))
+        else:
+            dagger(_parse(DaggerArgs, rest))
     except (ValueError, FileNotFoundError) as exc:
         print(f"imitation {command}: {exc}", file=sys.stderr)
         return 2

@@ -57,6 +57,12 @@ class PolicyConfig:
     """'attention' (row/column MHSA) or 'mlp' (the Table II ablation: per-cell MLP)."""
     action_generator: str = "attention"
     """'attention' (the paper's generator) or 'mlp' (the Table II ablation)."""
+    pair_scores: bool = False
+    """Add a learned score of each joint action, read from its cell's coop encoding, to the two
+    arms' log-probabilities (``joint_log_probs``). Without it the joint map is the paper's
+    p_L(i) p_R(j) on the mask: a product of the arms' marginals, which can prefer "left takes i"
+    and "right takes j" but not the pair (i, j) over (i, j') and (i', j): the pairing a
+    perfect matching decides. Off in the checkpoints trained before it (they load unchanged)."""
 
     def __post_init__(self) -> None:
         if self.coop_encoder not in ("attention", "mlp"):
@@ -125,8 +131,9 @@ def observation_from_state(state) -> PolicyInput:
 
 
 def joint_log_probs(logits_left: torch.Tensor, logits_right: torch.Tensor,
-                    mask: torch.Tensor) -> torch.Tensor:
-    """log p(i, j) over the flattened N*N joint actions: outer product filtered by the mask.
+                    mask: torch.Tensor, pair_scores: torch.Tensor | None = None) -> torch.Tensor:
+    """log p(i, j) over the flattened N*N joint actions: outer product filtered by the mask, plus
+    ``pair_scores`` [B, N, N] (a score of each joint action itself) where given.
 
     A state with no feasible joint action (a finished episode) gets a uniform dummy distribution so
     the tensors stay finite; callers never act on such states.
@@ -134,6 +141,8 @@ def joint_log_probs(logits_left: torch.Tensor, logits_right: torch.Tensor,
     logp_left = torch.log_softmax(logits_left, dim=-1)
     logp_right = torch.log_softmax(logits_right, dim=-1)
     scores = logp_left.unsqueeze(2) + logp_right.unsqueeze(1)        # [B, N, N]
+    if pair_scores is not None:
+        scores = scores + pair_scores
     scores = scores.masked_fill(~mask, float("-inf"))
     has_action = mask.flatten(1).any(dim=1)
     scores = torch.where(has_action[:, None, None], scores, torch.zeros_like(scores))
@@ -190,6 +199,10 @@ class AllocatorPolicy(nn.Module):
         else:
             self.action_generator = MLPActionGenerator(c.d_model, c.d_coop, 2 * c.d_model,
                                                        c.logit_clip)
+        if c.pair_scores:
+            self.pair_head = nn.Sequential(nn.Linear(c.d_coop, c.d_coop), nn.ReLU(), nn.Linear(c.d_coop, 1))
+            nn.init.zeros_(self.pair_head[-1].weight)   # starts as the product map: a trained policy
+            nn.init.zeros_(self.pair_head[-1].bias)     # given the head decides as before
         self.value_head = nn.Sequential(nn.Linear(c.d_model + c.d_coop + 2, c.d_model), nn.ReLU(),
                                         nn.Linear(c.d_model, c.d_model), nn.ReLU(),
                                         nn.Linear(c.d_model, 1))
@@ -205,7 +218,11 @@ class AllocatorPolicy(nn.Module):
         allowed = allowed | ~allowed.any(dim=1, keepdim=True)   # finished states: keep softmax finite
         arm = torch.arange(2, device=obs.mask.device).repeat_interleave(b)         # [2B]
         logits = self.action_generator(x, coop, allowed, arm)                     # [2B, N]
-        joint_logp = joint_log_probs(logits[:b], logits[b:], obs.mask)
+        pair = None
+        if self.config.pair_scores:
+            clip = self.config.logit_clip
+            pair = clip * torch.tanh(self.pair_head(coop_h).squeeze(-1) / clip)        # [B, N, N]
+        joint_logp = joint_log_probs(logits[:b], logits[b:], obs.mask, pair)
         # the critic reads the encodings but does not train them: its large early regression errors
         # would otherwise swamp the policy gradient in the shared encoders
         value = self._value(node_h.detach(), coop_h.detach(), obs)
