@@ -113,6 +113,17 @@ def test_merge_replaces_the_rerun_methods_only(small_set, small_runs, tmp_path, 
         assert by_method["exact"] == next(r for r in update[k]["results"] if r["method"] == "exact")
     report = (out / "report.md").read_text()
     assert "Methods `exact`, `greedy` replaced by those of `dual-arm-eval run" in report
+    # the merged run keeps the settings its cost model came from (`bound` re-prices plans with them)
+    settings = json.loads((out / "config.json").read_text())
+    assert settings["config"] == json.loads((tmp_path / "base" / "config.json").read_text())["config"]
+    assert settings["update"]["config"]["methods"] == ["greedy", "exact"]
+    # runs that planned on other cost models are not merged into one table
+    cfg = json.loads((tmp_path / "update" / "config.json").read_text())
+    cfg["config"]["endpoint_checks"] = not cfg["config"]["endpoint_checks"]
+    (tmp_path / "update" / "config.json").write_text(json.dumps(cfg))
+    assert main(["merge", "--base", str(tmp_path / "base"), "--update", str(tmp_path / "update"),
+                 "--out", str(tmp_path / "mixed")]) == 2
+    assert "the runs differ in endpoint_checks" in capsys.readouterr().err
     # a merge into a merge keeps both notes, in the order of the runs
     assert main(["merge", "--base", str(out), "--update", str(tmp_path / "base"), "--out", str(tmp_path / "again")]) == 0
     again = (tmp_path / "again" / "report.md").read_text()

@@ -174,6 +174,9 @@ def cmd_make_sets(args: argparse.Namespace) -> int:
 # Settings added to EvalConfig since runs were first recorded, with the value those runs had (a
 # record's config without the key was made so).
 LEGACY_SETTINGS = {"endpoint_checks": False}
+#: The settings of a run that make the cost model its methods planned on: two runs merged into one
+#: table must agree on them, and the merged run keeps them (`bound` prices its plans with them).
+MODEL_SETTINGS = ("predictor_path", "endpoint_checks", "cell_config")
 
 
 @dataclass(frozen=True)
@@ -1123,6 +1126,12 @@ def cmd_merge(args: argparse.Namespace) -> int:
     for key in ("cost_model", "cell_hash"):
         if base_meta.get(key) != update_meta.get(key):
             raise BenchmarkError(f"the runs differ in {key}: {base_meta.get(key)!r} vs {update_meta.get(key)!r}")
+    configs = [json.loads((d / "config.json").read_text()) if (d / "config.json").is_file() else {}
+               for d in (Path(args.base), Path(args.update))]
+    base_config, update_config = (c.get("config", {}) for c in configs)
+    for key in MODEL_SETTINGS:   # what the methods planned on: `bound` re-prices their plans with it
+        if key in base_config and key in update_config and base_config[key] != update_config[key]:
+            raise BenchmarkError(f"the runs differ in {key}: {base_config[key]!r} vs {update_config[key]!r}")
     merged, methods = merge_records(records[0], records[1])
     merged.sort(key=lambda r: (r["n"], r["index"]))
     named = ", ".join(f"`{m}`" for m in methods)
@@ -1141,6 +1150,8 @@ def cmd_merge(args: argparse.Namespace) -> int:
     with open(out / "results.jsonl", "w") as fh:
         fh.writelines(json.dumps(r) + "\n" for r in merged)
     (out / "meta.json").write_text(json.dumps({k: v for k, v in meta.items() if k != "date"}, indent=2))
+    if configs[0]:   # the base's settings (the cost model included) with the update's beside them
+        (out / "config.json").write_text(json.dumps({**configs[0], "update": configs[1]}, indent=2))
     print(f"report: {write_report(merged, out, meta)}")
     return 0
 
