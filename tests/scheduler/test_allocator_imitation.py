@@ -186,11 +186,12 @@ def test_soft_targets_put_the_mass_on_the_dp_optimal_actions():
 
 
 def test_dagger_cli_runs_rounds_on_the_policys_own_states(tmp_path):
-    run = str(tmp_path / "run")
-    assert imitation.main(["collect", "--run-dir", run, "--costs", "synthetic", "--sizes", "4", "--instances", "4",
-                           "--held-out", "2", "--shard-size", "2"]) == 0
+    run, other = str(tmp_path / "run"), str(tmp_path / "other")
+    for d, size in ((run, "4"), (other, "5")):
+        assert imitation.main(["collect", "--run-dir", d, "--costs", "synthetic", "--sizes", size, "--instances", "4",
+                               "--held-out", "2", "--shard-size", "2"]) == 0
     out = tmp_path / "dagger"
-    argv = ["dagger", "--run-dir", run, "--out-dir", str(out), "--init-from",
+    argv = ["dagger", "--run-dir", f"{run},{other}", "--out-dir", str(out), "--init-from",
             str(imitation_policy_path(tmp_path)), "--rounds", "2"]
     assert imitation.main(argv) == 0
     rows = (out / ppo.LOG).read_text().splitlines()
@@ -198,6 +199,9 @@ def test_dagger_cli_runs_rounds_on_the_policys_own_states(tmp_path):
     states = [int(r.split(",")[header.index("states")]) for r in rows[1:]]
     assert len(states) == 3 and states[0] < states[1] < states[2]    # each round adds the policy's states
     assert (out / imitation.BEST).exists() and (out / imitation.CHECKPOINT).exists()
+    assert {"eval/n4_ratio", "eval/n5_ratio"} <= set(header)             # both collections' held-out sets
+    source = json.loads((out / "source.json").read_text())
+    assert source["costs"] == "synthetic" and sorted(source["runs"]) == sorted([run, other])
     assert imitation.main(argv[:-2] + ["--rounds", "3"]) == 0         # resumes after round 2
     assert len((out / ppo.LOG).read_text().splitlines()) == 5
 

@@ -133,11 +133,11 @@ def test_compaction_drops_done_tasks_and_maps_actions_back():
 
 
 def test_a_zero_initialized_pair_head_leaves_the_joint_map_unchanged():
-    from dual_arm_scheduler.learning.allocator.imitation import policy_from
+    from dual_arm_scheduler.learning.allocator.policy import policy_from_checkpoint
 
     base = make_policy()
     blob = {"config": {**base.config.__dict__}, "state_dict": base.state_dict()}
-    paired = policy_from(blob, pair_scores=True)
+    paired = policy_from_checkpoint(blob, pair_scores=True)
     assert paired.config.pair_scores and hasattr(paired, "pair_head")
     obs = random_obs(4, 5)
     with torch.no_grad():

@@ -143,3 +143,18 @@ def test_a_batch_with_no_legal_first_action_is_skipped_not_an_index_error():
     assert metrics["charts/transitions"] == 0.0 and metrics["losses/epochs"] == 0.0
     assert metrics["losses/approx_kl"] != metrics["losses/approx_kl"]   # NaN: nothing measured
     assert all(torch.equal(a, b) for a, b in zip(weights, policy.parameters()))
+
+
+def test_ppo_fine_tunes_a_checkpoint_with_its_own_network(tmp_path):
+    """--init-from takes the checkpoint's network (its sizes, the pair head of the shipped one)."""
+    from dual_arm_scheduler.learning.allocator.policy import load_policy
+    from dual_arm_scheduler.methods.rl import default_model_path
+
+    shipped, _ = load_policy(default_model_path())
+    argv = ["--run-dir", str(tmp_path), "--n-tasks", "3", "--num-envs", "8", "--pool-size", "8",
+            "--pool-refresh", "0", "--eval-instances", "8", "--eval-every", "1", "--total-iterations", "1",
+            "--init-from", str(default_model_path())]
+    ppo.main(argv)
+    tuned, _ = load_policy(tmp_path / ppo.CHECKPOINT)
+    assert tuned.config == shipped.config
+    assert shipped.config.pair_scores and hasattr(tuned, "pair_head")

@@ -52,7 +52,7 @@ from dual_arm_scheduler.learning.allocator.instances import InstanceSource, inst
 from dual_arm_scheduler.learning.allocator.ppo import append_log, collect_rollout, restore_rng, rng_states
 from dual_arm_scheduler.learning.allocator.policy import (AllocatorPolicy, PolicyConfig, PolicyInput,
                                                           compact_observation, observation_from_state,
-                                                          select_actions)
+                                                          policy_from_checkpoint, select_actions)
 
 #: Seeds of the instances (k-th instance of size n): training and held-out never meet, nor meet
 #: PPO's (1,000,000 / 10,000,000 on) or the benchmark's (90,000,000 on).
@@ -141,19 +141,6 @@ class TrainArgs:
     pair_scores: bool = False
     """Give the network a score per joint action (``PolicyConfig.pair_scores``); added to an
     --init-from checkpoint without one, zero-initialized."""
-
-
-def policy_from(blob: dict, pair_scores: bool = False) -> AllocatorPolicy:
-    """The policy of a checkpoint; with ``pair_scores`` and a checkpoint without the pair head,
-    the head is added, zero-initialized (the policy then decides as the checkpoint did)."""
-    config = PolicyConfig(**blob["config"])
-    if pair_scores and not config.pair_scores:
-        config = dataclasses.replace(config, pair_scores=True)
-    policy = AllocatorPolicy(config)
-    missing, unexpected = policy.load_state_dict(blob["state_dict"], strict=False)
-    if unexpected or any(not k.startswith("pair_head.") for k in missing):
-        raise ValueError(f"the checkpoint does not fit the network: missing {missing}, unexpected {unexpected}")
-    return policy
 
 
 def _parse(cls, argv: list[str]):
@@ -413,9 +400,9 @@ def train(args: TrainArgs) -> Path:
     ckpt_path = run_dir / CHECKPOINT
     resume = torch.load(str(ckpt_path), weights_only=False) if ckpt_path.exists() else None
     if resume is not None:
-        policy = policy_from(resume)
+        policy = policy_from_checkpoint(resume)
     elif args.init_from:
-        policy = policy_from(torch.load(args.init_from, weights_only=False), args.pair_scores)
+        policy = policy_from_checkpoint(torch.load(args.init_from, weights_only=False), args.pair_scores)
     else:
         probe = train_shards[0]["env"].reset()
         policy = AllocatorPolicy(PolicyConfig(
@@ -479,8 +466,9 @@ class DaggerArgs:
     """Arguments of ``dagger`` (each field is a command-line option, '_' written as '-')."""
 
     run_dir: str = "runs/imitation"
-    """The collection's run directory: its exact-expert training shards are the instances, its
-    held-out shards (every size) the evaluation."""
+    """The collection's run directory, or several, comma-separated (e.g. one on predicted and one on
+    synthetic costs, so that the policy keeps working on both): their exact-expert training shards
+    are the instances, their held-out shards (every size) the evaluation."""
     out_dir: str = "runs/imitation_dagger"
     """Checkpoints, args and the CSV log."""
     init_from: str | None = None
@@ -577,17 +565,29 @@ def soft_loss(policy: AllocatorPolicy, batch: SoftBatch) -> torch.Tensor:
     return -torch.where(batch.target > 0, batch.target * logp, torch.zeros_like(logp)).sum(1).mean()
 
 
+def _record_sources(out_dir: Path, run_dirs: list[Path]) -> None:
+    """``source.json`` of a run trained on several collections: each one's, and the cost sources
+    joined (what an exported checkpoint records as its ``costs``)."""
+    sources = {str(d): json.loads((d / "source.json").read_text()) for d in run_dirs}
+    first = next(iter(sources.values()))
+    costs = "+".join(dict.fromkeys(s["costs"] for s in sources.values()))
+    predicted = [s for s in sources.values() if s["costs"] == "predicted"]
+    (out_dir / "source.json").write_text(json.dumps(
+        {"costs": costs, "predictor_path": (predicted or [first])[0]["predictor_path"],
+         "cell_config": first["cell_config"], "runs": sources}, indent=2))
+
+
 def dagger(args: DaggerArgs) -> Path:
     """Run (or resume) DAgger with the exact DP as the teacher; returns the checkpoint path."""
     torch.set_num_threads(args.threads)
-    run_dir, out_dir = Path(args.run_dir), Path(args.out_dir)
-    shards = [s for s in load_shards(run_dir, "demos") if s["expert"] == "exact"]
-    held_out = load_shards(run_dir, "held_out")
+    run_dirs, out_dir = [Path(d) for d in args.run_dir.split(",") if d.strip()], Path(args.out_dir)
+    shards = [s for d in run_dirs for s in load_shards(d, "demos") if s["expert"] == "exact"]
+    held_out = [s for d in run_dirs for s in load_shards(d, "held_out")]
     if not shards:
-        raise FileNotFoundError(f"no exact-expert training shards in {run_dir / 'demos'}: run `imitation collect` "
+        raise FileNotFoundError(f"no exact-expert training shards in {args.run_dir} (demos/): run `imitation collect` "
                                 "with sizes up to --exact-max-n first")
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "source.json").write_text((run_dir / "source.json").read_text())
+    _record_sources(out_dir, run_dirs)
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
@@ -597,7 +597,7 @@ def dagger(args: DaggerArgs) -> Path:
     blob = resume or (torch.load(args.init_from, weights_only=False) if args.init_from else None)
     if blob is None:
         raise ValueError("dagger starts from a policy: give --init-from (e.g. the shipped allocator.pt)")
-    policy = policy_from(blob, args.pair_scores and resume is None)
+    policy = policy_from_checkpoint(blob, args.pair_scores and resume is None)
     optimizer, counters = _optimizer_and_counters(policy, args.learning_rate, resume)
     (out_dir / "dagger_args.json").write_text(json.dumps(dataclasses.asdict(args), indent=2))
     sizes = ",".join(str(n) for n in sorted({s["n"] for s in shards}))
@@ -609,7 +609,7 @@ def dagger(args: DaggerArgs) -> Path:
     if resume is None:
         scores = held_out_scores(policy, held_out)
         append_log(out_dir, {"iteration": 0, "episodes": 0, "global_step": 0, "wall_s": 0.0, "loss": math.nan,
-                             "states": len(data), **_eval_row(scores)})
+                             "states": sum(b.target.shape[0] for b in data), **_eval_row(scores)})
         print(f"round 0 (initial policy): {json.dumps({n: round(s['score'], 4) for n, s in scores.items()})}", flush=True)
     while counters["iteration"] < args.rounds:
         if args.max_minutes and time.time() - start > args.max_minutes * 60:

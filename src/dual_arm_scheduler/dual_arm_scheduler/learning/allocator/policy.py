@@ -11,7 +11,7 @@ and critic, which halves the compute per step on a CPU; the critic's gradient st
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import torch
@@ -269,6 +269,20 @@ def save_policy(policy: AllocatorPolicy, path: str | Path, meta: dict | None = N
     """Self-contained checkpoint: the config, the weights and free-form metadata (training record)."""
     torch.save({"config": asdict(policy.config), "state_dict": policy.state_dict(),
                 "meta": meta or {}}, str(path))
+
+
+def policy_from_checkpoint(blob: dict, pair_scores: bool = False) -> AllocatorPolicy:
+    """The network of a checkpoint (its config and weights); with ``pair_scores`` and a checkpoint
+    without the pair head, the head is added, zero-initialized (the policy then decides as the
+    checkpoint did): how a trained policy gains the head to be trained further."""
+    config = PolicyConfig(**blob["config"])
+    if pair_scores and not config.pair_scores:
+        config = replace(config, pair_scores=True)
+    policy = AllocatorPolicy(config)
+    missing, unexpected = policy.load_state_dict(blob["state_dict"], strict=False)
+    if unexpected or any(not k.startswith("pair_head.") for k in missing) or (missing and not pair_scores):
+        raise ValueError(f"the checkpoint does not fit the network: missing {missing}, unexpected {unexpected}")
+    return policy
 
 
 def load_policy(path: str | Path, map_location: str = "cpu") -> tuple[AllocatorPolicy, dict]:

@@ -39,7 +39,7 @@ from torch import nn
 from dual_arm_scheduler.core.problem import BatchedRearrangementEnv
 from dual_arm_scheduler.learning.allocator.instances import InstanceSource, instance_source
 from dual_arm_scheduler.learning.allocator.policy import (AllocatorPolicy, PolicyConfig, PolicyInput, compact_observation, expand_actions,
-                     observation_from_state, save_policy, select_actions)
+                     observation_from_state, policy_from_checkpoint, save_policy, select_actions)
 
 
 @dataclass
@@ -539,17 +539,18 @@ def train(args: Args) -> Path:
     sizes = args.train_sizes
     greedy_eval = greedy_cell_costs(eval_env)
     probe = eval_env.reset()
-    policy = AllocatorPolicy(policy_config(args, probe.task_features.shape[-1] + 1,
-                                           probe.depot_features.shape[-1]))
+    init = torch.load(args.init_from, weights_only=False) if resume is None and args.init_from else None
+    if resume is not None or init is not None:   # the network is the checkpoint's (its sizes, its heads)
+        policy = policy_from_checkpoint(resume or init)
+    else:
+        policy = AllocatorPolicy(policy_config(args, probe.task_features.shape[-1] + 1,
+                                               probe.depot_features.shape[-1]))
     optimizer = torch.optim.Adam(policy.parameters(), lr=args.learning_rate, eps=1e-5)
     if resume is not None:
-        policy.load_state_dict(resume["state_dict"])
         optimizer.load_state_dict(resume["optimizer"])
         restore_rng(resume["rng"])
         print(f"resumed {ckpt_path} at iteration {counters['iteration']}")
-    elif args.init_from:
-        init = torch.load(args.init_from, weights_only=False)
-        policy.load_state_dict(init["state_dict"])
+    elif init is not None:
         print(f"initialized from {args.init_from}")
 
     start = time.time()
