@@ -1,13 +1,16 @@
-"""Imitation of strong plans: behaviour cloning of the allocator on expert schedules, across sizes.
+"""Imitation of strong plans for the allocator: expert schedules collected across sizes, then
+DAgger on the exact DP (what the shipped ``allocator.pt`` was trained with) or behaviour cloning.
 
-Two commands, each resumable (a second call with the same ``--run-dir`` continues)::
+Three commands, each resumable (a second call with the same run directory continues)::
 
-    nice -n 10 python -m dual_arm_scheduler.learning.allocator.imitation collect --run-dir runs/imitation \\
+    nice -n 10 python -m dual_arm_scheduler.learning.allocator.imitation collect --run-dir runs/imitation \
         --sizes 6,10,20,30,40 --instances 256
-    nice -n 10 python -m dual_arm_scheduler.learning.allocator.imitation train --run-dir runs/imitation \\
-        --init-from src/dual_arm_scheduler/models/allocator.pt
-    python -m dual_arm_scheduler.learning.allocator.ppo export --run-dir runs/imitation \\
-        --checkpoint runs/imitation/best.pt --out allocator_il.pt
+    nice -n 10 python -m dual_arm_scheduler.learning.allocator.imitation dagger --run-dir runs/imitation \
+        --out-dir runs/imitation_dagger --init-from src/dual_arm_scheduler/models/allocator_ppo.pt --pair-scores true
+    nice -n 10 python -m dual_arm_scheduler.learning.allocator.imitation train --run-dir runs/imitation \
+        --init-from src/dual_arm_scheduler/models/allocator_ppo.pt
+    python -m dual_arm_scheduler.learning.allocator.ppo export --run-dir runs/imitation_dagger \
+        --checkpoint runs/imitation_dagger/best.pt --out my_allocator.pt
 
 Why: PPO at n = 10 plus short fine-tunes left the policy 4-6 % behind perfect matching at n >= 20
 (issue 14), and PPO across five sizes needs hours of CPU per improvement. A supervised signal is
@@ -20,14 +23,17 @@ is not is dropped from training and counted).
 ``collect`` plans each instance with its expert and replays the plan in a lazy-table
 ``BatchedRearrangementEnv`` (which tabulates exactly the location pairs the plan visits); a shard
 of ``shard_size`` instances (the environment, the expert's joint actions, its cost) is one file,
-so an interrupted collection loses at most one shard. ``train`` replays each shard once to build
+so an interrupted collection loses at most one shard. ``dagger`` samples the policy on the DP's
+instances and teaches every state it visits the DP's value of each action (soft targets), so the
+policy learns where it goes, not only along the expert's path. ``train`` replays each shard once to build
 its decision states, then runs epochs of cross-entropy between the policy's joint distribution and
 the expert's joint action (one minibatch = one decision step of one shard, as PPO's minibatches),
 plus a regression of the value head on the expert's return-to-go (so a PPO fine-tune started from
-the result, ``ppo --init-from``, starts with a critic). After each epoch the policy decodes the
-held-out shards greedily; ``best.pt`` keeps the epoch with the lowest mean score over sizes
-(cost / expert cost per instance, a run that dead-ends scored 2.0). The checkpoint has PPO's
-keys: ``ppo export`` ships it, ``ppo --init-from`` fine-tunes it.
+the result, ``ppo --init-from``, starts with a critic); on this project's data it did not beat its
+starting policy (models/allocator.md, stage 5). After each epoch or round the policy decodes the
+held-out shards greedily; ``best.pt`` keeps the one with the lowest mean score over sizes
+(cost / expert cost per instance, a run that dead-ends scored 2.0). The checkpoints have PPO's
+keys: ``ppo export`` ships them, ``ppo --init-from`` fine-tunes them.
 """
 
 from __future__ import annotations
