@@ -135,8 +135,10 @@ from dual_arm_scheduler.learning.allocator.policy import load_policy
 from dual_arm_scheduler.methods.rl import default_model_path
 shard = torch.load(sys.argv[1], weights_only=False)
 visited = shard["env"].tables.tabulated_pairs
+checks = sum(m.endpoints.checks for m in shard["env"].tables.models)
 ev = ppo.collect_rollout(load_policy(default_model_path())[0], shard["env"], greedy=True)
 print(json.dumps({"visited": visited, "after": shard["env"].tables.tabulated_pairs,
+                  "checks": sum(m.endpoints.checks for m in shard["env"].tables.models) - checks,
                   "success": ev.success.tolist(), "cost_s": ev.episode_cost_s.tolist()}))
 """
 
@@ -150,7 +152,10 @@ def test_a_saved_predicted_shard_prices_new_location_pairs_in_another_process(tm
     from dual_arm_scheduler.learning.allocator.instances import instance_source
     from dual_arm_scheduler.methods.rl import default_model_path
 
-    shard = imitation.collect_shard(instance_source("predicted"), 5, [31, 32, 33, 34], "exact")
+    # matching's plans price few location pairs (the DP's would price all, leaving nothing to ask)
+    shard = imitation.collect_shard(instance_source("predicted"), 6, [31, 32, 33, 34], "matching")
+    for model in shard["env"].tables.models:
+        model.endpoints.confidence = 1.0      # check every motion's endpoints, sure or not
     torch.save(shard, str(tmp_path / "shard.pt"))
     done = subprocess.run([sys.executable, "-c", LOAD_AND_DECODE, str(tmp_path / "shard.pt")],
                           capture_output=True, text=True, timeout=300)
@@ -158,10 +163,15 @@ def test_a_saved_predicted_shard_prices_new_location_pairs_in_another_process(tm
     there = json.loads(done.stdout.strip().splitlines()[-1])
     here = ppo.collect_rollout(load_policy(default_model_path())[0], shard["env"], greedy=True)
     assert there["after"] > there["visited"]          # it priced pairs the plans never visited
+    assert there["checks"] > 0                        # with the cell's collision checks, in that process
     assert there["success"] == here.success.tolist() and any(there["success"])
     assert there["cost_s"] == pytest.approx(here.episode_cost_s.tolist(), rel=1e-5)
-    # the optimum bounds every completed decoding on the same model
-    assert bool((here.episode_cost_s[here.success] >= shard["expert_cost_s"][here.success] - 1e-4).all())
+    # the optimum bounds every completed decoding on the same model (the DP runs after the save:
+    # it prices every pair, which would have left the other process nothing to check)
+    env = shard["env"]
+    optimum = torch.tensor([ExactValueTable(inst, model).cost_to_go(initial_state(6))
+                            for inst, model in zip(env.instances, env.tables.models)])
+    assert bool((here.episode_cost_s[here.success] >= optimum[here.success].float() - 1e-4).all())
 
 
 def test_soft_targets_put_the_mass_on_the_dp_optimal_actions():

@@ -146,8 +146,7 @@ class ExactValueTable:
         cells = np.arange(A)
         next_l = np.where(cells == n, l, cells)[:, None]                  # an idle arm stays
         next_r = np.where(cells == n, r, cells)[None, :]
-        with np.errstate(invalid="ignore"):
-            q = self.cost[l, r] + self.value[new, next_l, next_r]
+        q = self.cost[l, r] + self.value[new, next_l, next_r]
         return np.where(legal, q, np.inf)
 
     def plan_from(self, state: RearrangementState, first_mask: np.ndarray | None = None) -> list[tuple[int, int]] | None:

@@ -635,8 +635,8 @@ def paired_section(records: list[dict], methods: list[str], sizes: list[int]) ->
     lines = ["## Against perfect matching, the best classical plan and the optimum", "",
              "Mean over the instances of cost(method) / cost(yardstick), both oracle-measured, on the instances "
              "both completed (their number in brackets where it is not the whole set).", ""]
+    counts = {n: sum(1 for r in records if r["n"] == n) for n in sizes}
     for base in (b for b in PAIRED_BASES if b in present):
-        counts = {n: sum(1 for r in records if r["n"] == n) for n in sizes}
         cols = [n for n in sizes if paired_ratios(records, base, base, n)]
         lines += [f"| method / `{base}` | " + " | ".join(f"n={n}" for n in cols) + " |",
                   "|---|" + "---|" * len(cols)]

@@ -38,7 +38,6 @@ keys: ``ppo export`` ships them, ``ppo --init-from`` fine-tunes them.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
@@ -55,10 +54,12 @@ import torch
 from dual_arm_scheduler.core.problem import BatchedRearrangementEnv
 from dual_arm_scheduler.core.state import task_to_cell
 from dual_arm_scheduler.learning.allocator.instances import InstanceSource, instance_source
-from dual_arm_scheduler.learning.allocator.ppo import append_log, collect_rollout, restore_rng, rng_states
+from dual_arm_scheduler.learning.allocator.ppo import (append_log, collect_rollout, dataclass_parser, restore_rng,
+                                                       rng_states)
 from dual_arm_scheduler.learning.allocator.policy import (AllocatorPolicy, PolicyConfig, PolicyInput,
-                                                          compact_observation, observation_from_state,
-                                                          policy_from_checkpoint, select_actions)
+                                                          compact_observation, expand_actions,
+                                                          observation_from_state, policy_from_checkpoint,
+                                                          select_actions)
 
 #: Seeds of the instances (k-th instance of size n): training and held-out never meet, nor meet
 #: PPO's (1,000,000 / 10,000,000 on) or the benchmark's (90,000,000 on).
@@ -150,16 +151,8 @@ class TrainArgs:
 
 
 def _parse(cls, argv: list[str]):
-    parser = argparse.ArgumentParser(prog=f"imitation {cls.__name__.replace('Args', '').lower()}",
-                                     description=cls.__doc__)
-    for f in dataclasses.fields(cls):
-        opt = "--" + f.name.replace("_", "-")
-        if isinstance(f.default, bool):
-            kind = lambda text: text.lower() in ("1", "true", "yes")  # noqa: E731
-        else:
-            kind = str if f.default is None else type(f.default)
-        parser.add_argument(opt, type=kind, default=f.default)
-    return cls(**vars(parser.parse_args(argv)))
+    prog = f"imitation {cls.__name__.replace('Args', '').lower()}"
+    return cls(**vars(dataclass_parser(cls, prog, cls.__doc__).parse_args(argv)))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -384,6 +377,24 @@ def _optimizer_and_counters(policy: AllocatorPolicy, learning_rate: float, resum
     return optimizer, counters
 
 
+def _gradient_step(policy: AllocatorPolicy, optimizer, loss: torch.Tensor, max_grad_norm: float) -> None:
+    optimizer.zero_grad()
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(policy.parameters(), max_grad_norm)
+    optimizer.step()
+
+
+def _log_and_save(run_dir: Path, row: dict, policy: AllocatorPolicy, optimizer, args, counters: dict,
+                  sizes: str) -> None:
+    """Log an epoch's or round's row; keep the checkpoint, and ``best.pt`` when its held-out score
+    is the lowest so far."""
+    append_log(run_dir, row)
+    if row["eval/score"] < counters["best_score"]:
+        counters["best_score"] = row["eval/score"]
+        _save(run_dir, BEST, policy, optimizer, args, counters, sizes)
+    _save(run_dir, CHECKPOINT, policy, optimizer, args, counters, sizes)
+
+
 def _eval_row(scores: dict[int, dict[str, float]]) -> dict:
     row = {"eval/score": float(np.mean([s["score"] for s in scores.values()])) if scores else math.nan}
     for n, s in scores.items():
@@ -438,10 +449,7 @@ def train(args: TrainArgs) -> Path:
         metrics: dict[str, list[float]] = {"ce": [], "value_loss": [], "agreement": []}
         for k in torch.randperm(len(batches)).tolist():
             loss, m = imitation_loss(policy, batches[k], args.vf_coef)
-            optimizer.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(policy.parameters(), args.max_grad_norm)
-            optimizer.step()
+            _gradient_step(policy, optimizer, loss, args.max_grad_norm)
             for key, v in m.items():
                 metrics[key].append(v)
         counters["iteration"] += 1
@@ -452,11 +460,7 @@ def train(args: TrainArgs) -> Path:
         row = {"iteration": counters["iteration"], "episodes": counters["episodes"],
                "global_step": counters["global_step"], "wall_s": round(counters["wall_s"], 1),
                **{k: float(np.mean(v)) for k, v in metrics.items()}, **_eval_row(scores)}
-        append_log(run_dir, row)
-        if row["eval/score"] < counters["best_score"]:
-            counters["best_score"] = row["eval/score"]
-            _save(run_dir, BEST, policy, optimizer, args, counters, sizes)
-        _save(run_dir, CHECKPOINT, policy, optimizer, args, counters, sizes)
+        _log_and_save(run_dir, row, policy, optimizer, args, counters, sizes)
         print(f"epoch {counters['iteration']}: ce {row['ce']:.3f} agree {row['agreement']:.3f} "
               f"held-out {json.dumps({n: round(s['score'], 4) for n, s in scores.items()})} "
               f"({row['wall_s']:.0f} s)", flush=True)
@@ -558,9 +562,8 @@ def dagger_batches(policy: AllocatorPolicy | None, shard: dict, tables: list, te
         if policy is None:
             act[rows] = shard["actions"][rows, t]
         else:
-            joint = policy(obs).joint_logp
-            _, flat = select_actions(joint, obs.mask, greedy=False, generator=generator)
-            act[rows] = index.gather(1, torch.stack([flat // index.shape[1], flat % index.shape[1]], 1))
+            chosen, _ = select_actions(policy(obs).joint_logp, obs.mask, greedy=False, generator=generator)
+            act[rows] = expand_actions(chosen, index)
         state, _, _ = env.step(act)
     return batches
 
@@ -603,7 +606,7 @@ def dagger(args: DaggerArgs) -> Path:
     blob = resume or (torch.load(args.init_from, weights_only=False) if args.init_from else None)
     if blob is None:
         raise ValueError("dagger starts from a policy: give --init-from (e.g. the shipped allocator.pt)")
-    policy = policy_from_checkpoint(blob, args.pair_scores and resume is None)
+    policy = policy_from_checkpoint(blob, args.pair_scores)
     optimizer, counters = _optimizer_and_counters(policy, args.learning_rate, resume)
     (out_dir / "dagger_args.json").write_text(json.dumps(dataclasses.asdict(args), indent=2))
     sizes = ",".join(str(n) for n in sorted({s["n"] for s in shards}))
@@ -628,10 +631,7 @@ def dagger(args: DaggerArgs) -> Path:
         for _ in range(args.epochs_per_round):
             for k in torch.randperm(len(data)).tolist():
                 loss = soft_loss(policy, data[k])
-                optimizer.zero_grad()
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(policy.parameters(), args.max_grad_norm)
-                optimizer.step()
+                _gradient_step(policy, optimizer, loss, args.max_grad_norm)
                 losses.append(loss.item())
         counters["iteration"] += 1
         counters["episodes"] += sum(s["env"].batch_size for s in shards)
@@ -641,11 +641,7 @@ def dagger(args: DaggerArgs) -> Path:
         row = {"iteration": counters["iteration"], "episodes": counters["episodes"],
                "global_step": counters["global_step"], "wall_s": round(counters["wall_s"], 1),
                "loss": float(np.mean(losses)), "states": sum(b.target.shape[0] for b in data), **_eval_row(scores)}
-        append_log(out_dir, row)
-        if row["eval/score"] < counters["best_score"]:
-            counters["best_score"] = row["eval/score"]
-            _save(out_dir, BEST, policy, optimizer, args, counters, sizes)
-        _save(out_dir, CHECKPOINT, policy, optimizer, args, counters, sizes)
+        _log_and_save(out_dir, row, policy, optimizer, args, counters, sizes)
         print(f"round {counters['iteration']}: loss {row['loss']:.3f}, {row['states']} states, held-out "
               f"{json.dumps({n: round(s['score'], 4) for n, s in scores.items()})} ({row['wall_s']:.0f} s)", flush=True)
     _save(out_dir, CHECKPOINT, policy, optimizer, args, counters, sizes)

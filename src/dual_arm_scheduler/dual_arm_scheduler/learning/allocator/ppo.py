@@ -157,20 +157,26 @@ class Args:
 EVAL_SEED_OFFSET = 10_000_000  # evaluation instances use seeds from here: never seen in training
 
 
-def parse_args(argv: list[str] | None = None) -> Args:
-    """Command line -> Args, one option per dataclass field (docstrings are the help text)."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    for f in dataclasses.fields(Args):
-        opt = "--" + f.name.replace("_", "-")
-        if f.type in ("bool", bool):
-            parser.add_argument(opt, type=lambda s: s.lower() in ("1", "true", "yes"), default=f.default)
-        elif f.name in ("predictor_path", "init_from", "cell_config"):
-            parser.add_argument(opt, type=str, default=f.default)
-        elif f.name == "target_kl":
-            parser.add_argument(opt, type=lambda s: None if s.lower() == "none" else float(s),
-                                default=f.default)
+def dataclass_parser(cls, prog: str | None = None, description: str | None = None,
+                     types: dict | None = None) -> argparse.ArgumentParser:
+    """A parser with one option per field of the dataclass ``cls`` ('_' written as '-'): booleans
+    read 1/true/yes, fields defaulting to None read strings, ``types`` overrides a field's parser."""
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    for f in dataclasses.fields(cls):
+        if types and f.name in types:
+            kind = types[f.name]
+        elif isinstance(f.default, bool):
+            kind = lambda text: text.lower() in ("1", "true", "yes")  # noqa: E731
         else:
-            parser.add_argument(opt, type=type(f.default), default=f.default)
+            kind = str if f.default is None else type(f.default)
+        parser.add_argument("--" + f.name.replace("_", "-"), type=kind, default=f.default)
+    return parser
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    """Command line -> Args, one option per dataclass field."""
+    parser = dataclass_parser(Args, description=__doc__.split("\n\n")[0],
+                              types={"target_kl": lambda s: None if s.lower() == "none" else float(s)})
     return Args(**vars(parser.parse_args(argv)))
 
 
