@@ -212,8 +212,11 @@ def test_dagger_cli_runs_rounds_on_the_policys_own_states(tmp_path):
     assert {"eval/n4_ratio", "eval/n5_ratio"} <= set(header)             # both collections' held-out sets
     source = json.loads((out / "source.json").read_text())
     assert source["costs"] == "synthetic" and sorted(source["runs"]) == sorted([run, other])
+    assert sorted(p.name for p in (out / imitation.AGGREGATE).iterdir()) == ["round_001.pt", "round_002.pt"]
     assert imitation.main(argv[:-2] + ["--rounds", "3"]) == 0         # resumes after round 2
-    assert len((out / ppo.LOG).read_text().splitlines()) == 5
+    rows = (out / ppo.LOG).read_text().splitlines()
+    assert len(rows) == 5
+    assert int(rows[-1].split(",")[header.index("states")]) > states[2]  # rounds 1 and 2's states kept
 
 
 def imitation_policy_path(tmp_path):

@@ -68,6 +68,7 @@ HELD_OUT_SEED_BASE = 20_000_000
 FAILED_RUN_SCORE = 2.0   # held-out score of a greedy decoding that dead-ends (cost / expert cost)
 
 CHECKPOINT = "checkpoint.pt"
+AGGREGATE = "aggregate"   # dagger: the states each round labelled, kept so a resumed run trains on all of them
 BEST = "best.pt"
 
 
@@ -568,6 +569,36 @@ def dagger_batches(policy: AllocatorPolicy | None, shard: dict, tables: list, te
     return batches
 
 
+def _round_path(out_dir: Path, round_index: int) -> Path:
+    return out_dir / AGGREGATE / f"round_{round_index:03d}.pt"
+
+
+def _save_round(out_dir: Path, round_index: int, batches: list[SoftBatch]) -> None:
+    """Keep one round's labelled states beside the checkpoint (DAgger's aggregate is the data)."""
+    path = _round_path(out_dir, round_index)
+    path.parent.mkdir(exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    torch.save(batches, str(tmp))
+    os.replace(tmp, path)
+
+
+def _saved_rounds(out_dir: Path, rounds_done: int) -> list[SoftBatch]:
+    """The labelled states of rounds 1..rounds_done, as a resumed run found them; a round saved
+    after its checkpoint's round (an interruption between the two) is not the run's and is left
+    out, to be written again. Says which rounds have no saved states."""
+    batches, missing = [], []
+    for k in range(1, rounds_done + 1):
+        path = _round_path(out_dir, k)
+        if path.exists():
+            batches += torch.load(str(path), weights_only=False)
+        else:
+            missing.append(k)
+    if missing:
+        print(f"dagger: no saved states for rounds {missing} in {out_dir / AGGREGATE}; "
+              f"training on the expert's and the other rounds' states", flush=True)
+    return batches
+
+
 def soft_loss(policy: AllocatorPolicy, batch: SoftBatch) -> torch.Tensor:
     """Cross-entropy of the policy's joint distribution against the soft target."""
     logp = policy(batch.obs).joint_logp
@@ -615,6 +646,7 @@ def dagger(args: DaggerArgs) -> Path:
     data = [b for s, tab in zip(shards, tables) for b in dagger_batches(None, s, tab, args.temperature_s)]
     print(f"{len(shards)} shards (n = {sizes}), {sum(s['env'].batch_size for s in shards)} instances, "
           f"{sum(b.target.shape[0] for b in data)} expert states", flush=True)
+    data += _saved_rounds(out_dir, counters["iteration"])
     if resume is None:
         scores = held_out_scores(policy, held_out)
         append_log(out_dir, {"iteration": 0, "episodes": 0, "global_step": 0, "wall_s": 0.0, "loss": math.nan,
@@ -624,8 +656,9 @@ def dagger(args: DaggerArgs) -> Path:
         if args.max_minutes and time.time() - start > args.max_minutes * 60:
             break
         policy.eval()
-        for s, tab in zip(shards, tables):
-            data += dagger_batches(policy, s, tab, args.temperature_s, gen)
+        new = [b for s, tab in zip(shards, tables) for b in dagger_batches(policy, s, tab, args.temperature_s, gen)]
+        _save_round(out_dir, counters["iteration"] + 1, new)
+        data += new
         policy.train()
         losses = []
         for _ in range(args.epochs_per_round):
