@@ -8,6 +8,7 @@ requests get a message; the scheduler's run-time parameters take effect or are r
 """
 from __future__ import annotations
 
+import copy
 import sys
 
 import pytest
@@ -240,9 +241,22 @@ def test_predictor_parameters_take_effect_or_are_refused(nodes, scenario):
     assert _call(nodes['tables'], PredictCostTables.Request(state=scenario['state'], include_scenario=True)).success
 
 
-def _predictor_table_requests(node, samples: list) -> int:
-    """The cost_predictor's table_requests_total once two /diagnostics messages in a row agree
-    (the count is taken before each answer goes out, and nothing else asks meanwhile)."""
+def _count_samples(node, node_name: str, key: str):
+    """(samples, subscription): each /diagnostics value of counter `key` of the node `node_name`."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    samples: list[int] = []
+
+    def on_diagnostics(msg) -> None:
+        for status in msg.status:
+            if status.name.endswith(node_name):
+                samples.append(int({kv.key: kv.value for kv in status.values}.get(key, 0)))
+    return samples, node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
+
+
+def _settled_total(node, samples: list) -> int:
+    """A node's counter from /diagnostics (the samples the test collects) once two messages in a
+    row agree (the count is taken before each answer goes out, and nothing else asks meanwhile)."""
     def settled() -> bool:
         return len(samples) >= 2 and samples[-1] == samples[-2]
     count = len(samples)
@@ -253,28 +267,50 @@ def _predictor_table_requests(node, samples: list) -> int:
 def test_a_later_plan_on_the_same_scenario_reuses_the_fetched_tables(nodes, scenario):
     """The scheduler keeps the model of a scenario, named by the predictor's key: a second plan
     asks only for the key, and plans the same."""
-    from diagnostic_msgs.msg import DiagnosticArray
     from dual_arm_msgs.srv import PlanSchedule
 
-    samples: list[int] = []
-
-    def on_diagnostics(msg) -> None:
-        for status in msg.status:
-            if status.name.endswith('cost_predictor'):
-                values = {kv.key: kv.value for kv in status.values}
-                samples.append(int(values.get('table_requests_total', 0)))
-    subscription = nodes['node'].create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
+    samples, subscription = _count_samples(nodes['node'], 'cost_predictor', 'table_requests_total')
     try:
         request = PlanSchedule.Request(state=scenario['state'], method='greedy')
         first = _call(nodes['plan'], request)
         assert first.success, first.message
-        before = _predictor_table_requests(nodes['node'], samples)
+        before = _settled_total(nodes['node'], samples)
         second = _call(nodes['plan'], request)
         assert second.success, second.message
-        assert _predictor_table_requests(nodes['node'], samples) == before + 1, 'more than the key was asked for'
+        assert _settled_total(nodes['node'], samples) == before + 1, 'more than the key was asked for'
         assert [(s.left_task, s.right_task) for s in second.schedule.steps] == \
             [(s.left_task, s.right_task) for s in first.schedule.steps]
         assert second.schedule.predicted_cost == first.schedule.predicted_cost
+    finally:
+        nodes['node'].destroy_subscription(subscription)
+
+
+def test_a_plan_on_kept_tables_is_answered_only_for_a_state_the_predictor_accepts(nodes, scenario):
+    """On a kept scenario the scheduler plans while the predictor validates the state: a state it
+    refuses (same tasks, so the kept model is the guess) still gets the validator's one line, and
+    a valid one the same plan as before, counted as planned before its confirmation."""
+    import numpy as np
+    from dual_arm_msgs.srv import PlanSchedule
+
+    samples, subscription = _count_samples(nodes['node'], 'scheduler', 'plans_before_confirmation_total')
+    try:
+        first = _call(nodes['plan'], PlanSchedule.Request(state=scenario['state'], method='matching'))
+        assert first.success, first.message
+        before = _settled_total(nodes['node'], samples)
+        beyond, holding = copy.deepcopy(scenario['state']), copy.deepcopy(scenario['state'])
+        positions = np.asarray(beyond.arms[0].positions).copy()
+        positions[1] = 12.0
+        beyond.arms[0].positions = positions
+        holding.arms[0].holding = int(holding.tasks[2].id)
+        for state, expected in ((beyond, 'rad is beyond its limits'),
+                                (holding, 'which is PENDING (a held task is ACTIVE)')):
+            reply = _call(nodes['plan'], PlanSchedule.Request(state=state, method='matching'))
+            assert not reply.success and expected in reply.message, reply.message
+        again = _call(nodes['plan'], PlanSchedule.Request(state=scenario['state'], method='matching'))
+        assert again.success, again.message
+        assert [(s.left_task, s.right_task) for s in again.schedule.steps] == \
+            [(s.left_task, s.right_task) for s in first.schedule.steps]
+        assert _settled_total(nodes['node'], samples) == before + 1
     finally:
         nodes['node'].destroy_subscription(subscription)
 

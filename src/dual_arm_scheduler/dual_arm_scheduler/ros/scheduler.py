@@ -4,7 +4,9 @@ For a cell controller: service `dual_arm/plan` (a whole schedule, nothing moves)
 `dual_arm/rearrange` (execute, with feedback and cancel). It follows `workspace/state`, asks
 `cost_predictor/predict_cost_tables` for the scenario's cost tables (once, then the transit costs
 of many location pairs per request) and plans on a local cache of them (`table_costs.TableCostModel`:
-no round trip per search state, no kinematic model and no physics engine in this process), runs the
+no round trip per search state, no kinematic model and no physics engine in this process; a plan on
+a scenario whose tables are kept is made while the predictor validates the state, and answered once
+it has), runs the
 allocator of the chosen method, and sends each joint action to `executor/execute_joint_action`; a
 joint action the executor could not plan is masked at the state where it failed and the method
 re-decides there (`online.run_online`, the loop `dual-arm-eval` measures). The algorithms live in
@@ -17,6 +19,7 @@ import sys
 import threading
 import time
 import traceback
+from concurrent.futures import Future
 
 import numpy as np
 from action_msgs.msg import GoalStatus
@@ -171,18 +174,44 @@ class Heartbeat:
         return now - self._answered_s < self._lost_s
 
 
+def scenario_tasks(state: WorkspaceState) -> tuple:
+    """The state's tasks as sent: id, pick and place poses, size. States with equal ones are one
+    scenario to the cost predictor, which keys its scenarios by the same fields (`PredictedCostCache`;
+    `ros/conversions` is not imported here: it loads the simulator's motion module)."""
+    def pose(p) -> tuple:
+        return (p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y,
+                p.orientation.z, p.orientation.w)
+    return tuple((int(t.id), *pose(t.pick_pose), *pose(t.place_pose), t.size.x, t.size.y, t.size.z)
+                 for t in state.tasks)
+
+
+def in_background(fn, *args) -> Future:
+    """fn(*args) on a daemon thread of its own; its result or exception in the future."""
+    future: Future = Future()
+
+    def run() -> None:
+        try:
+            future.set_result(fn(*args))
+        except BaseException as error:   # handed to whoever waits on the future
+            future.set_exception(error)
+    threading.Thread(target=run, daemon=True, name=getattr(fn, '__name__', 'background')).start()
+    return future
+
+
 class RearrangementContext:
     """What one planning run needs of a workspace state: the cost model on the predictor's
     tables, its instance, the start state, and task id <-> index. The cost predictor validates
     the state (the one validator, `core/validation.py`) before it answers the tables."""
 
     def __init__(self, node: 'SchedulerNode', state: WorkspaceState, task_ids: list[int],
-                 allow_held: bool = False, should_stop=None):
+                 allow_held: bool = False, should_stop=None, model: TableCostModel | None = None):
         """allow_held: an arm may hold a box (rearrange places it first); else the state must
-        have empty grippers for its start state to mean anything."""
+        have empty grippers for its start state to mean anything. model: a kept model to plan on
+        before the predictor has confirmed the state (`SchedulerNode.plan_confirmed`); None = ask
+        the predictor now (`table_model`)."""
         self.state_msg = state
         self.task_ids = [int(t.id) for t in state.tasks]
-        self.model = node.table_model(state, should_stop)
+        self.model = model if model is not None else node.table_model(state, should_stop)
         tables = self.model.tables
         if list(tables.instance.task_ids) != self.task_ids:
             raise GoalRejected(f'cost predictor answered tasks {list(tables.instance.task_ids)}, '
@@ -335,6 +364,7 @@ class SchedulerNode(Node):
         self._latest_state: WorkspaceState | None = None
         self._busy = threading.Lock()
         self._models: dict[str, TableCostModel] = {}   # by the predictor's scenario key (table_model)
+        self._key_by_tasks: dict[tuple, str] = {}      # the key each kept model's tasks last had
         self._models_lock = threading.Lock()
 
         clients = ReentrantCallbackGroup()
@@ -501,11 +531,46 @@ class SchedulerNode(Node):
         else:
             source.cell_hash = model.source.cell_hash
             model.source = source      # asks with this request's state and stop
+        tasks = scenario_tasks(state)
         with self._models_lock:
             self._models[key] = model  # most recently used last
+            self._key_by_tasks[tasks] = key
             while len(self._models) > KEPT_SCENARIO_MODELS:
                 self._models.pop(next(iter(self._models)))
+            self._key_by_tasks = {t: k for t, k in self._key_by_tasks.items() if k in self._models}
         return model
+
+    def kept_model(self, state: WorkspaceState) -> TableCostModel | None:
+        """The kept model whose scenario had this state's tasks when the predictor last named it:
+        a guess, until the predictor confirms the state (`plan_confirmed`)."""
+        tasks = scenario_tasks(state)
+        with self._models_lock:
+            return self._models.get(self._key_by_tasks.get(tasks))
+
+    def plan_confirmed(self, state: WorkspaceState, plan_on):
+        """``plan_on(context)`` for the state, answered only once the cost predictor has validated
+        the state and named its scenario (`table_model`). On a scenario whose model is kept the
+        plan is made while that round trip is on its way, and kept when the predictor names the
+        same model; its refusal of the state is the answer whatever the plan did, and another model
+        (a restarted predictor) is planned on again. Returns (context, plan)."""
+        guess = self.kept_model(state)
+        if guess is None:
+            context = RearrangementContext(self, state, [])
+            return context, plan_on(context)
+        confirmed = in_background(self.table_model, state)
+        try:
+            context = RearrangementContext(self, state, [], model=guess)
+            plan, refused = plan_on(context), None
+        except (GoalRejected, TableRequestError, ValueError, KeyError) as error:
+            plan, refused = None, error
+        model = confirmed.result()   # raises the predictor's refusal of the state
+        if model is not guess:
+            context = RearrangementContext(self, state, [], model=model)
+            return context, plan_on(context)
+        if refused is not None:
+            raise refused
+        self.health.count('plans_before_confirmation')
+        return context, plan
 
     # ------------------------------------------------------------------ dual_arm/plan
     def on_plan(self, request: PlanSchedule.Request, response: PlanSchedule.Response):
@@ -513,11 +578,10 @@ class SchedulerNode(Node):
         try:
             method = check_method(request.method or self.method)
             state = request.state if (request.state.tasks or request.state.arms) else self.live_state()
-            context = RearrangementContext(self, state, [])   # refuses a state with a box held
+            context, plan = self.plan_confirmed(state, lambda context: run_planning(   # refuses a box held
+                context.instance, context.model, self.make_allocator(method, context.cell_hash),
+                config=PlanningConfig(time_limit_s=self.planning_time_limit_s), start=context.start))
             model = context.model
-            plan = run_planning(context.instance, model, self.make_allocator(method, context.cell_hash),
-                                config=PlanningConfig(time_limit_s=self.planning_time_limit_s),
-                                start=context.start)
         except (GoalRejected, TableRequestError, ValueError, KeyError) as error:
             response.success, response.message = False, str(error)
             return response
