@@ -355,6 +355,32 @@ def test_the_predictor_prepares_a_scenario_it_sees_on_workspace_state(nodes):
     nodes['node'].destroy_publisher(publisher)
 
 
+def test_the_scheduler_fetches_a_new_scenarios_tables_when_it_appears_on_workspace_state(nodes):
+    """A scenario seen on workspace/state has its tables fetched before anyone plans: the first
+    plan on it finds them kept, and plans while the predictor validates its state."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from dual_arm_msgs.msg import WorkspaceState
+    from dual_arm_msgs.srv import PlanSchedule
+
+    prefetched, prefetch_sub = _count_samples(nodes['node'], 'scheduler', 'tables_prefetched_total')
+    early, early_sub = _count_samples(nodes['node'], 'scheduler', 'plans_before_confirmation_total')
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    publisher = nodes['node'].create_publisher(WorkspaceState, 'workspace/state', latched)
+    try:
+        before, early_before = _settled_total(nodes['node'], prefetched), _settled_total(nodes['node'], early)
+        state, _ = scenario_state(5, 13)
+        publisher.publish(state)
+        assert wait_for(lambda: prefetched and prefetched[-1] == before + 1, 60.0), prefetched[-5:]
+        reply = _call(nodes['plan'], PlanSchedule.Request(state=state, method='matching'))
+        assert reply.success, reply.message
+        assert _settled_total(nodes['node'], early) == early_before + 1, 'the first plan found no kept tables'
+    finally:
+        nodes['node'].destroy_publisher(publisher)
+        for subscription in (prefetch_sub, early_sub):
+            nodes['node'].destroy_subscription(subscription)
+
+
 def test_the_scheduler_process_never_loads_pybullet(nodes):
     """Last in this module: it stops the scheduler to read what it printed at exit."""
     scheduler = nodes['scheduler']

@@ -14,6 +14,7 @@ the cores; this file translates and waits.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import sys
 import threading
@@ -365,6 +366,8 @@ class SchedulerNode(Node):
         self._busy = threading.Lock()
         self._models: dict[str, TableCostModel] = {}   # by the predictor's scenario key (table_model)
         self._key_by_tasks: dict[tuple, str] = {}      # the key each kept model's tasks last had
+        self._fetches: dict[tuple, Future] = {}        # tables on their way for a new scenario (prefetch)
+        self._prefetched_tasks: tuple | None = None    # the scenario last seen on workspace/state
         self._models_lock = threading.Lock()
 
         clients = ReentrantCallbackGroup()
@@ -480,6 +483,40 @@ class SchedulerNode(Node):
     def on_workspace_state(self, msg: WorkspaceState) -> None:
         with self._state_lock:
             self._latest_state = msg
+        self.prefetch(msg)
+
+    def prefetch(self, state: WorkspaceState) -> None:
+        """Fetch a scenario's tables when it first appears on workspace/state, in the background,
+        as the cost predictor prepares it then: the first plan or goal on it finds them kept (and
+        one sent meanwhile waits for them instead of asking twice). A state the predictor refuses
+        is left for the requests to refuse with their message."""
+        tasks = scenario_tasks(state)
+        with self._models_lock:
+            if not tasks or tasks == self._prefetched_tasks or tasks in self._key_by_tasks:
+                return
+            self._prefetched_tasks = tasks
+            self._fetches[tasks] = in_background(self._prefetch, state, tasks)
+
+    def _prefetch(self, state: WorkspaceState, tasks: tuple) -> None:
+        try:
+            self._fetch_model(state)
+            self.health.count('tables_prefetched')
+        except (GoalRejected, TableRequestError, ValueError, KeyError) as error:
+            self.get_logger().debug(f'tables of workspace/state not prefetched: {error}')
+        finally:
+            with self._models_lock:
+                self._fetches.pop(tasks, None)
+
+    def wait_for_prefetch(self, state: WorkspaceState, should_stop=None) -> None:
+        """Wait while the state's scenario tables are on their way (`prefetch`); StopRequested when
+        should_stop() turns true meanwhile."""
+        with self._models_lock:
+            fetch = self._fetches.get(scenario_tasks(state))
+        while fetch is not None and not fetch.done():
+            if should_stop is not None and should_stop():
+                raise StopRequested('canceled while the cost tables were on their way')
+            with contextlib.suppress(TimeoutError):
+                fetch.result(timeout=0.1)
 
     def live_state(self) -> WorkspaceState:
         deadline = time.monotonic() + self.server_wait_s
@@ -515,6 +552,11 @@ class SchedulerNode(Node):
                               self.tables_client.service_is_ready, self.tables_client.remove_pending_request)
 
     def table_model(self, state: WorkspaceState, should_stop=None) -> TableCostModel:
+        """`_fetch_model`, after the scenario's prefetched tables are in (`prefetch`)."""
+        self.wait_for_prefetch(state, should_stop)
+        return self._fetch_model(state, should_stop)
+
+    def _fetch_model(self, state: WorkspaceState, should_stop=None) -> TableCostModel:
         """The cost model of the state's scenario: the one an earlier plan or goal built, with every
         table and transit answer it fetched, while the predictor names the scenario by the same key
         (same predictor process, same tasks); else a new one, kept for the next. The key is asked
@@ -553,6 +595,7 @@ class SchedulerNode(Node):
         plan is made while that round trip is on its way, and kept when the predictor names the
         same model; its refusal of the state is the answer whatever the plan did, and another model
         (a restarted predictor) is planned on again. Returns (context, plan)."""
+        self.wait_for_prefetch(state)
         guess = self.kept_model(state)
         if guess is None:
             context = RearrangementContext(self, state, [])
