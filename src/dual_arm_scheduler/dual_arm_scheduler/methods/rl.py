@@ -441,14 +441,16 @@ class RLSolver:
     def solve(self, start: RearrangementState, first_mask: np.ndarray,
               time_budget_s: float | None = None) -> list[tuple[int, int]] | None:
         """The search's plan from ``start``. ``time_budget_s`` (a share of a joint budget, from
-        ``methods.portfolio``) caps its budget, strictly (``SearchConfig.strict_budget``)."""
+        ``methods.portfolio``) caps its budget, strictly (``SearchConfig.strict_budget``), and
+        then no wider search follows a dead-ended one: the portfolio's other plans stand in for
+        it, within the portfolio's budget."""
         config = self.config if self.solves == 0 else self.replan_config
         if time_budget_s is not None:
             cap_s = time_budget_s if config.time_budget_s <= 0 else min(config.time_budget_s, time_budget_s)
             config = replace(config, time_budget_s=max(cap_s, 1e-3), strict_budget=True)  # 0: no limit
         self.solves += 1
         self.last = search(self.policy, self.instance, self.model, config, start, first_mask, self.cache)
-        if not np.isfinite(self.last.cost_s) and self.retries_left > 0:
+        if not np.isfinite(self.last.cost_s) and self.retries_left > 0 and time_budget_s is None:
             # Every rollout dead-ended under the model. Following the furthest one leads the planning
             # loop into the dead end, out of which it steps back one action at a time: a dead-end
             # end game can use up the step-back limit. A wider search (the first plan's budget, 4x the
