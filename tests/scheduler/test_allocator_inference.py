@@ -196,6 +196,28 @@ def test_a_search_whose_rollouts_all_dead_end_is_widened_a_bounded_number_of_tim
     assert len({c.seed for c in widened}) == len(widened)
 
 
+def test_under_a_portfolios_cap_a_dead_ended_search_is_not_widened(policy, monkeypatch):
+    """The portfolio's other plans stand in for the wider search, within the portfolio's budget."""
+    from dual_arm_scheduler.methods import rl as inference
+
+    inst, base = synthetic_instance(5, seed=4)
+    trapped = np.zeros((6, 6), bool)
+    trapped[0, 5] = True                                 # every rollout dead-ends
+    searched = []
+
+    def recording_search(*args, **kwargs):
+        searched.append(args[3])
+        return search(*args, **kwargs)
+
+    monkeypatch.setattr(inference, "search", recording_search)
+    solver = inference.RLSolver(policy, SearchConfig(samples=0, views=1))
+    solver.prepare(inst, TrapModel(base))
+    assert solver.solve(RearrangementState.initial(5), trapped, time_budget_s=0.5)[0] == (0, 5)
+    assert not np.isfinite(solver.last.cost_s)
+    assert len(searched) == 1 and searched[0].strict_budget and searched[0].time_budget_s <= 0.5
+    assert solver.retries_left == inference.DEAD_END_RETRIES
+
+
 @pytest.mark.parametrize("strict, rounds", [(False, 2), (True, 1)])
 def test_a_strict_budget_starts_no_round_expected_to_overrun_it(policy, monkeypatch, strict, rounds):
     # Each round made to take 0.1 s: after the identity view's greedy rollout (0.1 s of a 0.3 s
