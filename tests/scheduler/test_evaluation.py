@@ -116,7 +116,7 @@ def test_merge_replaces_the_rerun_methods_only(small_set, small_runs, tmp_path, 
     # the merged run keeps the settings its cost model came from (`bound` re-prices plans with them)
     settings = json.loads((out / "config.json").read_text())
     assert settings["config"] == json.loads((tmp_path / "base" / "config.json").read_text())["config"]
-    assert settings["update"]["config"]["methods"] == ["greedy", "exact"]
+    assert [u["config"]["methods"] for u in settings["updates"]] == [["greedy", "exact"]]
     # runs that planned on other cost models are not merged into one table
     cfg = json.loads((tmp_path / "update" / "config.json").read_text())
     cfg["config"]["endpoint_checks"] = not cfg["config"]["endpoint_checks"]
@@ -127,6 +127,8 @@ def test_merge_replaces_the_rerun_methods_only(small_set, small_runs, tmp_path, 
     # a merge into a merge keeps both notes, in the order of the runs
     assert main(["merge", "--base", str(out), "--update", str(tmp_path / "base"), "--out", str(tmp_path / "again")]) == 0
     again = (tmp_path / "again" / "report.md").read_text()
+    updates = json.loads((tmp_path / "again" / "config.json").read_text())["updates"]
+    assert [u["argv"][u["argv"].index("--out") + 1] for u in updates] == [str(tmp_path / "update"), str(small_runs / "base")]
     first, second = (again.index(f"Methods {m} replaced") for m in ("`exact`, `greedy`", "`greedy`, `matching`"))
     assert first < second
     # an update that does not cover the base is refused, with one line saying which instance

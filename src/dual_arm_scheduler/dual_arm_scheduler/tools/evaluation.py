@@ -1150,8 +1150,9 @@ def cmd_merge(args: argparse.Namespace) -> int:
     with open(out / "results.jsonl", "w") as fh:
         fh.writelines(json.dumps(r) + "\n" for r in merged)
     (out / "meta.json").write_text(json.dumps({k: v for k, v in meta.items() if k != "date"}, indent=2))
-    if configs[0]:   # the base's settings (the cost model included) with the update's beside them
-        (out / "config.json").write_text(json.dumps({**configs[0], "update": configs[1]}, indent=2))
+    if configs[0]:   # the base's settings (the cost model included), every update's after them in run order
+        updates = configs[0].get("updates", []) + [configs[1]]
+        (out / "config.json").write_text(json.dumps({**configs[0], "updates": updates}, indent=2))
     print(f"report: {write_report(merged, out, meta)}")
     return 0
 
