@@ -346,13 +346,20 @@ def test_the_predictor_prepares_a_scenario_it_sees_on_workspace_state(nodes):
     from dual_arm_msgs.msg import WorkspaceState
 
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    prefetched, subscription = _count_samples(nodes['node'], 'scheduler', 'tables_prefetched_total')
     publisher = nodes['node'].create_publisher(WorkspaceState, 'workspace/state', latched)
-    state, _ = scenario_state(4, 11)
-    publisher.publish(state)
-    log = nodes['predictor'].log_path
-    assert wait_for(lambda: 'prepared the scenario of 4 tasks' in log.read_text(errors='replace'), 60.0), \
-        log.read_text(errors='replace')[-2000:]
-    nodes['node'].destroy_publisher(publisher)
+    try:
+        before = _settled_total(nodes['node'], prefetched)
+        state, _ = scenario_state(4, 11)
+        publisher.publish(state)
+        log = nodes['predictor'].log_path
+        assert wait_for(lambda: 'prepared the scenario of 4 tasks' in log.read_text(errors='replace'), 60.0), \
+            log.read_text(errors='replace')[-2000:]
+        # the scheduler fetches its tables too: waited for, so that no later test counts its requests
+        assert wait_for(lambda: prefetched and prefetched[-1] == before + 1, 60.0), prefetched[-5:]
+    finally:
+        nodes['node'].destroy_publisher(publisher)
+        nodes['node'].destroy_subscription(subscription)
 
 
 def test_the_scheduler_fetches_a_new_scenarios_tables_when_it_appears_on_workspace_state(nodes):
