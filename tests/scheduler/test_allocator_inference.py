@@ -169,13 +169,15 @@ def test_the_round_estimate_uses_the_rounds_run_so_far():
     assert _round_estimate_s([(1, 0.3), (3, 0.2)], 16) == pytest.approx(0.2)        # never a falling line
 
 
-def test_a_search_whose_rollouts_all_dead_end_is_widened_a_bounded_number_of_times(policy, monkeypatch):
+def _trapped_solver(policy, monkeypatch):
+    """(solver, first mask, configs searched): an RL solver on an n = 5 instance whose first mask
+    allows only "left takes task 0", after which every rollout dead-ends; each search's config is
+    recorded."""
     from dual_arm_scheduler.methods import rl as inference
 
     inst, base = synthetic_instance(5, seed=4)
-    model = TrapModel(base)
     trapped = np.zeros((6, 6), bool)
-    trapped[0, 5] = True                                 # only "left takes task 0": every rollout dead-ends
+    trapped[0, 5] = True
     searched = []
 
     def recording_search(*args, **kwargs):
@@ -184,7 +186,14 @@ def test_a_search_whose_rollouts_all_dead_end_is_widened_a_bounded_number_of_tim
 
     monkeypatch.setattr(inference, "search", recording_search)
     solver = inference.RLSolver(policy, SearchConfig(samples=0, views=1))
-    solver.prepare(inst, model)
+    solver.prepare(inst, TrapModel(base))
+    return solver, trapped, searched
+
+
+def test_a_search_whose_rollouts_all_dead_end_is_widened_a_bounded_number_of_times(policy, monkeypatch):
+    from dual_arm_scheduler.methods import rl as inference
+
+    solver, trapped, searched = _trapped_solver(policy, monkeypatch)
     start = RearrangementState.initial(5)
     solves = inference.DEAD_END_RETRIES + 2
     for _ in range(solves):
@@ -200,18 +209,7 @@ def test_under_a_portfolios_cap_a_dead_ended_search_is_not_widened(policy, monke
     """The portfolio's other plans stand in for the wider search, within the portfolio's budget."""
     from dual_arm_scheduler.methods import rl as inference
 
-    inst, base = synthetic_instance(5, seed=4)
-    trapped = np.zeros((6, 6), bool)
-    trapped[0, 5] = True                                 # every rollout dead-ends
-    searched = []
-
-    def recording_search(*args, **kwargs):
-        searched.append(args[3])
-        return search(*args, **kwargs)
-
-    monkeypatch.setattr(inference, "search", recording_search)
-    solver = inference.RLSolver(policy, SearchConfig(samples=0, views=1))
-    solver.prepare(inst, TrapModel(base))
+    solver, trapped, searched = _trapped_solver(policy, monkeypatch)
     assert solver.solve(RearrangementState.initial(5), trapped, time_budget_s=0.5)[0] == (0, 5)
     assert not np.isfinite(solver.last.cost_s)
     assert len(searched) == 1 and searched[0].strict_budget and searched[0].time_budget_s <= 0.5
