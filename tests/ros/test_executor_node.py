@@ -160,7 +160,7 @@ class Client:
 
 
 def _start(ros_process, time_scale: float, fail_actions: list[str] | None = None,
-           executor_params: tuple[str, ...] = ()):
+           executor_params: tuple[str, ...] = (), executor_remaps: tuple[str, ...] = ()):
     """Simulator (at `time_scale`, which the executor measures) and executor as child processes;
     returns the simulator's process."""
     python = sys.executable
@@ -176,6 +176,8 @@ def _start(ros_process, time_scale: float, fail_actions: list[str] | None = None
         executor_params = (*executor_params, f'time_limit_margin_s:={TIME_LIMIT_MARGIN_S}')
     for param in executor_params:
         args += ['-p', param]
+    for remap in executor_remaps:
+        args += ['-r', remap]
     if fail_actions:
         args += ['-p', 'fail_actions:=[' + ','.join(f"'{a}'" for a in fail_actions) + ']']
     ros_process(args, name='executor')
@@ -406,6 +408,65 @@ def test_a_paused_cell_clock_fires_no_timeout_and_the_action_finishes_after_it(r
     planned_s = sum(t.points[-1].time_from_start.sec + 1e-9 * t.points[-1].time_from_start.nanosec
                     for t in client.trajectories[-2:])
     assert result.duration == pytest.approx(planned_s, abs=0.2), (result.duration, planned_s)
+
+
+def test_a_first_clock_that_comes_mid_motion_does_not_end_its_time_limit(ros_process, client, actions):
+    """Under use_sim_time the executor's clock reads 0 until its first /clock, while joint_states
+    already come (an executor restarted beside a running cell). A goal then waits a while for the
+    clock and, without it, times its motion at wall rate; when the cell's clock (far ahead of 0)
+    arrives mid-motion, before the controller's report of when the motion started, the time limit
+    goes on from where it stood and the goal succeeds. The test relays /clock and
+    arm_controller/status to the executor (remapped): /clock from the first trajectory on, the
+    controller's reports once the clock has come. (A motion clock that jumps to the cell's clock
+    times the transit out at once.)"""
+    import threading
+
+    from action_msgs.msg import GoalStatus
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+
+    _start(ros_process, FAST, executor_params=('use_sim_time:=true',),
+           executor_remaps=('/clock:=/relayed_clock', 'arm_controller/status:=relayed_status'))
+    client.wait_ready()
+    lock, relaying = threading.Lock(), threading.Event()
+    held_reports, clocks_relayed = [], [0]
+    clock_relay = client.node.create_publisher(Clock, '/relayed_clock', QoSProfile(depth=1))
+    status_relay = client.node.create_publisher(DiagnosticStatus, 'relayed_status', QoSProfile(depth=100))
+
+    def on_clock(msg) -> None:
+        if relaying.is_set():
+            clock_relay.publish(msg)
+            with lock:
+                clocks_relayed[0] += 1
+                if clocks_relayed[0] == 10:     # 0.2 s of the cell's clock: then the reports
+                    for report in held_reports:
+                        status_relay.publish(report)
+
+    def on_status(msg) -> None:
+        with lock:
+            if clocks_relayed[0] < 10:
+                held_reports.append(msg)
+                return
+        status_relay.publish(msg)
+
+    client.node.create_subscription(Clock, '/clock', on_clock,
+                                    QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+    client.node.create_subscription(DiagnosticStatus, 'arm_controller/status', on_status, QoSProfile(depth=100))
+    assert wait_for(lambda: clock_relay.get_subscription_count() == 1 and status_relay.get_subscription_count() == 1,
+                    START_TIMEOUT_S), 'the executor never subscribed to its remapped /clock and status'
+    # a cell clock well past the transit's time limit (about 5 cell s here), so a jump would show
+    assert wait_for(lambda: client.on_cell_clock[-1][0] > 15.0, START_TIMEOUT_S), 'the cell clock stands'
+    before = len(client.trajectories)
+    handle = client.send(*actions['feasible'])
+    assert handle.accepted
+    assert wait_for(lambda: len(client.trajectories) > before, 60.0), 'the transit was never sent'
+    relaying.set()
+    outcome = handle.get_result_async()
+    assert wait_for(outcome.done, 60.0), 'no result'
+    result = outcome.result().result
+    assert outcome.result().status == GoalStatus.STATUS_SUCCEEDED, result.message
+    assert clocks_relayed[0] >= 10, 'the clock was not relayed during the goal'
 
 
 def test_a_stalled_simulator_gets_no_hold_from_stale_joint_states(ros_process, client, actions):

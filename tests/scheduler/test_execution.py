@@ -277,21 +277,30 @@ def cell_oracle():
     cell.close()
 
 
-def test_motion_clock_follows_the_cell_pauses_with_it_runs_on_when_silent_and_never_goes_back():
+def test_motion_clock_follows_the_cell_pauses_with_it_runs_on_when_silent_and_never_jumps():
     from dual_arm_scheduler.core.clocks import MotionClock
 
     wall = [100.0]
     clock = MotionClock(silent_s=0.5, wall_s=lambda: wall[0])
-    assert clock.now_s(2.0, alive=True) == 2.0          # the cell's clock while it reports
+    assert clock.now_s(0.0, alive=True) == 0.0          # a ROS clock before its first /clock: no reading
+    assert clock.of_cell_s(12.0) is None                # so no cell stamp can be placed on this clock
+    wall[0] += 0.5
+    assert clock.now_s(0.0, alive=True) == pytest.approx(0.5)   # wall rate meanwhile (a motion may be timed)
+    wall[0] += 0.1
+    assert clock.now_s(300.0, alive=True) == pytest.approx(0.6)   # the first reading, 300 s on: no jump ahead
+    assert clock.of_cell_s(299.9) == pytest.approx(0.5)   # a cell stamp, on this clock
     wall[0] += 1.0
-    assert clock.now_s(2.0, alive=True) == 2.0          # paused: the cell's clock stands, so does this
+    assert clock.now_s(301.0, alive=True) == pytest.approx(1.6)   # with the cell's clock
+    wall[0] += 1.0
+    assert clock.now_s(301.0, alive=True) == pytest.approx(1.6)   # paused: the cell's clock stands, so does this
     wall[0] += 3.0
-    assert clock.now_s(2.0, alive=False) == 5.0         # silent: wall rate from where it stood
+    assert clock.now_s(301.0, alive=False) == pytest.approx(4.6)  # silent: wall rate from where it stood
     wall[0] += 1.0
-    assert clock.now_s(2.5, alive=True) == 5.0          # back, behind the extrapolation: no step back
-    assert clock.now_s(3.0, alive=True) == 5.5          # and then with the cell again
-    assert clock.now_s(0.1, alive=True) == 5.5          # a restarted cell clock: followed from here
-    assert clock.now_s(1.1, alive=True) == 6.5
+    assert clock.now_s(320.0, alive=True) == pytest.approx(5.6)   # back, far ahead: on from here
+    assert clock.now_s(320.5, alive=True) == pytest.approx(6.1)   # and then with the cell again
+    assert clock.now_s(0.1, alive=True) == pytest.approx(6.1)     # a restarted cell clock: followed from here
+    assert clock.now_s(1.1, alive=True) == pytest.approx(7.1)
+    assert clock.of_cell_s(1.1) == pytest.approx(7.1)
 
 
 def test_cell_rate_measures_the_cell_clock_keeps_it_while_paused_and_restarts_with_the_clock():

@@ -17,29 +17,49 @@ from typing import Callable
 class MotionClock:
     """Seconds for motion time limits on a cell's own clock (the executor under use_sim_time).
 
-    While the cell reports (`alive`: its joint_states arriving) this is the cell's clock plus an
-    offset, so a paused cell (its clock stopped, its joint_states still coming) pauses every limit;
-    once the cell has been silent for `silent_s` (simulator dead or stopped) it runs on at wall
-    rate, so that a limit still ends the wait. It never goes back: a clock that restarts (a new
-    simulator) or lags what was extrapolated is followed from where this one stands.
+    While the cell reports (`alive`: its joint_states, or /clock, arriving) this is the cell's
+    clock plus an offset, so a paused cell (its clock stopped, its reports still coming) pauses
+    every limit; once the cell has been silent for `silent_s` (simulator dead or stopped) it runs on
+    at wall rate, so that a limit still ends the wait. It never jumps: when the cell reports again
+    (or for the first time) it goes on from where it stands, and a clock that restarts (a new
+    simulator) or lags what was extrapolated is followed from there. A `cell_s` of 0 is no reading
+    (a ROS clock under use_sim_time reads 0 until its first /clock): before it, this runs at wall
+    rate too. Stamps on the cell's clock (when the controller started a trajectory) are taken onto
+    this one by `of_cell_s` while it follows the cell.
     """
 
     def __init__(self, silent_s: float = 0.5, wall_s: Callable[[], float] = time.monotonic) -> None:
-        self.silent_s = silent_s          # wall seconds without joint_states: the cell is silent
+        self.silent_s = silent_s          # wall seconds without reports: the cell is silent
         self._wall_s = wall_s
         self._lock = threading.Lock()
         self._offset_s = 0.0
+        self._following = False           # whether the last reading followed the cell's clock
         self._last_s, self._last_wall_s = 0.0, wall_s()
 
     def now_s(self, cell_s: float, alive: bool) -> float:
         with self._lock:
             wall_s = self._wall_s()
-            value = cell_s + self._offset_s if alive else self._last_s + (wall_s - self._last_wall_s)
-            if value < self._last_s:
-                self._offset_s += self._last_s - value
-                value = self._last_s
+            following = alive and cell_s > 0.0
+            extrapolated_s = self._last_s + (wall_s - self._last_wall_s)
+            if not following:
+                value = extrapolated_s
+            elif not self._following:           # back (or first): on from where this one stands
+                self._offset_s = extrapolated_s - cell_s
+                value = extrapolated_s
+            else:
+                value = cell_s + self._offset_s
+                if value < self._last_s:
+                    self._offset_s += self._last_s - value
+                    value = self._last_s
+            self._following = following
             self._last_s, self._last_wall_s = value, wall_s
             return value
+
+    def of_cell_s(self, cell_s: float) -> float | None:
+        """A time on the cell's clock as a time on this one, at the offset of the last reading;
+        None unless that reading followed the cell's clock (no offset relates them then)."""
+        with self._lock:
+            return cell_s + self._offset_s if self._following else None
 
 
 class CellRate:

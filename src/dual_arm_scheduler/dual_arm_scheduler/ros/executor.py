@@ -300,16 +300,27 @@ class ExecutorNode(Node):
         A goal that starts before the rate is measured (joint_states for min_span_s after the
         executor or the cell started) waits for it, up to TIME_SCALE_WAIT_S: the default of 1 would
         give a cell running slower than real time too short a time limit. A cell whose clock does
-        not advance (paused at start) is never measured: after the wait the default holds."""
+        not advance (paused at start) is never measured: after the wait the default holds. Under
+        use_sim_time it waits for the first /clock too, so that the motion starts on the cell's
+        clock (before it the motion clock runs at wall rate, see core.clocks.MotionClock)."""
         deadline_s = time.monotonic() + TIME_SCALE_WAIT_S
-        while not self._cell_rate.measured() and time.monotonic() < deadline_s:
+        while not self._cell_clock_known() and time.monotonic() < deadline_s:
             time.sleep(0.02)
         if not self._cell_rate.measured():
             self.get_logger().warning(
                 f'the cell clock\'s rate is not measured (joint_states stamps did not advance over '
                 f'{self._cell_rate.min_span_s} s within {TIME_SCALE_WAIT_S} s): time limits assume '
                 f'time_scale {self._cell_rate.rate()}')
+        elif not self._cell_clock_known():
+            self.get_logger().warning(
+                f'use_sim_time is set and no /clock came within {TIME_SCALE_WAIT_S} s: motion time '
+                f'limits run at wall rate until it comes')
         return self._cell_rate.rate()
+
+    def _cell_clock_known(self) -> bool:
+        """The cell's rate measured and, under use_sim_time, /clock received (the clock reads 0 before)."""
+        return self._cell_rate.measured() and (not self.motion_clock_is_cell()
+                                               or self.get_clock().now().nanoseconds > 0)
 
     def sleep(self, duration_s: float) -> None:
         time.sleep(duration_s)
@@ -341,13 +352,14 @@ class ExecutorNode(Node):
 
     def motion_started_s(self, sent_wall_s: float) -> float | None:
         """When the controller started the trajectory sent at `sent_wall_s`, on the motion clock:
-        its 'accepted' span start (cell s) under use_sim_time, else when that report arrived (wall
-        s, an upper bound within the report's latency). None until it is reported."""
+        its 'accepted' span start (cell s, taken onto the motion clock) under use_sim_time, else when
+        that report arrived (wall s, an upper bound within the report's latency). None until it is
+        reported, and while the motion clock does not follow the cell's (no /clock yet)."""
         accepted = next(((wall_s, span) for wall_s, span in list(self._acceptances) if wall_s >= sent_wall_s),
                         None)
         if accepted is None:
             return None
-        return accepted[1][0] if self.motion_clock_is_cell() else accepted[0]
+        return self._motion_clock.of_cell_s(accepted[1][0]) if self.motion_clock_is_cell() else accepted[0]
 
     def stop(self) -> None:
         """The controller's "stop and hold": a trajectory with no points (it brakes from its own state)."""
