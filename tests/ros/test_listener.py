@@ -34,3 +34,63 @@ def test_the_listener_takes_the_owners_remapped_topic_in_its_namespace_on_a_thre
         owner.destroy_node()
     assert not any(t.name == 'owner_listener' for t in threading.enumerate()), 'the thread outlived close()'
     assert wait_for(lambda: publisher.get_subscription_count() == 0, 10.0), 'the subscription outlived close()'
+
+
+def test_under_use_sim_time_the_listener_drives_the_owners_clock_and_the_owner_has_no_clock_subscription(
+        ros_context, spin_node):
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile
+    from rosgraph_msgs.msg import Clock
+    from builtin_interfaces.msg import Time
+
+    from dual_arm_sim.ros.listener import TopicListener
+
+    owner = Node('timed', context=ros_context, parameter_overrides=[Parameter('use_sim_time', value=True)])
+    assert [s.topic_name for s in owner.subscriptions] == ['/clock']     # rclpy's own, on the owner
+    listener = TopicListener(owner, [], sim_clock=True)
+    publisher_node = spin_node(Node('clock_publisher', context=ros_context))
+    publisher = publisher_node.create_publisher(Clock, '/clock', QoSProfile(depth=1))
+    try:
+        assert list(owner.subscriptions) == [] and [s.topic_name for s in listener.node.subscriptions] == ["/clock"]
+        assert wait_for(lambda: publisher.get_subscription_count() == 1, 10.0), 'the listener never subscribed'
+        for sec in range(100, 103):   # a few: the first may arrive before the subscription matched
+            publisher.publish(Clock(clock=Time(sec=sec, nanosec=5)))
+            wait_for(lambda: owner.get_clock().now().nanoseconds == sec * 10**9 + 5, 2.0)
+        assert owner.get_clock().now().nanoseconds == 102 * 10**9 + 5     # the cell's clock, not the wall's
+    finally:
+        listener.close()
+        owner.destroy_node()
+
+
+def test_a_remapped_clock_is_taken_from_the_owners_remapped_topic(ros_context):
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+
+    from dual_arm_sim.ros.listener import TopicListener
+
+    owner = Node('remapped', context=ros_context, cli_args=['--ros-args', '-r', '/clock:=/cell_clock'],
+                 parameter_overrides=[Parameter('use_sim_time', value=True)])
+    assert [s.topic_name for s in owner.subscriptions] == ['/cell_clock']   # rclpy's own, remapped
+    listener = TopicListener(owner, [], sim_clock=True)
+    try:
+        assert list(owner.subscriptions) == []
+        assert [s.topic_name for s in listener.node.subscriptions] == ['/cell_clock']
+    finally:
+        listener.close()
+        owner.destroy_node()
+
+
+def test_without_use_sim_time_the_owner_keeps_its_clock_and_the_listener_takes_no_clock(ros_context):
+    from rclpy.node import Node
+
+    from dual_arm_sim.ros.listener import TopicListener
+
+    owner = Node('walltimed', context=ros_context)
+    listener = TopicListener(owner, [], sim_clock=True)
+    try:
+        assert list(listener.node.subscriptions) == [] and list(owner.subscriptions) == []
+        assert owner.get_clock().ros_time_is_active is False
+    finally:
+        listener.close()
+        owner.destroy_node()

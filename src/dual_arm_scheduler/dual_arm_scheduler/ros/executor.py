@@ -216,9 +216,10 @@ class ExecutorNode(Node):
     # ------------------------------------------------------------------ interfaces
     def _make_interfaces(self) -> None:
         group = self._group
-        # 100 Hz: on a thread of its own (ros/listener.py), not through this node's thread pool
+        # 100 Hz, and /clock under use_sim_time: on a thread of their own (ros/listener.py), not
+        # through this node's thread pool
         self._listener = TopicListener(self, [(JointState, 'joint_states', self._on_joint_states,
-                                               qos_profile_sensor_data)])
+                                               qos_profile_sensor_data)], sim_clock=True)
         self.create_subscription(WorkspaceState, 'workspace/state', self._on_workspace_state,
                                  latched_qos(), callback_group=group)
         self.create_subscription(DiagnosticStatus, 'arm_controller/status', self._on_controller_status,

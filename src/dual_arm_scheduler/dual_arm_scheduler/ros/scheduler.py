@@ -377,8 +377,9 @@ class SchedulerNode(Node):
         # when /clock last came (wall s): the cell's clock is followed while it does (MotionClock)
         self._clock_received_s = -math.inf
         self._motion_clock = MotionClock()
-        # /clock: on a thread of its own (ros/listener.py), not through this node's thread pool
-        self._listener = TopicListener(self, [(Clock, '/clock', self.on_clock, QoSProfile(depth=1))])
+        # /clock (and the node's clock under use_sim_time): on a thread of its own (ros/listener.py),
+        # not through this node's thread pool
+        self._listener = TopicListener(self, [(Clock, '/clock', self.on_clock, QoSProfile(depth=1))], sim_clock=True)
         self.tables_client = self.create_client(PredictCostTables, 'cost_predictor/predict_cost_tables',
                                                 callback_group=clients)
         self.execute_client = RaceFreeActionClient(self, ExecuteJointAction, 'executor/execute_joint_action',

@@ -8,6 +8,14 @@ joint_states and the scheduler's /clock arrive on a `TopicListener`: a small nod
 ("<node>_listener", in the owner's namespace, rosout and parameter services off), spun by a
 SingleThreadedExecutor on a thread of its own.
 
+Under the owner's `use_sim_time`, rclpy's time source subscribes the owner itself to /clock: 50
+wake-ups a second of the owner's MultiThreadedExecutor, each rebuilding its wait set in Python while
+holding the GIL (measured in the scheduler: its main thread busy about half the time, a plan on kept
+tables up to 2x slower than in-process). With `sim_clock=True` the listener takes /clock instead: a
+`rclpy.time_source.TimeSource` fed from the listener's thread drives the owner's clock, and the
+owner's own /clock subscription is removed. A later change of `use_sim_time` is still honoured by
+the owner's time source (which then subscribes the owner again).
+
 Topic names are resolved by the owner (its namespace and remappings); the listener node reads no
 command-line arguments, so a `__node:=` remapping of the owner cannot give both nodes one name.
 """
@@ -19,18 +27,27 @@ from typing import Callable, Sequence
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.time_source import TimeSource
+from rosgraph_msgs.msg import Clock
 
 Subscription = tuple[type, str, Callable, object]   # (message type, topic, callback, QoS)
 SPIN_PERIOD_S = 0.1   # how often the thread looks at its stop flag
+CLOCK_TOPIC = '/clock'
+CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)   # as rclpy's TimeSource
 
 
 class TopicListener:
-    """`subscriptions` of `owner`, taken on a thread of their own; callbacks run there, in order."""
+    """`subscriptions` of `owner`, taken on a thread of their own; callbacks run there, in order.
+    sim_clock: under the owner's use_sim_time, /clock drives the owner's clock from here too."""
 
-    def __init__(self, owner: Node, subscriptions: Sequence[Subscription]) -> None:
+    def __init__(self, owner: Node, subscriptions: Sequence[Subscription], sim_clock: bool = False) -> None:
         self.node = Node(f'{owner.get_name()}_listener', namespace=owner.get_namespace(),
                          context=owner.context, use_global_arguments=False, enable_rosout=False,
                          start_parameter_services=False)
+        subscriptions = list(subscriptions)
+        if sim_clock and owner.get_parameter('use_sim_time').value:
+            subscriptions.append((Clock, CLOCK_TOPIC, take_clock(owner), CLOCK_QOS))
         for msg_type, topic, callback, qos in subscriptions:
             self.node.create_subscription(msg_type, owner.resolve_topic_name(topic), callback, qos)
         self._executor = SingleThreadedExecutor(context=owner.context)
@@ -57,3 +74,16 @@ class TopicListener:
         self._thread.join(timeout=2 * SPIN_PERIOD_S + 1.0)
         self._executor.shutdown(timeout_sec=0.5)
         self.node.destroy_node()
+
+
+def take_clock(owner: Node) -> Callable:
+    """The callback that drives the owner's clock from /clock (a `TimeSource` of its own, attached to
+    the owner's clock), with the owner's own /clock subscription removed."""
+    source = TimeSource()
+    source.ros_time_is_active = True
+    source.attach_clock(owner.get_clock())
+    clock_topic = owner.resolve_topic_name(CLOCK_TOPIC)   # as remapped for the owner
+    for subscription in list(owner.subscriptions):
+        if subscription.topic_name == clock_topic:
+            owner.destroy_subscription(subscription)
+    return source.clock_callback
