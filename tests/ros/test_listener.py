@@ -63,6 +63,35 @@ def test_under_use_sim_time_the_listener_drives_the_owners_clock_and_the_owner_h
         owner.destroy_node()
 
 
+def test_the_owners_own_clock_callback_shares_the_listeners_one_clock_subscription_after_the_clock_is_set(
+        ros_context, spin_node):
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile
+    from rosgraph_msgs.msg import Clock
+    from builtin_interfaces.msg import Time
+
+    from dual_arm_sim.ros.listener import TopicListener
+
+    owner = Node('timed_too', context=ros_context, parameter_overrides=[Parameter('use_sim_time', value=True)])
+    seen = []    # (message's time, the owner's clock when its callback ran)
+    listener = TopicListener(owner, [(Clock, '/clock', lambda msg: seen.append(
+        (msg.clock.sec, owner.get_clock().now().nanoseconds)), QoSProfile(depth=1))], sim_clock=True)
+    publisher_node = spin_node(Node('clock_publisher_too', context=ros_context))
+    publisher = publisher_node.create_publisher(Clock, '/clock', QoSProfile(depth=1))
+    try:
+        assert list(owner.subscriptions) == [] and [s.topic_name for s in listener.node.subscriptions] == ['/clock']
+        assert wait_for(lambda: publisher.get_subscription_count() == 1, 10.0), 'the listener never subscribed'
+        for sec in range(200, 203):   # a few: the first may arrive before the subscription matched
+            publisher.publish(Clock(clock=Time(sec=sec)))
+            wait_for(lambda: seen and seen[-1][0] == sec, 2.0)
+        assert seen and seen[-1][0] == 202
+        assert all(clock_ns == sec * 10**9 for sec, clock_ns in seen)    # the clock was set first
+    finally:
+        listener.close()
+        owner.destroy_node()
+
+
 def test_a_remapped_clock_is_taken_from_the_owners_remapped_topic(ros_context):
     from rclpy.node import Node
     from rclpy.parameter import Parameter

@@ -30,13 +30,12 @@ from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 
 
 from dual_arm_sim.ros.guards import guards_of
 from dual_arm_sim.ros.health import Health
-from dual_arm_sim.ros.listener import TopicListener
+from dual_arm_sim.ros.listener import CLOCK_QOS, TopicListener
 from dual_arm_sim.ros.main import run_node
 from dual_arm_sim.ros.params import ParamSpec, declare, purpose_of
 from dual_arm_sim.ros.qos import latched_qos
@@ -377,9 +376,10 @@ class SchedulerNode(Node):
         # when /clock last came (wall s): the cell's clock is followed while it does (MotionClock)
         self._clock_received_s = -math.inf
         self._motion_clock = MotionClock()
-        # /clock (and the node's clock under use_sim_time): on a thread of its own (ros/listener.py),
-        # not through this node's thread pool
-        self._listener = TopicListener(self, [(Clock, '/clock', self.on_clock, QoSProfile(depth=1))], sim_clock=True)
+        # /clock (and the node's clock under use_sim_time, from the same subscription): on a thread
+        # of its own (ros/listener.py), not through this node's thread pool; best effort, as rclpy's
+        # time source takes it, so that any /clock publisher drives both
+        self._listener = TopicListener(self, [(Clock, '/clock', self.on_clock, CLOCK_QOS)], sim_clock=True)
         self.tables_client = self.create_client(PredictCostTables, 'cost_predictor/predict_cost_tables',
                                                 callback_group=clients)
         self.execute_client = RaceFreeActionClient(self, ExecuteJointAction, 'executor/execute_joint_action',

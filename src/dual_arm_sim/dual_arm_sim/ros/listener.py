@@ -39,15 +39,15 @@ CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)   # a
 
 class TopicListener:
     """`subscriptions` of `owner`, taken on a thread of their own; callbacks run there, in order.
-    sim_clock: under the owner's use_sim_time, /clock drives the owner's clock from here too."""
+    sim_clock: under the owner's use_sim_time, /clock drives the owner's clock from here too (one
+    subscription: a /clock entry of `subscriptions` gets each message after the clock is set)."""
 
     def __init__(self, owner: Node, subscriptions: Sequence[Subscription], sim_clock: bool = False) -> None:
         self.node = Node(f'{owner.get_name()}_listener', namespace=owner.get_namespace(),
                          context=owner.context, use_global_arguments=False, enable_rosout=False,
                          start_parameter_services=False)
-        subscriptions = list(subscriptions)
         if sim_clock and owner.get_parameter('use_sim_time').value:
-            subscriptions.append((Clock, CLOCK_TOPIC, take_clock(owner), CLOCK_QOS))
+            subscriptions = with_clock(owner, subscriptions)
         for msg_type, topic, callback, qos in subscriptions:
             self.node.create_subscription(msg_type, owner.resolve_topic_name(topic), callback, qos)
         self._executor = SingleThreadedExecutor(context=owner.context)
@@ -74,6 +74,26 @@ class TopicListener:
         self._thread.join(timeout=2 * SPIN_PERIOD_S + 1.0)
         self._executor.shutdown(timeout_sec=0.5)
         self.node.destroy_node()
+
+
+def with_clock(owner: Node, subscriptions: Sequence[Subscription]) -> list[Subscription]:
+    """`subscriptions` with /clock driving the owner's clock (`take_clock`): chained before the
+    owner's own /clock callback where there is one (its QoS kept), else a subscription of its own."""
+    set_clock = take_clock(owner)
+    clock_topic = owner.resolve_topic_name(CLOCK_TOPIC)
+    chained, found = [], False
+    for msg_type, topic, callback, qos in subscriptions:
+        if owner.resolve_topic_name(topic) == clock_topic:
+            callback, found = _chain(set_clock, callback), True
+        chained.append((msg_type, topic, callback, qos))
+    return chained if found else [*chained, (Clock, CLOCK_TOPIC, set_clock, CLOCK_QOS)]
+
+
+def _chain(first: Callable, then: Callable) -> Callable:
+    def both(msg) -> None:
+        first(msg)
+        then(msg)
+    return both
 
 
 def take_clock(owner: Node) -> Callable:
