@@ -45,7 +45,6 @@ setup(
             'dual-arm-labels = dual_arm_scheduler.learning.predictor.labels:main',
             'dual-arm-train-predictor = dual_arm_scheduler.learning.predictor.train:main',
             'dual-arm-predictor-report = dual_arm_scheduler.learning.predictor.report:main',
-            'dual-arm-predictor-threshold = dual_arm_scheduler.learning.predictor.straight_threshold:main',
             'dual-arm-train-allocator = dual_arm_scheduler.learning.allocator.ppo:main',
             'dual-arm-imitate-allocator = dual_arm_scheduler.learning.allocator.imitation:main',
             'dual-arm-eval = dual_arm_scheduler.tools.evaluation:main',

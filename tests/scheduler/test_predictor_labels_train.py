@@ -18,14 +18,7 @@ import torch
 from dual_arm_scheduler.learning.predictor import labels, report
 from dual_arm_scheduler.learning.predictor.dataset import MANIFEST_NAME, load_dataset, read_shard
 from dual_arm_scheduler.learning.predictor.features import MotionLayout
-from dual_arm_scheduler.learning.predictor.model import (
-    CheckpointInfo,
-    CostPredictorNet,
-    PredictorConfig,
-    load_checkpoint,
-    save_checkpoint,
-)
-from dual_arm_scheduler.learning.predictor.straight_threshold import main as threshold_main
+from dual_arm_scheduler.learning.predictor.model import load_checkpoint
 from dual_arm_scheduler.learning.predictor.train import main as train_main
 
 SMALL = ["--num-motions", "120", "--scenarios-per-shard", "1", "--motions-per-scenario", "60", "--seed", "3",
@@ -115,9 +108,6 @@ def test_training_lowers_the_loss_and_resumes(dataset, tmp_path, capsys):
     net, info = load_checkpoint(full / "best.pt")
     assert tuple(net.config.hidden) == (512, 512, 512)
     assert info.metadata["train_motions"] + info.metadata["val_motions"] == 120
-    fit = info.metadata["straight_probability_fit"]  # fitted when training ends, on the validation split
-    assert fit["fitted_on"] == f"the validation split ({info.metadata['val_motions']} motions)"
-    assert net.straight_probability == fit["probability"] and len(fit["rel_duration_error"]) == 19
 
     cut = tmp_path / "cut"
     assert train_main([*args, "--out", str(cut), "--stop-after", "12"]) == 0
@@ -145,32 +135,8 @@ def test_training_lowers_the_loss_and_resumes(dataset, tmp_path, capsys):
     for row in ("learned MLP 3x512", "learned MLP 2x64", "Euclidean distance", "Joint-space distance"):
         assert f"| {row}" in text
     assert "Held-out label set: seed 3: 120 motions in 2 shards" in text
-    assert f"timed as straight at p >= {net.straight_probability:.2f} (fitted on the validation split" in text
     new_card = card.read_text()
     assert "the stale block" not in new_card and "| learned MLP 3x512" in new_card and new_card.endswith("tail\n")
-
-
-def test_the_threshold_cli_fits_a_checkpoint_on_labels_of_its_cell_and_refuses_another_cells(dataset, tmp_path, capsys):
-    net = CostPredictorNet(PredictorConfig(hidden=(16,)), np.full(12, 3.14), np.full(12, 6.0))
-    cell_hash = json.loads((dataset / MANIFEST_NAME).read_text())["cell_hash"]
-    save_checkpoint(tmp_path / "other.pt", net, CheckpointInfo(cell_hash="0123456789abcdef"))
-    assert threshold_main(["--model", str(tmp_path / "other.pt"), "--val", str(dataset), "--threads", "1"]) == 2
-    line = capsys.readouterr().err.strip()
-    assert line == (f"dual-arm-predictor-threshold: the labels were made in cell {cell_hash}, the predictor "
-                    f"{tmp_path / 'other.pt'} was trained for cell 0123456789abcdef")
-
-    save_checkpoint(tmp_path / "m.pt", net, CheckpointInfo(cell_hash=cell_hash))
-    assert threshold_main(["--model", str(tmp_path / "m.pt"), "--val", str(dataset), "--threads", "1",
-                           "--write", str(tmp_path / "fitted.pt")]) == 0
-    fitted, info = load_checkpoint(tmp_path / "fitted.pt")
-    record = info.metadata["straight_probability_fit"]
-    assert fitted.straight_probability == record["probability"]
-    assert record["fitted_on"] == f"labels small (dataset seed(s) [3], 120 motions, cell {cell_hash})"
-    data, _ = load_dataset([dataset])
-    assert record["feasible_motions"] == int(data.feasible.sum())
-    assert f"wrote {tmp_path / 'fitted.pt'} with straight_probability" in capsys.readouterr().out
-    assert threshold_main(["--model", str(tmp_path / "missing.pt"), "--val", str(dataset)]) == 2
-    assert "does not exist" in capsys.readouterr().err
 
 
 def test_ray_runs_the_same_shards(dataset, tmp_path):

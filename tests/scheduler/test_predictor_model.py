@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 import torch
 
-from dual_arm_scheduler.learning.predictor.dataset import MotionDataset
 from dual_arm_scheduler.learning.predictor.features import TRANSFER, TRANSIT, MotionLayout, encode_motions
 from dual_arm_scheduler.learning.predictor.model import (
     CostPredictorNet,
@@ -17,7 +16,6 @@ from dual_arm_scheduler.learning.predictor.model import (
     load_checkpoint,
     save_checkpoint,
 )
-from dual_arm_scheduler.learning.predictor.straight_threshold import PROBABILITY_GRID, fit_straight_probability
 
 REPO = Path(__file__).resolve().parents[2]
 SHIPPED = REPO / "src/dual_arm_scheduler/models/cost_predictor.pt"
@@ -194,70 +192,3 @@ def test_duration_error_sources_split_the_mean_by_what_the_oracle_and_the_model_
     assert sources["oracle straight, model planner"]["rel_duration_error"] == pytest.approx(0.2)
     assert sources["oracle straight, model straight"]["share"] == 0.0
     assert sum(v["share"] for v in sources.values()) == pytest.approx((0.5 + 0.25 + 0.2) / 4)
-
-
-def _constant_head(net: CostPredictorNet, straight_probability: float, log_residual: float) -> None:
-    """Every motion gets the same straight probability and residual (unit target statistics)."""
-    with torch.no_grad():
-        net.mlp[-1].weight.zero_()
-        logit = float(np.log(straight_probability / (1.0 - straight_probability)))
-        net.mlp[-1].bias.copy_(torch.tensor([3.0, logit, log_residual]))
-
-
-def test_the_straight_threshold_decides_which_motions_take_the_lower_bound_and_is_kept_by_the_checkpoint(tmp_path):
-    torch.manual_seed(0)
-    net = CostPredictorNet(PredictorConfig(hidden=(8,)), VEL, ACC)
-    x = torch.from_numpy(random_rows(16))
-    _constant_head(net, straight_probability=0.4, log_residual=0.5)
-    bound_s = net.lower_bound_s(x)
-    assert net.straight_probability == 0.5  # the classifier's own without a fit
-    torch.testing.assert_close(net.predict(x)[1], bound_s * np.exp(0.5))  # 0.4 < 0.5: the residual head
-    net.straight_probability = 0.35
-    torch.testing.assert_close(net.predict(x)[1], bound_s)  # 0.4 >= 0.35: the straight segment
-    save_checkpoint(tmp_path / "m.pt", net, CheckpointInfo())
-    loaded, _ = load_checkpoint(tmp_path / "m.pt")
-    assert loaded.straight_probability == 0.35
-    torch.testing.assert_close(loaded.predict(x)[1], bound_s)
-
-    # a checkpoint written before thresholds were fitted decides at 0.5
-    ckpt = torch.load(tmp_path / "m.pt", weights_only=True)
-    del ckpt["straight_probability"]
-    torch.save(ckpt, tmp_path / "old.pt")
-    assert load_checkpoint(tmp_path / "old.pt")[0].straight_probability == 0.5
-    for bad in (0.0, 1.0, 1.5):
-        with pytest.raises(ValueError, match="straight_probability must be in"):
-            net.straight_probability = bad
-
-
-def _dataset_timed(net: CostPredictorNet, x: torch.Tensor, duration_s: torch.Tensor) -> MotionDataset:
-    n = x.shape[0]
-    return MotionDataset(
-        x=x.numpy(), feasible=np.ones(n, bool), duration_s=duration_s.numpy().astype(np.float32),
-        reason=np.zeros(n, np.int8), sample_type=np.zeros(n, np.int8), used_planner=np.zeros(n, bool),
-        planning_time_s=np.zeros(n, np.float32), scenario_seed=np.zeros(n, np.int64),
-        ee_start=np.zeros((n, 2, 3), np.float32), ee_goal=np.zeros((n, 2, 3), np.float32))
-
-
-def test_the_fitted_threshold_is_the_least_duration_error_nearest_the_classifiers_one():
-    """Every motion has straight probability 0.4: if the truth is the lower bound, every threshold
-    up to 0.4 is exact and 0.4 is the one nearest 0.5; if the truth is the residual head's time,
-    every threshold above 0.4 is exact and 0.5 itself is kept."""
-    torch.manual_seed(0)
-    net = CostPredictorNet(PredictorConfig(hidden=(8,)), VEL, ACC)
-    x = torch.from_numpy(random_rows(32, seed=3))
-    _constant_head(net, straight_probability=0.4, log_residual=0.5)
-    bound_s = net.lower_bound_s(x)
-
-    fit = fit_straight_probability(net, _dataset_timed(net, x, bound_s))
-    assert fit.probability == 0.4 and fit.motions == 32
-    assert fit.errors[0.4] == pytest.approx(0.0, abs=1e-6)
-    assert fit.errors[0.45] == pytest.approx(np.exp(0.5) - 1.0, rel=1e-5)
-    assert net.straight_probability == 0.5  # fitting does not change the network
-
-    fit = fit_straight_probability(net, _dataset_timed(net, x, bound_s * np.exp(0.5)))
-    assert fit.probability == 0.5
-    assert fit.errors[0.4] == pytest.approx(1.0 - np.exp(-0.5), rel=1e-5)
-
-    record = fit.record("unit labels")
-    assert record["probability"] == 0.5 and record["fitted_on"] == "unit labels"
-    assert set(record["rel_duration_error"]) == {f"{p:.2f}" for p in PROBABILITY_GRID}

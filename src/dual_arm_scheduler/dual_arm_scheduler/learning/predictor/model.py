@@ -15,7 +15,6 @@ straight head lets the common case be predicted exactly instead of approximately
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,9 +28,6 @@ from dual_arm_scheduler.learning.predictor.kinematics import FK_POINT_SETS, TwoA
 CHECKPOINT_FORMAT = "dual_arm_cost_predictor"
 CHECKPOINT_VERSION = 1
 MIN_DURATION_S = 1e-3  # floor of the lower bound: a motion where no joint moves takes no time
-#: The straight head's decision threshold of a checkpoint that records none (the classifier's own).
-#: Training fits each checkpoint's on its validation labels (`straight_threshold.py`).
-DEFAULT_STRAIGHT_PROBABILITY = 0.5
 
 
 @dataclass(frozen=True)
@@ -61,10 +57,8 @@ class CostPredictorNet(nn.Module):
         velocity_limits: np.ndarray | torch.Tensor,
         acceleration_limits: np.ndarray | torch.Tensor,
         fk: TwoArmFK | None = None,
-        straight_probability: float = DEFAULT_STRAIGHT_PROBABILITY,
     ) -> None:
         super().__init__()
-        self.straight_probability = straight_probability
         if config.kinematics != (fk is not None):
             raise ValueError("PredictorConfig.kinematics needs an FK chain (and only then)")
         if fk is not None and fk.n_joints != config.n_joints:
@@ -97,19 +91,6 @@ class CostPredictorNet(nn.Module):
             width = int(hidden)
         layers.append(nn.Linear(width, 3))
         self.mlp = nn.Sequential(*layers)
-
-    @property
-    def straight_probability(self) -> float:
-        """The straight head's probability from which a motion is timed as the straight segment."""
-        return self._straight_probability
-
-    @straight_probability.setter
-    def straight_probability(self, probability: float) -> None:
-        probability = float(probability)
-        if not 0.0 < probability < 1.0:
-            raise ValueError(f"straight_probability must be in (0, 1), got {probability}")
-        self._straight_probability = probability
-        self._straight_logit = math.log(probability / (1.0 - probability))
 
     # --- features -----------------------------------------------------------------------------
     def lower_bound_s(self, x: torch.Tensor) -> torch.Tensor:
@@ -160,12 +141,11 @@ class CostPredictorNet(nn.Module):
     def duration_from_output(
         self, x: torch.Tensor, residual_norm: torch.Tensor, straight_logit: torch.Tensor | None = None
     ) -> torch.Tensor:
-        """Seconds [B]: the lower bound where the straight head's probability reaches
-        `straight_probability`, else bound * residual."""
+        """Seconds [B]: the lower bound where the straight head says so, else bound * residual."""
         log_residual = residual_norm * self.target_std + self.target_mean
         duration = self.lower_bound_s(x) * torch.exp(log_residual)
         if straight_logit is not None:
-            duration = torch.where(straight_logit >= self._straight_logit, self.lower_bound_s(x), duration)
+            duration = torch.where(straight_logit >= 0, self.lower_bound_s(x), duration)
         return duration
 
     def target_from_duration(self, x: torch.Tensor, duration_s: torch.Tensor) -> torch.Tensor:
@@ -220,7 +200,6 @@ def checkpoint_dict(net: CostPredictorNet, info: CheckpointInfo) -> dict:
         "config": {"n_joints": net.config.n_joints, "hidden": list(net.config.hidden),
                    "kinematics": net.config.kinematics, "fk_points": net.config.fk_points},
         "input_names": net.layout.names(),
-        "straight_probability": net.straight_probability,
         "cell_hash": info.cell_hash,
         "metadata": info.metadata,
         "state_dict": {k: v.detach().clone() for k, v in net.state_dict().items()},
@@ -252,8 +231,7 @@ def net_from_checkpoint_dict(ckpt: dict) -> tuple[CostPredictorNet, CheckpointIn
     fk = None
     if config.kinematics:
         fk = TwoArmFK(state["fk.origins"], state["fk.axes"], state["fk.bases"], state["fk.tcp"])
-    net = CostPredictorNet(config, state["velocity_limits"].numpy(), state["acceleration_limits"].numpy(), fk,
-                           float(ckpt.get("straight_probability", DEFAULT_STRAIGHT_PROBABILITY)))
+    net = CostPredictorNet(config, state["velocity_limits"].numpy(), state["acceleration_limits"].numpy(), fk)
     if list(ckpt["input_names"]) != net.layout.names():
         raise ValueError("checkpoint input layout differs from this code's MotionLayout")
     net.load_state_dict(state)

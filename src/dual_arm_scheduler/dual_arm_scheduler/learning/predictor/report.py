@@ -89,8 +89,6 @@ def checkpoint_predictions(
         "best_epoch": (meta.get("best_val") or {}).get("epoch"),
         "epochs": (meta.get("train_config") or {}).get("epochs"),
         "rows_per_s": len(data) / elapsed if elapsed > 0 else float("nan"),
-        "straight_probability": predictor.net.straight_probability,
-        "straight_probability_fitted_on": (meta.get("straight_probability_fit") or {}).get("fitted_on"),
     }
     return p, d, info
 
@@ -224,10 +222,7 @@ def render_markdown(result: dict, test: MotionDataset, test_manifests: list[dict
                 f"{', shards ' + str(info['shards_used']) if info['shards_used'] else ''}) in "
                 f"{_fmt(info['training_time_s'], digits=0)} s "
                 f"(best validation loss at epoch {info['best_epoch']} of {info['epochs']}), "
-                f"{info['rows_per_s']:.0f} motions/s batched inference here, "
-                f"timed as straight at p >= {info['straight_probability']:.2f}"
-                + (f" (fitted on {info['straight_probability_fitted_on']})"
-                   if info.get("straight_probability_fitted_on") else " (not fitted: the classifier's 0.5)")
+                f"{info['rows_per_s']:.0f} motions/s batched inference here"
             )
         else:
             lines.append(f"- {name}: duration scale {info['scale']:.3f} (fitted on {info['fitted_on']})")

@@ -4,8 +4,7 @@
 
 Writes into --out: `log.csv` (one row per epoch: losses, validation metrics, learning rate, time),
 `train_state.pt` (everything needed to resume), `best.pt` (the self-contained predictor checkpoint
-with the best validation score so far; when training ends, its straight head's threshold is fitted
-on the validation split, `straight_threshold.py`) and `args.json`. The validation split is by scenario (no
+with the best validation score so far) and `args.json`. The validation split is by scenario (no
 scenario contributes to both sides), drawn from --seed, so a resumed run sees the same split.
 """
 
@@ -36,7 +35,6 @@ from dual_arm_scheduler.learning.predictor.model import (
     load_checkpoint,
     net_from_checkpoint_dict,
 )
-from dual_arm_scheduler.learning.predictor.straight_threshold import fit_checkpoint
 
 LOG_FIELDS = (
     "epoch",
@@ -300,10 +298,6 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True,
         }
         torch.save(state, out / "train_state.pt.tmp")
         (out / "train_state.pt.tmp").replace(state_path)
-    if end_epoch == config.epochs and (out / "best.pt").is_file():
-        fit = fit_checkpoint(out / "best.pt", val_data, f"the validation split ({len(val_data)} motions)")
-        if best is not None:
-            best["straight_probability"] = fit.probability
     return best or {}
 
 
