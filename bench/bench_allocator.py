@@ -117,6 +117,8 @@ def main(argv=None) -> int:
     p.add_argument("--oracle-sizes", type=int, nargs="+", default=[6, 10, 20, 30, 40])
     p.add_argument("--curves", nargs="*", default=[],
                    help="NAME=RUN_DIR: plot the held-out greedy-decoding ratio of PPO runs (the ablation)")
+    p.add_argument("--curve-axis", choices=CURVE_AXES, default="iteration",
+                   help="x axis of --curves: PPO iterations, or training wall time (runs compared at equal wall time)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", default="out/allocator_bench")
     p.add_argument("--quick", action="store_true",
@@ -187,7 +189,7 @@ def main(argv=None) -> int:
                 row[f"{pol_name}: {s.name}"] = run(lambda s=s, pol=pol: s.allocator(pol, args.plan_budget_s), probs)
         results["ablation"][name] = {"path": path, "meta": abl_meta, "rows": row}
     if args.curves:
-        results["curves"] = training_curves(args.curves, out)
+        results["curves"] = training_curves(args.curves, out, args.curve_axis)
     if args.oracle_instances:
         results["oracle_report"] = str(oracle_benchmark(args, out))
     results["wall_s"] = time.time() - t0
@@ -197,8 +199,13 @@ def main(argv=None) -> int:
     return 0
 
 
-def training_curves(specs: list[str], out: Path) -> dict:
-    """Held-out greedy-decoding cost / greedy rule per PPO iteration of each run (its progress.csv)."""
+CURVE_AXES = ("iteration", "wall")
+
+
+def training_curves(specs: list[str], out: Path, axis: str = "iteration") -> dict:
+    """Held-out greedy-decoding cost / greedy rule of each PPO run (its progress.csv) against its
+    iterations, or against its training wall time (``axis='wall'``, minutes): networks of other sizes
+    do different numbers of iterations in the same time, and equal time is the fair comparison."""
     import csv
 
     import matplotlib
@@ -210,13 +217,13 @@ def training_curves(specs: list[str], out: Path) -> dict:
     for spec in specs:
         name, _, run_dir = spec.partition("=")
         rows = list(csv.DictReader((Path(run_dir) / "progress.csv").open()))
-        pts = {int(r["iteration"]): float(r["eval/ratio_to_greedy"]) for r in rows
-               if r.get("eval/ratio_to_greedy")}
-        its = sorted(pts)
-        curves[name] = {"run_dir": run_dir, "iterations": its, "ratio": [pts[i] for i in its]}
-        ax.plot(its, [pts[i] for i in its], marker=".", label=name)
+        evals = sorted((int(r["iteration"]), float(r["wall_s"]), float(r["eval/ratio_to_greedy"]))
+                       for r in rows if r.get("eval/ratio_to_greedy"))
+        its, wall_s, ratio = ([e[k] for e in evals] for k in range(3))
+        curves[name] = {"run_dir": run_dir, "iterations": its, "wall_s": wall_s, "ratio": ratio}
+        ax.plot(its if axis == "iteration" else [w / 60.0 for w in wall_s], ratio, marker=".", label=name)
     ax.axhline(1.0, color="grey", ls="--", lw=0.8)
-    ax.set_xlabel("PPO iteration (128 episodes each)")
+    ax.set_xlabel("PPO iteration (128 episodes each)" if axis == "iteration" else "training wall time (min)")
     ax.set_ylabel("held-out cost / greedy rule (the run's n)")
     ax.legend(fontsize=8)
     fig.tight_layout()

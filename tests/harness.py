@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import importlib.util
 import os
 import re
 import signal
@@ -34,6 +35,15 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float, period_s: float = 
 
 
 _STOPPED_LINE = re.compile(r'^\[INFO\] \[(\d+\.\d+)\] \[[^\]]+\]: stopped \(', re.MULTILINE)
+
+
+def load_bench(name: str):
+    """The module of `bench/<name>.py` (the bench scripts are files, not a package)."""
+    spec = importlib.util.spec_from_file_location(name, REPO_ROOT / "bench" / f"{name}.py")
+    bench = importlib.util.module_from_spec(spec)
+    sys.modules[name] = bench          # dataclasses look their module up there
+    spec.loader.exec_module(bench)
+    return bench
 
 
 def stopped_at_s(log_path: Path) -> float | None:

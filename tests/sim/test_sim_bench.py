@@ -1,20 +1,12 @@
 """bench/bench_sim.py runs end to end on a tiny budget and prints its table."""
 
-import importlib.util
-import os
-import sys
-
 import pytest
 
-BENCH = os.path.join(os.path.dirname(__file__), "..", "..", "bench", "bench_sim.py")
+from harness import load_bench
 
 
 def _load_bench():
-    spec = importlib.util.spec_from_file_location("bench_sim", BENCH)
-    bench = importlib.util.module_from_spec(spec)
-    sys.modules["bench_sim"] = bench          # dataclasses look their module up there
-    spec.loader.exec_module(bench)
-    return bench
+    return load_bench("bench_sim")
 
 
 def test_quick_is_short():
