@@ -199,7 +199,13 @@ def main(argv=None) -> int:
     return 0
 
 
-CURVE_AXES = ("iteration", "wall")
+CURVE_AXIS_LABELS = {"iteration": "PPO iteration (128 episodes each)", "wall": "training wall time (min)"}
+CURVE_AXES = tuple(CURVE_AXIS_LABELS)
+
+
+def curve_x(curve: dict, axis: str) -> list:
+    """The x values of a ``training_curves`` curve: its iterations, or its wall time in minutes."""
+    return curve["iterations"] if axis == "iteration" else [w / 60.0 for w in curve["wall_s"]]
 
 
 def training_curves(specs: list[str], out: Path, axis: str = "iteration") -> dict:
@@ -221,9 +227,9 @@ def training_curves(specs: list[str], out: Path, axis: str = "iteration") -> dic
                        for r in rows if r.get("eval/ratio_to_greedy"))
         its, wall_s, ratio = ([e[k] for e in evals] for k in range(3))
         curves[name] = {"run_dir": run_dir, "iterations": its, "wall_s": wall_s, "ratio": ratio}
-        ax.plot(its if axis == "iteration" else [w / 60.0 for w in wall_s], ratio, marker=".", label=name)
+        ax.plot(curve_x(curves[name], axis), ratio, marker=".", label=name)
     ax.axhline(1.0, color="grey", ls="--", lw=0.8)
-    ax.set_xlabel("PPO iteration (128 episodes each)" if axis == "iteration" else "training wall time (min)")
+    ax.set_xlabel(CURVE_AXIS_LABELS[axis])
     ax.set_ylabel("held-out cost / greedy rule (the run's n)")
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -5,18 +5,14 @@ import pytest
 from harness import load_bench
 
 
-def _load_bench():
-    return load_bench("bench_sim")
-
-
 def test_quick_is_short():
-    args = _load_bench().parse_args(["--quick"])
+    args = load_bench("bench_sim").parse_args(["--quick"])
     assert (args.n_actions, args.collision_queries, args.reach_grid) == (100, 2000, 7)
 
 
 @pytest.mark.slow
 def test_bench_prints_table(capsys):
-    bench = _load_bench()
+    bench = load_bench("bench_sim")
     bench.main(["--n-actions", "6", "--n-tasks", "4", "--actions-per-scenario", "3",
                 "--collision-queries", "50", "--planning-time-s", "0.5"])
     out = capsys.readouterr().out
