@@ -118,6 +118,11 @@ def simulator(ros_process, ros_context, spin_node):
     return start
 
 
+def _stamp_s(msg) -> float:
+    """A message's header stamp in seconds: on the cell's clock for everything the simulator sends."""
+    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+
+
 def _wait_at(client: SimClient, q_goal: np.ndarray, timeout_s: float, tol: float = 1e-3) -> bool:
     return wait_for(lambda: np.max(np.abs(client.q() - q_goal)) < tol
                     and not np.any(client.joint_states[-1].velocity), timeout_s)
@@ -134,7 +139,7 @@ def test_follows_a_trajectory_until_joint_states_reach_its_end(simulator):
     # of the next 20 messages must be at most 20 ms of wall time (stamps are on the cell's clock,
     # which runs at time_scale 2 here)
     assert wait_for(lambda: len(client.joint_states) - count > 20, 10.0), 'joint_states stopped'
-    stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in client.joint_states[count:]])
+    stamps = np.array([_stamp_s(m) for m in client.joint_states[count:]])
     spacing = np.diff(stamps)
     assert stamps.size > 10 and float(np.median(spacing[spacing > 0])) / 2.0 <= 0.02, 'joint_states below 50 Hz'
 
@@ -311,18 +316,15 @@ def test_a_trajectory_of_no_points_brakes_the_arms_from_where_they_are(simulator
     start_s, end_s = float(fields['start_s']), float(fields['end_s'])
     # uniform braking from at most the URDF's velocity limit lasts at most v / a
     assert 0.0 < end_s - start_s <= float(np.max(cell.velocity_limits / cell.acceleration_limits)) + 1e-6
-
-    def stamp(m) -> float:
-        return m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
-    assert wait_for(lambda: stamp(client.joint_states[-1]) > end_s + 0.1, 10.0), 'joint_states stopped'
+    assert wait_for(lambda: _stamp_s(client.joint_states[-1]) > end_s + 0.1, 10.0), 'joint_states stopped'
     samples = [m for m in client.joint_states[count - 1:]]
-    after = [m for m in samples if stamp(m) >= end_s]
+    after = [m for m in samples if _stamp_s(m) >= end_s]
     assert after and all(not np.any(m.velocity) for m in after), 'still moving after the braking span'
     q_rest = np.asarray(after[-1].position)
     assert 0.05 < abs(q_rest[0] - q0[0]) < abs(q1[0] - q0[0]) - 0.05, 'did not stop short of the goal'
     # no jump: between consecutive samples no joint moved faster than its velocity limit
     for a, b in zip(samples, samples[1:]):
-        dt = stamp(b) - stamp(a)
+        dt = _stamp_s(b) - _stamp_s(a)
         if dt > 0:
             speed = np.abs(np.asarray(b.position) - np.asarray(a.position)) / dt
             assert np.all(speed <= cell.velocity_limits * 1.05), f'a {np.max(speed):.2f} rad/s step'
@@ -410,10 +412,21 @@ def test_parameters_are_validated_at_run_time(simulator):
     q0 = client.q()
     q1 = q0.copy(); q1[5] += 0.5
     names = list(client.joint_states[-1].name)
-    client.send(_trajectory_msg(names, [0.0, 3.0], [q0, q1], [np.zeros(12)] * 2))
-    started = time.monotonic()
+    started = time.monotonic()   # before sending: the status reply can arrive late under load
+    status = client.send(_trajectory_msg(names, [0.0, 3.0], [q0, q1], [np.zeros(12)] * 2))
+    assert status.message == 'accepted', status.message
     assert _wait_at(client, q1, 10.0)
-    assert 0.5 < time.monotonic() - started < 2.5, '3 cell seconds at time_scale 3: not 1 s of real time'
+    elapsed_s = time.monotonic() - started
+    # at time_scale 1 the same trajectory takes 3 s of real time: the window excludes that, and a
+    # starved test client can only stretch the wall time it sees, never shorten it
+    assert 0.9 < elapsed_s < 2.8, f'3 cell seconds at time_scale 3 took {elapsed_s:.2f} s of real time'
+    # on the cell's own clock the motion lasted its 3 s: the span reported on acceptance, and the
+    # stamp of the first joint_states at the goal (best-effort delivery may skip a few stamps)
+    span = {kv.key: float(kv.value) for kv in status.values if kv.key in ('start_s', 'end_s')}
+    assert span['end_s'] - span['start_s'] == pytest.approx(3.0, abs=1e-6)
+    at_goal_s = next(_stamp_s(m) for m in client.joint_states
+                     if np.max(np.abs(np.asarray(m.position) - q1)) < 1e-3 and not np.any(m.velocity))
+    assert 2.9 < at_goal_s - span['start_s'] < 3.5, at_goal_s - span['start_s']
     assert child.poll() is None
 
 
