@@ -15,7 +15,9 @@ scheduler as separate processes), loads benchmark scenarios (`benchmarks/table1_
   while it is still at it waits, and that wait counts). The first plan on a scenario builds its
   cost model (tables, then transit answers on demand) and is marked cold; the later plans and the
   rearrangement reuse it, on both sides, as the scheduler keeps the models of its latest scenarios
-  (`SchedulerNode.table_model`).
+  (`SchedulerNode.table_model`). On both sides a plan's budgets count from the request (the
+  scheduler's `on_plan`: `run_planning(started_s=...)`), so a cold plan's wait for its tables comes
+  out of its search time, not on top of it.
 - a full `dual_arm/rearrange` (the executor and simulator move the boxes) against `run_online`
   in-process with the motion-planning oracle as the executor (what `dual-arm-eval` runs): planning
   time of the online loop, the first plan's predicted cost and the executed cost on both sides
@@ -223,10 +225,10 @@ class InProcess:
         from dual_arm_scheduler.core.planning import PlanningConfig, run_planning
         from dual_arm_scheduler.methods import make_allocator
 
-        t0 = time.perf_counter()
+        t0 = time.perf_counter()   # as the scheduler's on_plan: building the model is a wait
         model = self._model()
         plan = run_planning(self.instance, model, make_allocator(method, '', self.budget),
-                            config=PlanningConfig(time_limit_s=PLANNING_TIME_LIMIT_S))
+                            config=PlanningConfig(time_limit_s=PLANNING_TIME_LIMIT_S), started_s=t0)
         return plan, time.perf_counter() - t0
 
     def rearrange(self, method: str):

@@ -102,8 +102,10 @@ def run_online(
     start: RearrangementState | None = None,
     on_step: Callable[[OnlineResult], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
+    started_s: float | None = None,
 ) -> OnlineResult:
-    """Execute the whole rearrangement from `start`; see the module docstring."""
+    """Execute the whole rearrangement from `start`; see the module docstring. `started_s`: when
+    the request arrived, for the first plan's budgets (`planning.run_planning`)."""
     state = initial_state(instance) if start is None else start
     result = OnlineResult(success=False, reason='', state=state)
     banned: dict[tuple, set[tuple[int, int]]] = {}
@@ -116,7 +118,8 @@ def run_online(
             return result
         if not remainder:
             t0 = time.perf_counter()
-            plan = _plan_remainder(instance, model, allocator, state, banned, config, first_plan)
+            plan = _plan_remainder(instance, model, allocator, state, banned, config, first_plan,
+                                   started_s if first_plan else None)
             result.planning_time_s += time.perf_counter() - t0
             if first_plan:
                 result.predicted_cost_s = plan.predicted_cost_s
@@ -154,9 +157,9 @@ def run_online(
     return _return_home(executor, state, result)
 
 
-def _plan_remainder(instance, model, allocator, state, banned, config, reset) -> Schedule:
+def _plan_remainder(instance, model, allocator, state, banned, config, reset, started_s) -> Schedule:
     return run_planning(instance, model, allocator, config=config.lookahead, start=state,
-                        banned=banned, reset_allocator=reset)
+                        banned=banned, reset_allocator=reset, started_s=started_s)
 
 
 def _attempt(call, result: OnlineResult, aborted: str) -> StepOutcome | None:

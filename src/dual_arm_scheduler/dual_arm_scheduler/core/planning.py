@@ -38,7 +38,11 @@ class PlanAbandoned(Exception):
 
 
 class Allocator(Protocol):
-    """A method that picks joint actions. Cell indices: 0..n-1 task, n = idle."""
+    """A method that picks joint actions. Cell indices: 0..n-1 task, n = idle.
+
+    One with wall-clock budgets may also have ``count_budget_from(started_s)``: its first plan's
+    budgets then count from that ``time.perf_counter()`` instant (``run_planning``'s ``started_s``).
+    """
 
     name: str
 
@@ -252,6 +256,7 @@ def run_planning(
     start: RearrangementState | None = None,
     banned: dict[tuple, set[tuple[int, int]]] | None = None,
     reset_allocator: bool = True,
+    started_s: float | None = None,
 ) -> Schedule:
     """Plan a whole rearrangement online: propose, execute, mask failures, step back at dead ends.
 
@@ -259,6 +264,9 @@ def run_planning(
     feasibility and measures cost (default: `ModelExecutor(instance, model)`). `start` (default:
     the initial state) and `banned` (actions already known to fail, keyed by `state.key()`) let a
     method re-plan the rest of a rearrangement; the returned steps then start at `start`.
+    `started_s` (a `time.perf_counter()` instant, with `reset_allocator`): when the request for
+    this plan arrived, if it then waited (for its cost tables); the allocator's wall-clock budgets
+    count from it, so that the plan is answered within them all the same (`methods.budget.waited_s`).
     """
     executor = ModelExecutor(instance, model) if executor is None else executor
     n = instance.n
@@ -267,6 +275,8 @@ def run_planning(
     if reset_allocator:
         t = time.perf_counter()
         allocator.reset(instance, model)
+        if started_s is not None and hasattr(allocator, "count_budget_from"):
+            allocator.count_budget_from(started_s)
         alloc_time += time.perf_counter() - t
     states: list[RearrangementState] = [initial_state(instance) if start is None else start]
     taken: list[tuple[tuple[int, int], StepOutcome, float]] = []  # action, outcome, predicted cost

@@ -45,6 +45,15 @@ class WorkBudget:
         return cells // (max(views, 1) * max(n, 1) * (n + 1) ** 2)
 
 
+def waited_s(started_s: float | None, solve_start_s: float) -> float:
+    """What a first plan's wall-clock budget has already spent before its solve started: the time
+    from the request's arrival (``started_s``, a ``time.perf_counter()`` instant; None = budgets
+    count from the solve's start) to ``solve_start_s``. The scheduler node passes the arrival of a
+    request that had to wait for its scenario's cost tables, so that the answer still comes within
+    the budget (``core.planning.run_planning``'s ``started_s``)."""
+    return 0.0 if started_s is None else max(0.0, solve_start_s - started_s)
+
+
 def budget_of(mode: str) -> WorkBudget | None:
     """The budget of a mode name: None for 'time' (the methods' wall-clock budgets), the default
     `WorkBudget` for 'work'; ValueError naming the modes otherwise."""

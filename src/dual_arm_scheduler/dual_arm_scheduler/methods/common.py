@@ -155,6 +155,12 @@ class PlanFollower:
         self.solver.prepare(instance, model)
         self._plan, self._expect, self._last, self.replans = [], None, None, 0
 
+    def count_budget_from(self, started_s: float) -> None:
+        """The first plan's wall-clock budgets count from ``started_s`` (``budget.waited_s``), for
+        a solver that has budgets (``LocalSearchSolver``, ``PortfolioSolver``, ``RLSolver``)."""
+        if hasattr(self.solver, "count_budget_from"):
+            self.solver.count_budget_from(started_s)
+
     def _advance(self, state: RearrangementState, action: tuple[int, int]) -> tuple[int, int]:
         self._expect = state.update(action).key()
         self._last = (state.key(), action)

@@ -28,7 +28,7 @@ from dual_arm_scheduler.core.costs import CostModel
 from dual_arm_scheduler.core.planning import Allocator
 from dual_arm_scheduler.core.problem import RearrangementInstance
 from dual_arm_scheduler.core.state import RearrangementState, takes_task
-from dual_arm_scheduler.methods.budget import WorkBudget
+from dual_arm_scheduler.methods.budget import WorkBudget, waited_s
 from dual_arm_scheduler.methods.common import AllocatorSolver, LocationCosts, PlanFollower, Solver, sequence_costs
 
 Seq = list[tuple[int, int]]
@@ -196,16 +196,29 @@ class LocalSearchSolver:
         self.base.prepare(instance, model)
         self.costs = LocationCosts(instance, model)
         self._solves = 0
+        self._started_s: float | None = None
+
+    def count_budget_from(self, started_s: float) -> None:
+        """The first solve's budgets (this one and the wrapped solver's) count from ``started_s``
+        (``budget.waited_s``), not from the solve's start."""
+        self._started_s = started_s
+        if hasattr(self.base, "count_budget_from"):
+            self.base.count_budget_from(started_s)
 
     def solve(self, start: RearrangementState, first_mask: np.ndarray) -> Seq | None:
         t0 = time.perf_counter()
+        first = self._solves == 0
+        waited = waited_s(self._started_s, t0) if first else 0.0
+        budget = self.config.time_budget_s if first else self.config.replan_budget_s
+        if self.config.joint_budget and np.isfinite(budget) and hasattr(self.base, "stop_by"):
+            self.base.stop_by(t0 - waited + budget)    # nothing of the wrapped solver runs past the joint budget
         seq = self.base.solve(start, first_mask)
         if not seq:
             return seq
-        first = self._solves == 0
-        budget = self.config.time_budget_s if first else self.config.replan_budget_s
         if self.config.joint_budget:
-            budget = max(budget - (time.perf_counter() - t0), self.config.min_budget_s)
+            budget -= time.perf_counter() - t0
+        if self.config.joint_budget or waited > 0:
+            budget = max(budget - waited, self.config.min_budget_s)
         moves = self.config.max_iterations if first or self.config.replan_max_iterations is None \
             else self.config.replan_max_iterations
         self._solves += 1

@@ -28,6 +28,7 @@ import numpy as np
 from dual_arm_scheduler.core.costs import CostModel
 from dual_arm_scheduler.core.problem import RearrangementInstance
 from dual_arm_scheduler.core.state import RearrangementState
+from dual_arm_scheduler.methods.budget import waited_s
 from dual_arm_scheduler.methods.common import LocationCosts, Solver, sequence_cost
 
 Seq = list[tuple[int, int]]
@@ -70,18 +71,36 @@ class PortfolioSolver:
         self.costs = LocationCosts(instance, model)
         self.wins = Counter()
         self._solves = 0
+        self._started_s: float | None = None
+        self._stop_by_s: float | None = None
+
+    def count_budget_from(self, started_s: float) -> None:
+        """The first solve's budget counts from ``started_s`` (`budget.waited_s`); the budgeted
+        solvers get what is left of it, as always."""
+        self._started_s = started_s
+
+    def stop_by(self, deadline_s: float) -> None:
+        """The next solve ends by ``deadline_s`` (the joint budget's end, from the local search
+        around it): the budgeted solvers' work under way stops then (``RLSolver.stop_by``). Without
+        it the deadline is the end of this solve's own budget."""
+        self._stop_by_s = deadline_s
 
     def _plans(self, start: RearrangementState, first_mask: np.ndarray) -> list[tuple[int, Solver, Seq | None]]:
         """(rank in `solvers`, solver, its plan), the fixed-cost solvers run first."""
         t0 = time.perf_counter()
-        budget_s = self.config.time_budget_s if self._solves == 0 else self.config.replan_budget_s
+        budget_s = self.config.time_budget_s - waited_s(self._started_s, t0) if self._solves == 0 \
+            else self.config.replan_budget_s
         self._solves += 1
+        deadline_s = self._stop_by_s if self._stop_by_s is not None else t0 + budget_s
+        self._stop_by_s = None
         run_order = sorted(enumerate(self.solvers), key=lambda r: bool(getattr(r[1], "budgeted", False)))
         plans = []
         for rank, solver in run_order:
             if getattr(solver, "budgeted", False):
                 left_s = max(budget_s - (time.perf_counter() - t0), self.config.min_budget_s)
                 cap_s = left_s if np.isfinite(left_s) else None      # no time budget: the solver's own
+                if cap_s is not None and np.isfinite(deadline_s) and hasattr(solver, "stop_by"):
+                    solver.stop_by(deadline_s)
                 plans.append((rank, solver, solver.solve(start, first_mask, time_budget_s=cap_s)))
             else:
                 plans.append((rank, solver, solver.solve(start, first_mask)))

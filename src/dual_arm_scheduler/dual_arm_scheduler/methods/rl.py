@@ -36,7 +36,7 @@ from dual_arm_scheduler.core.problem import BASE_FEATURES, RearrangementInstance
 from dual_arm_scheduler.core.state import BatchedState, RearrangementState, index_loc, initial_state
 from dual_arm_scheduler.learning.allocator.policy import (AllocatorPolicy, PolicyInput, compact_observation, expand_actions, load_policy,
                      observation_from_tensors, select_actions)
-from dual_arm_scheduler.methods.budget import WorkBudget
+from dual_arm_scheduler.methods.budget import WorkBudget, waited_s
 
 IDENTITY, SWAP, MIRROR, SWAP_MIRROR = 0, 1, 2, 3
 VIEW_NAMES = ("identity", "swap", "mirror", "swap+mirror")
@@ -234,17 +234,21 @@ def _observe(cache: TableCache, states: BatchedState, extra_mask: torch.Tensor |
 @torch.no_grad()
 def search(policy: AllocatorPolicy, instance: RearrangementInstance, model: CostModel,
            config: SearchConfig = SearchConfig(), start: RearrangementState | None = None,
-           first_mask: np.ndarray | None = None, cache: TableCache | None = None) -> SearchResult:
+           first_mask: np.ndarray | None = None, cache: TableCache | None = None,
+           deadline_s: float | None = None) -> SearchResult:
     """Best of views x (greedy + K samples) policy rollouts from ``start`` under ``model``'s costs.
 
     ``first_mask`` (bool [N, N]) further restricts the first joint action (actions that already failed
     at ``start``). Rollouts that reach a dead end (no legal action with tasks left) score inf.
+    ``deadline_s`` (a ``time.perf_counter()`` instant): rollouts still under way then stop there and
+    score inf too (the whole plan's deadline, from ``RLSolver.stop_by``; None: every rollout started
+    runs to its end).
     """
     t0 = time.perf_counter()
     prev_threads = torch.get_num_threads()
     torch.set_num_threads(config.threads)
     try:
-        return _search(policy, instance, model, config, start, first_mask, cache, t0)
+        return _search(policy, instance, model, config, start, first_mask, cache, t0, deadline_s)
     finally:
         torch.set_num_threads(prev_threads)
 
@@ -260,9 +264,10 @@ class _Rollouts:
 
 def _run_rollouts(policy: AllocatorPolicy, cache: TableCache, start: RearrangementState,
                   first: torch.Tensor | None, views: torch.Tensor, greedy_row: torch.Tensor,
-                  gen: torch.Generator) -> _Rollouts:
+                  gen: torch.Generator, deadline_s: float | None = None) -> _Rollouts:
     """R = len(views) rollouts of the policy from ``start`` in one batch (row r read through views[r],
-    greedy-decoded where greedy_row[r], else sampled)."""
+    greedy-decoded where greedy_row[r], else sampled). Past ``deadline_s`` (a ``time.perf_counter()``
+    instant) no further step is taken: the rollouts not finished by then score inf."""
     n = cache.n
     r = views.numel()
     rows_state = BatchedState.from_states([start] * r)                              # [R] rows
@@ -272,7 +277,7 @@ def _run_rollouts(policy: AllocatorPolicy, cache: TableCache, start: Rearrangeme
     history = torch.full((r, n, 2), -1, dtype=torch.long)
     for t in range(n):
         live_rows = (~finished).nonzero().squeeze(1)
-        if live_rows.numel() == 0:
+        if live_rows.numel() == 0 or (deadline_s is not None and time.perf_counter() > deadline_s):
             break
         live = BatchedState(rows_state.done[live_rows], rows_state.loc[live_rows])
         obs, _ = _observe(cache, live, first if t == 0 else None)
@@ -339,7 +344,7 @@ def _round_fits(elapsed_s: float, estimate_s: float, greedy_round: bool, budget_
     return greedy_round or elapsed_s + estimate_s <= budget_s
 
 
-def _search(policy, instance, model, config, start, first_mask, cache, t0) -> SearchResult:
+def _search(policy, instance, model, config, start, first_mask, cache, t0, deadline_s) -> SearchResult:
     n = instance.n
     cache = cache or TableCache(instance, model)
     model_time0 = cache.model_time_s
@@ -376,7 +381,7 @@ def _search(policy, instance, model, config, start, first_mask, cache, t0) -> Se
                 bool(greedy_row.all()) and not config.strict_budget, config.time_budget_s):
             break
         round_t0 = time.perf_counter()
-        results.append(_run_rollouts(policy, cache, start, first, views, greedy_row, gen))
+        results.append(_run_rollouts(policy, cache, start, first, views, greedy_row, gen, deadline_s))
         round_times.append((len(views), time.perf_counter() - round_t0))
         views_run.append(views)
         greedy_run.append(greedy_row)
@@ -437,6 +442,21 @@ class RLSolver:
         self.cache = TableCache(instance, model)   # shared by every re-plan of this run
         self.solves = 0
         self.retries_left = DEAD_END_RETRIES
+        self.started_s: float | None = None
+        self._stop_by_s: float | None = None
+
+    def count_budget_from(self, started_s: float) -> None:
+        """The first solve's time budget counts from ``started_s`` (``budget.waited_s``) when no
+        portfolio caps it (a cap is what is left of the portfolio's budget, counted already)."""
+        self.started_s = started_s
+
+    def stop_by(self, deadline_s: float) -> None:
+        """The next capped solve's rollouts stop at ``deadline_s`` (``search``'s): the end of the
+        whole plan's budget, handed down by the portfolio. At n = 40 one greedy rollout takes about
+        as long as the share matching leaves the search, and on a first plan that waited for its
+        tables nothing is left after it to absorb an overrun; matching's plan stands in for a
+        rollout cut short."""
+        self._stop_by_s = deadline_s
 
     def solve(self, start: RearrangementState, first_mask: np.ndarray,
               time_budget_s: float | None = None) -> list[tuple[int, int]] | None:
@@ -445,11 +465,16 @@ class RLSolver:
         then no wider search follows a dead-ended one: the portfolio's other plans stand in for
         it, within the portfolio's budget."""
         config = self.config if self.solves == 0 else self.replan_config
+        waited = waited_s(self.started_s, time.perf_counter()) if self.solves == 0 else 0.0
+        if time_budget_s is None and waited > 0 and config.time_budget_s > 0:
+            config = replace(config, time_budget_s=max(config.time_budget_s - waited, 1e-3))
         if time_budget_s is not None:
             cap_s = time_budget_s if config.time_budget_s <= 0 else min(config.time_budget_s, time_budget_s)
             config = replace(config, time_budget_s=max(cap_s, 1e-3), strict_budget=True)  # 0: no limit
+        deadline_s, self._stop_by_s = (self._stop_by_s if time_budget_s is not None else None), None
         self.solves += 1
-        self.last = search(self.policy, self.instance, self.model, config, start, first_mask, self.cache)
+        self.last = search(self.policy, self.instance, self.model, config, start, first_mask, self.cache,
+                           deadline_s)
         if not np.isfinite(self.last.cost_s) and self.retries_left > 0 and time_budget_s is None:
             # Every rollout dead-ended under the model. Following the furthest one leads the planning
             # loop into the dead end, out of which it steps back one action at a time: a dead-end

@@ -619,12 +619,14 @@ class SchedulerNode(Node):
     # ------------------------------------------------------------------ dual_arm/plan
     def on_plan(self, request: PlanSchedule.Request, response: PlanSchedule.Response):
         self.health.count('plan_requests')
+        arrived_s = time.perf_counter()   # a wait for the scenario's tables comes out of the budgets
         try:
             method = check_method(request.method or self.method)
             state = request.state if (request.state.tasks or request.state.arms) else self.live_state()
             context, plan = self.plan_confirmed(state, lambda context: run_planning(   # refuses a box held
                 context.instance, context.model, self.make_allocator(method, context.cell_hash),
-                config=PlanningConfig(time_limit_s=self.planning_time_limit_s), start=context.start))
+                config=PlanningConfig(time_limit_s=self.planning_time_limit_s), start=context.start,
+                started_s=arrived_s))
             model = context.model
         except (GoalRejected, TableRequestError, ValueError, KeyError) as error:
             response.success, response.message = False, str(error)
@@ -699,6 +701,7 @@ class SchedulerNode(Node):
     def _rearrange(self, goal_handle):
         goal = goal_handle.request
         should_stop = lambda: goal_handle.is_cancel_requested  # noqa: E731
+        arrived_s = time.perf_counter()   # as in on_plan: the first plan's budgets count from here
         try:
             method = check_method(goal.method or self.method)
             task_ids = [int(t) for t in goal.task_ids]
@@ -718,7 +721,7 @@ class SchedulerNode(Node):
             placed = None
             if context.held() != (IDLE, IDLE):
                 placed, context = self.place_held(context, task_ids, should_stop)
-                model = context.model
+                model, arrived_s = context.model, None   # the placing's motion is no planning wait
         except (GoalRejected, TableRequestError, ValueError, KeyError) as error:
             return self.abort(goal_handle, str(error))
         except (ExecutionAborted, StopRequested) as error:
@@ -733,7 +736,7 @@ class SchedulerNode(Node):
                                 OnlineConfig.from_limits(self.max_step_backs, self.planning_time_limit_s),
                                 start=context.start,
                                 on_step=lambda r: self.publish_feedback(goal_handle, r),
-                                should_stop=should_stop)
+                                should_stop=should_stop, started_s=arrived_s)
         except StopRequested:  # canceled while waiting for the cost predictor (no motion under way)
             return self.abort(goal_handle, 'canceled while waiting for the cost predictor', canceled=True)
         except (GoalRejected, TableRequestError) as error:  # the predictor vanished mid-run
