@@ -420,13 +420,17 @@ def test_parameters_are_validated_at_run_time(simulator):
     # at time_scale 1 the same trajectory takes 3 s of real time: the window excludes that, and a
     # starved test client can only stretch the wall time it sees, never shorten it
     assert 0.9 < elapsed_s < 2.8, f'3 cell seconds at time_scale 3 took {elapsed_s:.2f} s of real time'
-    # on the cell's own clock the motion lasted its 3 s: the span reported on acceptance, and the
-    # stamp of the first joint_states at the goal (best-effort delivery may skip a few stamps)
+    # on the cell's own clock the motion lasts its 3 s: the span reported on acceptance, and no
+    # joint_states stamped inside it has the arm at rest at the goal, while one after it has
+    # (best-effort delivery under load may drop any of them, so no later bound: only the order)
     span = {kv.key: float(kv.value) for kv in status.values if kv.key in ('start_s', 'end_s')}
     assert span['end_s'] - span['start_s'] == pytest.approx(3.0, abs=1e-6)
-    at_goal_s = next(_stamp_s(m) for m in client.joint_states
-                     if np.max(np.abs(np.asarray(m.position) - q1)) < 1e-3 and not np.any(m.velocity))
-    assert 2.9 < at_goal_s - span['start_s'] < 3.5, at_goal_s - span['start_s']
+
+    def at_rest_at_goal(m) -> bool:
+        return np.max(np.abs(np.asarray(m.position) - q1)) < 1e-3 and not np.any(m.velocity)
+    moving = [m for m in client.joint_states if span['start_s'] <= _stamp_s(m) < span['end_s'] - 1e-6]
+    assert moving and not any(at_rest_at_goal(m) for m in moving), 'at rest at the goal before its end'
+    assert any(at_rest_at_goal(m) and _stamp_s(m) >= span['end_s'] - 1e-6 for m in client.joint_states)
     assert child.poll() is None
 
 
