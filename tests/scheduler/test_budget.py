@@ -236,8 +236,8 @@ def test_the_search_stops_the_rollouts_under_way_at_its_deadline(monkeypatch):
     slow_the_searches(monkeypatch, 0.2, real=False)     # the clock reads 0.2, 0.4, ... s
     config = SearchConfig(samples=0, views=1, time_budget_s=0.0)
     loose = search(policy, inst, model, config)
-    cut = search(policy, inst, model, config, deadline_s=1.0e9)
-    assert np.isfinite(loose.cost_s) and len(loose.actions) >= inst.n // 2 and cut.actions == loose.actions
+    far = search(policy, inst, model, config, deadline_s=1.0e9)
+    assert np.isfinite(loose.cost_s) and len(loose.actions) >= inst.n // 2 and far.actions == loose.actions
     slow_the_searches(monkeypatch, 0.2, real=False)     # the clock from 0 again
     cut = search(policy, inst, model, config, deadline_s=1.5)
     assert cut.actions and 0 < len(cut.actions) < len(loose.actions)        # stopped part-way
@@ -246,8 +246,8 @@ def test_the_search_stops_the_rollouts_under_way_at_its_deadline(monkeypatch):
 
 def test_the_joint_budgets_end_is_handed_down_to_the_search_inside_the_portfolio(monkeypatch):
     """'portfolio+ls': the local search's joint budget ends at arrival + 1.5 s; the portfolio hands
-    that deadline to its capped RL search (plain 'portfolio': its own budget's end); re-plans get
-    theirs; the RL search alone has none (it must return a plan)."""
+    that deadline to its capped RL search (plain 'portfolio': its own budget's end); the RL search
+    alone has none (it must return a plan)."""
     import time
 
     from dual_arm_scheduler.core.planning import ModelExecutor
@@ -258,7 +258,7 @@ def test_the_joint_budgets_end_is_handed_down_to_the_search_inside_the_portfolio
     real_search = rl_module.search
 
     def spy(*args, **kwargs):
-        deadlines.append((time.perf_counter(), args[-1] if len(args) == 8 else kwargs.get("deadline_s")))
+        deadlines.append((time.perf_counter(), kwargs.get("deadline_s")))
         return real_search(*args, **kwargs)
 
     monkeypatch.setattr(rl_module, "search", spy)

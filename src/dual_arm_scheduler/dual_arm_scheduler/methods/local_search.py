@@ -211,7 +211,7 @@ class LocalSearchSolver:
         waited = waited_s(self._started_s, t0) if first else 0.0
         budget = self.config.time_budget_s if first else self.config.replan_budget_s
         if self.config.joint_budget and np.isfinite(budget) and hasattr(self.base, "stop_by"):
-            self.base.stop_by(t0 - waited + budget)    # nothing of the wrapped solver runs past the joint budget
+            self.base.stop_by(t0 - waited + budget)    # the joint budget's end: a portfolio's capped search stops there
         seq = self.base.solve(start, first_mask)
         if not seq:
             return seq

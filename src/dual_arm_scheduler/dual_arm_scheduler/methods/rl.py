@@ -474,7 +474,7 @@ class RLSolver:
         deadline_s, self._stop_by_s = (self._stop_by_s if time_budget_s is not None else None), None
         self.solves += 1
         self.last = search(self.policy, self.instance, self.model, config, start, first_mask, self.cache,
-                           deadline_s)
+                           deadline_s=deadline_s)
         if not np.isfinite(self.last.cost_s) and self.retries_left > 0 and time_budget_s is None:
             # Every rollout dead-ended under the model. Following the furthest one leads the planning
             # loop into the dead end, out of which it steps back one action at a time: a dead-end
